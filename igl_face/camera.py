@@ -1,0 +1,92 @@
+"""The weak-perspective (scaled orthographic) and affine camera: model space to image pixels.
+
+Model space is the model's own (SFM: millimetres, y up, the face looking down +z). Image space is
+pixels, x to the right, y down, origin at the top-left corner of the image, so the centre of the
+pixel in column ``c`` and row ``r`` is ``(c + 0.5, r + 0.5)``. ``Camera.project`` is the one place
+that converts between the two.
+
+A scaled orthographic camera maps a point ``p`` to ``s * D @ (R @ p)[:2] + t`` with ``D =
+diag(1, -1)`` (model y up, image y down); depth along the viewing axis is ``s * (R @ p)[2]``,
+larger meaning nearer the viewer. An affine camera replaces ``s * D @ R[:2]`` by any ``(2,3)``
+matrix ``A``; its depth axis is the unit normal of ``A``'s rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+FLIP = np.diag([1.0, -1.0])
+
+
+@dataclass(frozen=True, eq=False)
+class Camera:
+    """``scale`` float, ``rotation (3,3)``, ``translation (2,)`` pixels; ``affine (2,3)`` optional."""
+
+    scale: float
+    rotation: np.ndarray
+    translation: np.ndarray
+    affine: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "scale", float(self.scale))
+        object.__setattr__(self, "rotation", np.asarray(self.rotation, np.float64).reshape(3, 3))
+        object.__setattr__(self, "translation", np.asarray(self.translation, np.float64).reshape(2))
+        if self.affine is not None:
+            object.__setattr__(self, "affine", np.asarray(self.affine, np.float64).reshape(2, 3))
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """``(2,3)``: the linear part of the projection, ``x_img = matrix @ p + translation``."""
+        if self.affine is not None:
+            return self.affine
+        return self.scale * (FLIP @ self.rotation[:2])
+
+    @property
+    def depth_axis(self) -> np.ndarray:
+        """``(3,)`` unit vector in model space pointing from the face towards the camera."""
+        if self.affine is not None:
+            n = np.cross(self.affine[0], -self.affine[1])
+            return n / np.linalg.norm(n)
+        return self.rotation[2].copy()
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """``points (k,3)`` model space -> ``(k,2)`` pixels (x right, y down)."""
+        P = np.asarray(points, np.float64)
+        return P @ self.matrix.T + self.translation
+
+    @property
+    def depth_scale(self) -> float:
+        """Pixels per model unit along the depth axis (``scale``; for an affine camera the
+        geometric mean of its two axis lengths)."""
+        if self.affine is None:
+            return self.scale
+        return float(np.sqrt(abs(np.linalg.det(self.affine @ self.affine.T))))
+
+    def depth(self, points: np.ndarray) -> np.ndarray:
+        """``(k,)`` depth of ``points (k,3)`` in pixel units; larger is nearer the viewer."""
+        return self.depth_scale * (np.asarray(points, np.float64) @ self.depth_axis)
+
+    def to_image(self, points: np.ndarray) -> np.ndarray:
+        """``(k,3)``: columns pixel x, pixel y, depth (larger nearer)."""
+        return np.column_stack([self.project(points), self.depth(points)])
+
+    def unproject(self, xy: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """Model-space points ``(k,3)`` whose image is ``xy (k,2)`` at ``depth (k,)``."""
+        M = np.vstack([self.matrix, self.depth_scale * self.depth_axis])
+        rhs = np.column_stack(
+            [np.asarray(xy, np.float64) - self.translation, np.asarray(depth, np.float64)]
+        )
+        return np.linalg.solve(M, rhs.T).T
+
+    def to_dict(self) -> dict:
+        """JSON-ready description."""
+        d = {
+            "scale": self.scale,
+            "rotation": self.rotation.tolist(),
+            "translation": self.translation.tolist(),
+        }
+        if self.affine is not None:
+            d["affine"] = self.affine.tolist()
+        return d

@@ -1,0 +1,65 @@
+"""The deformer interface: prepare once for a mesh and handles, then solve per drag.
+
+Every deformation method is a plugin of kind ``deformer``::
+
+    deformer = registry.create("deformer", "arap", iterations=10)
+    prepared = deformer.prepare(mesh, handles)   # factorisations happen here, once
+    V = prepared.solve(targets)                  # (n,3) float64, cheap, once per mouse move
+    V = prepared.solve(new_targets, initial=V)   # iterative methods may start from the last result
+
+``prepare`` validates the handles against the mesh and raises ``HandleError`` or ``DeformError``
+with a clear message; ``solve`` validates the targets. Neither modifies its inputs.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any, ClassVar
+
+import numpy as np
+
+from igl_face.handles import Handles
+from igl_face.mesh import Mesh
+from igl_face.plugin import Plugin
+
+CAPABILITIES = {
+    "soft_handles": "handles may carry weights (soft constraints)",
+    "surface_handles": "handles may sit at surface points (a face and barycentric coordinates)",
+    "rigid_invariant": "a rigid motion of mesh and targets moves the result by the same motion",
+    "needs_model": "the mesh must be a morphable-model instance (Mesh.instance)",
+    "iterative": "solve iterates and accepts an initial guess",
+}
+
+
+class PreparedDeformation(ABC):
+    """A deformer bound to one mesh and handle set, with its factorisations done."""
+
+    mesh: Mesh
+    handles: Handles
+
+    @abstractmethod
+    def solve(self, targets: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
+        """Deformed vertices ``(n,3) float64`` for handle ``targets (k,3) float64``.
+
+        ``initial (n,3)`` is a starting guess for iterative methods (ignored by direct ones);
+        ``None`` starts from the rest mesh, so that repeated solves are deterministic.
+        """
+
+    @property
+    def info(self) -> dict[str, Any]:
+        """Diagnostics of the last solve (iterations, energies, coefficients, ...)."""
+        return dict(getattr(self, "_info", {}))
+
+
+class Deformer(Plugin, ABC):
+    """Base class of deformer plugins."""
+
+    kind: ClassVar[str] = "deformer"
+
+    @abstractmethod
+    def prepare(self, mesh: Mesh, handles: Handles) -> PreparedDeformation:
+        """Bind to ``mesh`` and ``handles`` and do the per-mesh work (factorisations)."""
+
+    def deform(self, mesh: Mesh, handles: Handles) -> np.ndarray:
+        """One-shot convenience: ``prepare(mesh, handles).solve(handles.targets)``."""
+        return self.prepare(mesh, handles).solve(handles.targets)
