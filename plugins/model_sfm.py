@@ -1,0 +1,365 @@
+"""The Surrey Face Model (SFM), read directly from the files eos ships in its ``share/`` folder.
+
+P. Huber, G. Hu, R. Tena, P. Mortazavian, W. Koppen, W. Christmas, M. Rätsch, J. Kittler,
+"A Multiresolution 3D Morphable Face Model and Fitting Framework", VISAPP 2016.
+
+The ``.bin`` files are cereal binary archives (``cereal::BinaryOutputArchive``: native
+little-endian, no header) written by eos. Their layout, as parsed here with numpy:
+
+- ``MorphableModel``: ``uint32`` class version (1-4), then the shape ``PcaModel``, the colour
+  ``PcaModel``; from version 2 an optional expression model (``uint8`` "empty" flag, then an
+  ``int32`` variant index, 0 = ``PcaModel``, 1 = blendshapes); from version 3 optional landmark
+  definitions (flag, ``uint64`` count, then (string, ``int32``) pairs); the texture coordinates
+  (``uint64`` count, then count x 2 ``float64``); from version 4 the texture triangles.
+- ``PcaModel``: mean, orthonormal basis, eigenvalues (each an Eigen ``float32`` matrix: ``int32``
+  rows, ``int32`` cols, then the values column-major), then triangles (``uint64`` count, then
+  count x 3 ``int32``).
+- blendshapes file: ``uint64`` count, then each blendshape as a string (``uint64`` length and the
+  bytes) and an Eigen ``float32`` deformation vector of length 3N.
+
+Every read checks the bytes left, so a truncated or corrupted file gives a ``ModelError`` naming
+the file, the byte offset and what was being read, never a crash or a huge allocation.
+
+Conventions: eos's rescaled basis (orthonormal basis times ``sqrt(eigenvalue)``) becomes
+``identity_basis`` and ``sqrt(eigenvalues)`` becomes ``identity_std``, so ``model.shape(a)`` equals
+eos's ``draw_sample(a)``. The six blendshapes (anger, disgust, fear, happiness, sadness, surprise)
+are the expression basis, weights in ``[0, inf)`` as in eos's non-negative expression fit.
+``sfm_model_contours.json``'s ``right_contour`` lies at ``x < 0``, the same side as ibug 37 (the
+face's right eye outer corner, vertex 177), so it is the face's right contour (ibug 1-8; image left
+for a frontal photo). The shipped symmetry list covers only the 845 reference vertices, not the
+3448 model vertices, so ``symmetry`` is left unset.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from igl_face.errors import ModelError
+from igl_face.model import N_LANDMARKS, ModelLoader, MorphableModel
+
+SHAPE_FILE = "sfm_shape_3448.bin"
+BLENDSHAPES_FILE = "expression_blendshapes_3448.bin"
+MAPPING_FILE = "ibug_to_sfm.txt"
+CONTOURS_FILE = "sfm_model_contours.json"
+REQUIRED_FILES = (SHAPE_FILE, BLENDSHAPES_FILE, MAPPING_FILE, CONTOURS_FILE)
+
+HOW_TO_GET = (
+    "set IGL_FACE_DATA to a folder holding sfm/ (the Surrey Face Model files) or run "
+    "`igl-face fetch-model sfm`"
+)
+
+
+class _Reader:
+    """Bounds-checked little-endian reads over the bytes of one file."""
+
+    def __init__(self, data: bytes, path: str) -> None:
+        self.data = memoryview(data)
+        self.path = path
+        self.pos = 0
+
+    def left(self) -> int:
+        return len(self.data) - self.pos
+
+    def fail(self, what: str, need: int | None = None) -> ModelError:
+        extra = f" (needs {need} bytes, {self.left()} left)" if need is not None else ""
+        return ModelError(f"{self.path}: truncated at byte {self.pos} while reading {what}{extra}")
+
+    def take(self, n: int, what: str) -> memoryview:
+        if n > self.left():
+            raise self.fail(what, n)
+        out = self.data[self.pos:self.pos + n]
+        self.pos += n
+        return out
+
+    def scalar(self, fmt: str, what: str) -> int:
+        return struct.unpack("<" + fmt, self.take(struct.calcsize(fmt), what))[0]
+
+    def flag(self, what: str) -> bool:
+        b = self.scalar("B", what)
+        if b > 1:
+            raise ModelError(f"{self.path}: byte {self.pos - 1}: {what} is {b}, not a boolean (corrupted?)")
+        return bool(b)
+
+    def array(self, dtype: str, count: int, what: str) -> np.ndarray:
+        dt = np.dtype(dtype).newbyteorder("<")
+        if count < 0 or count * dt.itemsize > self.left():
+            raise self.fail(what, count * dt.itemsize)
+        return np.frombuffer(self.take(count * dt.itemsize, what), dtype=dt).astype(dt.newbyteorder("="))
+
+    def size(self, what: str, item_bytes: int) -> int:
+        """A ``uint64`` element count, checked against the bytes left."""
+        at = self.pos
+        n = self.scalar("Q", f"the length of {what}")
+        if n * item_bytes > self.left():
+            self.pos = at
+            raise ModelError(
+                f"{self.path}: truncated or corrupted at byte {at}: {what} claims {n} elements "
+                f"({n * item_bytes} bytes), only {self.left() - 8} bytes left"
+            )
+        return n
+
+    def string(self, what: str) -> str:
+        n = self.size(what, 1)
+        raw = bytes(self.take(n, what))
+        try:
+            return raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise ModelError(
+                f"{self.path}: byte {self.pos - n}: {what} is not valid text (corrupted?)"
+            ) from None
+
+    def matrix(self, what: str) -> np.ndarray:
+        """An Eigen ``float32`` matrix as a ``(rows, cols)`` float32 array."""
+        at = self.pos
+        rows = self.scalar("i", f"the row count of {what}")
+        cols = self.scalar("i", f"the column count of {what}")
+        if rows < 0 or cols < 0:
+            raise ModelError(f"{self.path}: byte {at}: {what} has negative size {rows}x{cols} (corrupted?)")
+        if rows * cols * 4 > self.left():
+            raise ModelError(
+                f"{self.path}: truncated or corrupted at byte {at}: {what} claims {rows}x{cols} "
+                f"values, only {self.left()} bytes left"
+            )
+        return self.array("f4", rows * cols, what).reshape(cols, rows).T
+
+    def vector(self, what: str) -> np.ndarray:
+        at = self.pos
+        m = self.matrix(what)
+        if m.size and m.shape[1] != 1:
+            raise ModelError(f"{self.path}: byte {at}: {what} must be a column vector, got {m.shape}")
+        return m.ravel()
+
+    def triplets(self, what: str) -> np.ndarray:
+        n = self.size(what, 12)
+        return self.array("i4", 3 * n, what).reshape(n, 3)
+
+
+def _read_pca_model(r: _Reader, what: str) -> dict[str, np.ndarray]:
+    at = r.pos
+    mean = r.vector(f"the {what} mean")
+    basis = r.matrix(f"the {what} basis")
+    eigenvalues = r.vector(f"the {what} eigenvalues")
+    triangles = r.triplets(f"the {what} triangles")
+    if mean.size and (mean.size % 3 or basis.shape[0] != mean.size or eigenvalues.size != basis.shape[1]):
+        raise ModelError(
+            f"{r.path}: {what} PCA model at byte {at} is inconsistent: mean {mean.size}, "
+            f"basis {basis.shape}, {eigenvalues.size} eigenvalues (corrupted?)"
+        )
+    return {"mean": mean, "basis": basis, "eigenvalues": eigenvalues, "triangles": triangles}
+
+
+def _read_blendshapes(r: _Reader) -> tuple[list[str], list[np.ndarray]]:
+    n = r.size("the blendshape list", 16)
+    names, vectors = [], []
+    for i in range(n):
+        names.append(r.string(f"the name of blendshape {i}"))
+        vectors.append(r.vector(f"blendshape {i} ({names[-1]!r})"))
+    return names, vectors
+
+
+def _check_end(r: _Reader) -> None:
+    if r.left():
+        raise ModelError(f"{r.path}: {r.left()} unexpected bytes after the end of the data at byte {r.pos} "
+                         "(corrupted, or not this kind of file?)")
+
+
+def read_eos_model(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Parse an eos ``MorphableModel`` cereal binary file (format versions 1-4).
+
+    Returns a dict with ``version``, ``shape`` and ``color`` (dicts of ``mean (3N,) float32``,
+    ``basis (3N,p) float32`` orthonormal, ``eigenvalues (p,) float32``, ``triangles (M,3) int32``),
+    ``expression`` (``None``, ``("pca", dict)`` or ``("blendshapes", (names, vectors))``),
+    ``landmarks`` (``None`` or ``{name: vertex}``), ``texcoords (K,2) float64`` and
+    ``texture_triangles (T,3) int32``.
+    """
+    r = _Reader(_read_bytes(path), os.fspath(path))
+    version = r.scalar("I", "the format version")
+    if not 1 <= version <= 4:
+        raise ModelError(f"{r.path}: unknown eos model format version {version} (expected 1 to 4): "
+                         "not an eos MorphableModel file, or corrupted")
+    out: dict[str, Any] = {"version": version, "expression": None, "landmarks": None}
+    out["shape"] = _read_pca_model(r, "shape")
+    out["color"] = _read_pca_model(r, "colour")
+    if version >= 2 and not r.flag("the expression-model-absent flag"):
+        at = r.pos
+        kind = r.scalar("i", "the expression model type")
+        if kind == 0:
+            out["expression"] = ("pca", _read_pca_model(r, "expression"))
+        elif kind == 1:
+            out["expression"] = ("blendshapes", _read_blendshapes(r))
+        else:
+            raise ModelError(f"{r.path}: byte {at}: unknown expression model type {kind} (corrupted?)")
+    if version >= 3 and not r.flag("the landmark-definitions-absent flag"):
+        n = r.size("the landmark definitions", 12)
+        out["landmarks"] = {r.string("a landmark name"): r.scalar("i", "a landmark vertex") for _ in range(n)}
+    n = r.size("the texture coordinates", 16)
+    out["texcoords"] = r.array("f8", 2 * n, "the texture coordinates").reshape(n, 2)
+    no_triangles = np.zeros((0, 3), np.int32)
+    out["texture_triangles"] = r.triplets("the texture triangles") if version >= 4 else no_triangles
+    _check_end(r)
+    if out["shape"]["mean"].size == 0:
+        raise ModelError(f"{r.path}: the model has an empty shape model")
+    return out
+
+
+def read_eos_blendshapes(path: str | os.PathLike[str]) -> tuple[list[str], np.ndarray]:
+    """Parse an eos blendshapes cereal binary file: names and ``(3N,q) float64`` deformations."""
+    r = _Reader(_read_bytes(path), os.fspath(path))
+    names, vectors = _read_blendshapes(r)
+    _check_end(r)
+    if not vectors:
+        return names, np.zeros((0, 0))
+    if len({v.size for v in vectors}) != 1:
+        raise ModelError(f"{r.path}: blendshapes of different lengths {sorted({v.size for v in vectors})}")
+    return names, np.stack(vectors, axis=1).astype(np.float64)
+
+
+def read_landmark_mapping(path: str | os.PathLike[str], n_vertices: int) -> np.ndarray:
+    """The ibug-68 to model-vertex mapping of an eos TOML file, ``(68,) int64`` (-1: unmapped)."""
+    import sys
+
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+    try:
+        doc = tomllib.loads(_read_bytes(path).decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ModelError(f"{os.fspath(path)}: not a valid TOML landmark mapping: {exc}") from None
+    table = doc.get("landmark_mappings")
+    if not isinstance(table, dict) or not table:
+        raise ModelError(f"{os.fspath(path)}: has no [landmark_mappings] table")
+    out = np.full(N_LANDMARKS, -1, np.int64)
+    for key, v in table.items():
+        if not (key.isdigit() and 1 <= int(key) <= N_LANDMARKS):
+            raise ModelError(f"{os.fspath(path)}: landmark {key!r} is not an ibug number 1-{N_LANDMARKS}")
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < n_vertices:
+            raise ModelError(
+                f"{os.fspath(path)}: landmark {key} maps to vertex {v!r}, outside the model's "
+                f"{n_vertices} vertices (mapping for another model?)"
+            )
+        out[int(key) - 1] = v
+    return out
+
+
+def read_model_contours(path: str | os.PathLike[str], n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``(right, left)`` contour candidate vertices, ``(c,) int64`` each, of an eos contour file."""
+    try:
+        doc = json.loads(_read_bytes(path).decode("utf-8"))
+        c = doc["model_contour"]
+        sides = [np.asarray(c[k]) for k in ("right_contour", "left_contour")]
+    except (UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+        raise ModelError(f"{os.fspath(path)}: not an eos model contour file "
+                         f"({{\"model_contour\": {{\"right_contour\": [...], \"left_contour\": [...]}}}}): "
+                         f"{type(exc).__name__}: {exc}") from None
+    for side, a in zip(("right", "left"), sides, strict=True):
+        if a.ndim != 1 or a.dtype.kind not in "iu" or (a.size and (a.min() < 0 or a.max() >= n_vertices)):
+            raise ModelError(
+                f"{os.fspath(path)}: {side}_contour must list vertex indices in [0, {n_vertices})"
+            )
+    return sides[0].astype(np.int64), sides[1].astype(np.int64)
+
+
+def _read_bytes(path: str | os.PathLike[str]) -> bytes:
+    try:
+        return Path(path).read_bytes()
+    except FileNotFoundError:
+        raise ModelError(f"{os.fspath(path)}: file not found; {HOW_TO_GET}") from None
+    except OSError as exc:
+        raise ModelError(f"{os.fspath(path)}: cannot read: {exc.strerror or exc}") from None
+
+
+def find_sfm_dir(path: str | os.PathLike[str] | None = None) -> Path:
+    """The folder holding the SFM files: ``path``, or ``sfm/`` under ``IGL_FACE_DATA`` or the cache."""
+    if path is not None:
+        d = Path(path).expanduser()
+        if not d.is_dir():
+            raise ModelError(f"sfm model folder {os.fspath(path)!r} does not exist; {HOW_TO_GET}")
+        return d
+    from igl_face import data
+
+    for base in data.search_dirs():
+        if (base / "sfm" / SHAPE_FILE).is_file():
+            return base / "sfm"
+    searched = ", ".join(os.fspath(d / "sfm") for d in data.search_dirs())
+    raise ModelError(f"the Surrey Face Model is not installed (searched {searched}); {HOW_TO_GET}")
+
+
+def load_sfm(path: str | os.PathLike[str] | None = None, *, expressions: bool = True) -> MorphableModel:
+    """Load the Surrey Face Model from the eos files in folder ``path`` (default: found as data)."""
+    d = find_sfm_dir(path)
+    m = read_eos_model(d / SHAPE_FILE)
+    shape = m["shape"]
+    mean = shape["mean"].astype(np.float64)
+    n = mean.size // 3
+    ev = shape["eigenvalues"].astype(np.float64)
+    if not (np.isfinite(mean).all() and np.isfinite(shape["basis"]).all() and np.isfinite(ev).all()):
+        raise ModelError(f"{d / SHAPE_FILE}: the shape model contains NaN or infinite values (corrupted?)")
+    if np.any(ev <= 0):
+        raise ModelError(f"{d / SHAPE_FILE}: the shape model has non-positive eigenvalues (corrupted?)")
+    F = shape["triangles"].astype(np.int64)
+    if F.size == 0 or F.min() < 0 or F.max() >= n:
+        raise ModelError(f"{d / SHAPE_FILE}: triangles must index the model's {n} vertices (corrupted?)")
+    std = np.sqrt(ev)
+    basis = shape["basis"].astype(np.float64) * std
+
+    kind, names, E = "blendshapes", (), np.zeros((3 * n, 0))
+    if expressions:
+        if m["expression"] is not None:
+            ekind, payload = m["expression"]
+            if ekind == "pca":
+                kind, E = "pca", payload["basis"].astype(np.float64) * np.sqrt(payload["eigenvalues"])
+            else:
+                names, E = tuple(payload[0]), np.stack(payload[1], axis=1).astype(np.float64)
+        else:
+            names, E = read_eos_blendshapes(d / BLENDSHAPES_FILE)
+            names = tuple(names)
+        if E.shape[0] != 3 * n:
+            raise ModelError(f"{d / BLENDSHAPES_FILE}: expressions have {E.shape[0] // 3} vertices, "
+                             f"the shape model {n} (files of different models?)")
+        if not np.isfinite(E).all():
+            raise ModelError(
+                f"{d / BLENDSHAPES_FILE}: expressions contain NaN or infinite values (corrupted?)"
+            )
+    lm = read_landmark_mapping(d / MAPPING_FILE, n)
+    right, left = read_model_contours(d / CONTOURS_FILE, n)
+    return MorphableModel(
+        mean=mean.reshape(n, 3), identity_basis=basis, identity_std=std, expression_basis=E,
+        expression_kind=kind, expression_names=names, faces=F, landmark_vertices=lm,
+        contour_right=right, contour_left=left, name="sfm", units="mm",
+    )
+
+
+class SurreyFaceModel(ModelLoader):
+    """The Surrey Face Model (3448 vertices, 63 identity components, 6 expression blendshapes).
+
+    Parameters
+    ----------
+    path : folder holding the eos SFM files; ``None`` finds ``sfm/`` under ``IGL_FACE_DATA``, then
+        the cache (``igl-face fetch-model sfm`` fills it).
+    expressions : include the expression blendshapes (otherwise ``q = 0``).
+    """
+
+    name: ClassVar[str] = "sfm"
+    capabilities: ClassVar[frozenset[str]] = frozenset({"blendshapes", "contours", "ibug68"})
+
+    def __init__(self, *, path: str | None = None, expressions: bool = True) -> None:
+        self.path = path
+        self.expressions = expressions
+
+    def source_files(self) -> list[Path]:
+        """The files ``load`` reads (their size and time key the per-process model cache)."""
+        try:
+            d = find_sfm_dir(self.path)
+        except ModelError:
+            return []
+        return [d / f for f in REQUIRED_FILES]
+
+    def load(self) -> MorphableModel:
+        return load_sfm(self.path, expressions=self.expressions)
