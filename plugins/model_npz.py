@@ -1,0 +1,132 @@
+"""Morphable models in igl-face's own ``.npz`` format; any model converts to it.
+
+``igl_face.models.save_model_npz(model, path)`` writes the format (``igl-face convert-model sfm
+out.npz`` on the command line); this loader reads it. A NumPy ``.npz`` archive (no pickled
+objects) with these arrays, ``N`` vertices, ``p`` identity and ``q`` expression components:
+
+==================== ============ =========================================================
+key                  shape        contents
+==================== ============ =========================================================
+format               ()  str      ``"igl-face-model"``
+format_version       ()  int      ``1``
+name, units          ()  str      descriptive (``units`` usually ``"mm"``)
+mean                 (N,3) float  mean shape
+identity_basis       (3N,p) float identity basis, columns already scaled by ``identity_std``,
+                                  rows ordered ``x0, y0, z0, x1, ...``
+identity_std         (p,) float   standard deviation of each identity component (> 0)
+expression_basis     (3N,q) float expression basis (``q`` may be 0): blendshape deformations,
+                                  or a PCA basis scaled by its standard deviations
+expression_kind      ()  str      ``"blendshapes"`` (bounded weights) or ``"pca"`` (N(0, I))
+expression_bounds    (q,2) float  lower and upper bound of each expression weight (inf allowed)
+expression_names     (q,) str     name of each expression component
+faces                (M,3) int    triangles, 0-based vertex indices
+landmark_vertices    (68,) int    vertex of each ibug-68 landmark, -1 where none is fixed
+contour_right        (c,) int     candidate vertices of the face's right outline (ibug 1-8)
+contour_left         (c,) int     candidate vertices of the face's left outline (ibug 10-17)
+symmetry             (N,) int     optional: each vertex's mirror vertex
+==================== ============ =========================================================
+
+Floats may be stored as float32 or float64 and integers as any integer type; they are read as
+float64 and int64. Coefficients of the loaded model are in units of standard deviations.
+"""
+
+from __future__ import annotations
+
+import os
+import zipfile
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+
+from igl_face.errors import ModelError
+from igl_face.model import ModelLoader, MorphableModel
+
+FORMAT = "igl-face-model"
+SUPPORTED_VERSIONS = (1,)
+_FLOAT = ("mean", "identity_basis", "identity_std", "expression_basis", "expression_bounds")
+_INT = ("faces", "landmark_vertices", "contour_right", "contour_left")
+_TEXT = ("name", "units", "expression_kind")
+_REQUIRED = ("format", "format_version", *_TEXT, *_FLOAT, *_INT, "expression_names")
+
+
+def read_model_npz(path: str | os.PathLike[str]) -> MorphableModel:
+    """Read a model in the igl-face ``.npz`` format; ``ModelError`` naming the file if it is bad."""
+    p = os.fspath(path)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise ModelError(f"{p}: model file not found") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+        raise ModelError(f"{p}: not a readable .npz model file ({type(exc).__name__}: {exc})") from None
+    missing = [k for k in _REQUIRED if k not in arrays]
+    if missing:
+        raise ModelError(f"{p}: not an igl-face model file: missing {', '.join(missing)}")
+    if arrays["format"].shape != () or str(arrays["format"]) != FORMAT:
+        raise ModelError(f"{p}: format is {arrays['format']!r}, expected {FORMAT!r}")
+    v = arrays["format_version"]
+    if v.shape != () or v.dtype.kind not in "iu" or int(v) not in SUPPORTED_VERSIONS:
+        raise ModelError(f"{p}: format_version {v!r} is not supported (this igl-face reads "
+                         f"{', '.join(map(str, SUPPORTED_VERSIONS))}); upgrade igl-face")
+    for k in _TEXT:
+        if arrays[k].shape != () or arrays[k].dtype.kind != "U":
+            raise ModelError(f"{p}: {k} must be a text scalar")
+    names = arrays["expression_names"]
+    if names.ndim != 1 or (names.size and names.dtype.kind != "U"):
+        raise ModelError(f"{p}: expression_names must be a 1-D array of text")
+    for k in _FLOAT:
+        a = arrays[k]
+        if a.dtype.kind not in "fiu":
+            raise ModelError(f"{p}: {k} must be numeric, got dtype {a.dtype}")
+        finite = np.isfinite(a) if k != "expression_bounds" else ~np.isnan(a)
+        if not finite.all():
+            raise ModelError(f"{p}: {k} contains NaN or infinite values")
+    for k in (*_INT, "symmetry"):
+        if k in arrays and arrays[k].dtype.kind not in "iu":
+            raise ModelError(f"{p}: {k} must hold integers, got dtype {arrays[k].dtype}")
+    std = arrays["identity_std"]
+    if std.ndim == 1 and np.any(std <= 0):
+        raise ModelError(f"{p}: identity_std must be positive")
+    n3 = arrays["mean"].size
+    eb = arrays["expression_basis"]
+    if eb.ndim != 2 or eb.shape[0] != n3:
+        raise ModelError(f"{p}: expression_basis must be ({n3},q), got {eb.shape}")
+    if "symmetry" in arrays and arrays["symmetry"].shape != (n3 // 3,):
+        raise ModelError(f"{p}: symmetry must be ({n3 // 3},), got {arrays['symmetry'].shape}")
+    try:
+        return MorphableModel(
+            mean=arrays["mean"], identity_basis=arrays["identity_basis"], identity_std=std,
+            expression_basis=eb, expression_kind=str(arrays["expression_kind"]),
+            expression_bounds=arrays["expression_bounds"],
+            expression_names=tuple(str(s) for s in names), faces=arrays["faces"],
+            landmark_vertices=arrays["landmark_vertices"], contour_right=arrays["contour_right"],
+            contour_left=arrays["contour_left"], name=str(arrays["name"]), units=str(arrays["units"]),
+            symmetry=arrays.get("symmetry"),
+        )
+    except ModelError as exc:
+        raise ModelError(f"{p}: {exc}") from None
+
+
+class NpzModel(ModelLoader):
+    """A morphable model stored in igl-face's documented ``.npz`` format.
+
+    Parameters
+    ----------
+    path : the ``.npz`` file (written by ``igl_face.models.save_model_npz``).
+    """
+
+    name: ClassVar[str] = "npz"
+    capabilities: ClassVar[frozenset[str]] = frozenset({"ibug68"})
+
+    def __init__(self, *, path: str | None = None) -> None:
+        self.path = path
+
+    def source_files(self) -> list[Path]:
+        """The file ``load`` reads (its size and time key the per-process model cache)."""
+        return [] if self.path is None else [Path(self.path).expanduser()]
+
+    def load(self) -> MorphableModel:
+        if self.path is None:
+            raise ModelError("npz model loader: no path given (use load_model('model.npz'))")
+        return read_model_npz(os.path.expanduser(self.path))
