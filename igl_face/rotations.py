@@ -1,0 +1,277 @@
+"""Best-fit rotations of many 3x3 matrices (the local step of ARAP).
+
+``fit_rotations(S)`` returns, for each ``S[r]``, the rotation ``P[r]`` maximising ``tr(P^T S[r])``
+(the rotation closest to ``S[r]``, its polar factor with the reflection removed):
+``P = U diag(1, 1, det(U V^T)) V^T`` for ``S = U Σ V^T``.
+
+Two methods, both in double precision:
+
+- ``"horn"`` (default): Horn's closed form with unit quaternions (B. K. P. Horn, "Closed-form
+  solution of absolute orientation using unit quaternions", JOSA A 4(4), 1987). The best rotation
+  is the eigenvector of the largest eigenvalue of a symmetric traceless 4x4 matrix ``N(S)``; that
+  eigenvalue is found by Newton's method on the characteristic quartic, started above it (it
+  converges monotonically there), and the eigenvector is a column of the adjugate of
+  ``N - λI`` (as in Theobald's QCP method, Acta Cryst. A61, 2005). Exactly degenerate inputs
+  fall back to a Jacobi eigen-solver. Compiled with numba, cached on disk.
+- ``"svd"``: numpy's batched SVD, the reference.
+
+The quaternion result is a rotation for every finite input (it is built from a unit quaternion);
+it matches the SVD result to about ``1e-15 / gap`` where ``gap = σ2 + det-sign·σ3`` relative to
+``|S|``, i.e. to ~1e-13 for well-conditioned matrices. Where the best rotation is not unique
+(rank <= 1, or a reflection with ``σ2 == σ3``) both methods return one of the optimal rotations.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from igl_face.errors import IglFaceError
+
+PARALLEL_THRESHOLD = 20_000
+"""Fit in parallel threads from this many matrices on (below it, thread start-up costs more)."""
+
+METHODS = ("horn", "svd")
+
+
+def fit_rotations(S: np.ndarray, method: str = "horn", out: np.ndarray | None = None) -> np.ndarray:
+    """Best-fit rotations ``P (r,3,3) float64`` of the matrices ``S (r,3,3)``.
+
+    ``P[r]`` maximises ``tr(P[r]^T S[r])`` over rotations (``det = +1``). ``out`` may be a
+    preallocated ``(r,3,3) float64`` C-contiguous array to write into (``horn`` only).
+    """
+    S = np.asarray(S, dtype=np.float64)
+    if S.ndim != 3 or S.shape[1:] != (3, 3):
+        raise IglFaceError(f"fit_rotations: S must have shape (r,3,3), got {S.shape}")
+    if method == "svd":
+        return fit_rotations_svd(S)
+    if method != "horn":
+        raise IglFaceError(f"fit_rotations: unknown method {method!r}; use one of {METHODS}")
+    S = np.ascontiguousarray(S)
+    if out is None:
+        out = np.empty_like(S)
+    if S.shape[0] >= PARALLEL_THRESHOLD:
+        _horn_parallel(S, out)
+    else:
+        _horn_serial(S, out)
+    return out
+
+
+def fit_rotations_svd(S: np.ndarray) -> np.ndarray:
+    """The reference: ``U diag(1,1,det(U V^T)) V^T`` from numpy's SVD, ``S (r,3,3)`` to ``(r,3,3)``."""
+    U, _, Vt = np.linalg.svd(np.asarray(S, dtype=np.float64))
+    d = np.sign(np.linalg.det(U @ Vt))
+    d[d == 0] = 1.0
+    U = U.copy()
+    U[:, :, 2] *= d[:, None]
+    return U @ Vt
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) both kernels, so that later calls pay no compile time."""
+    S = np.eye(3)[None].repeat(2, axis=0)
+    out = np.empty_like(S)
+    _horn_serial(S, out)
+    _horn_parallel(S, out)
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _jacobi_top_eigvec(N: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    A = N.copy()
+    Q = np.eye(4)
+    for _sweep in range(60):
+        off = 0.0
+        for p in range(4):
+            for q in range(p + 1, 4):
+                off += A[p, q] * A[p, q]
+        if off < 1e-300:
+            break
+        for p in range(4):
+            for q in range(p + 1, 4):
+                apq = A[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (A[q, q] - A[p, p]) / (2.0 * apq)
+                t = 1.0 / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                if theta < 0.0:
+                    t = -t
+                c = 1.0 / np.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(4):
+                    akp = A[k, p]
+                    akq = A[k, q]
+                    A[k, p] = c * akp - s * akq
+                    A[k, q] = s * akp + c * akq
+                for k in range(4):
+                    apk = A[p, k]
+                    aqk = A[q, k]
+                    A[p, k] = c * apk - s * aqk
+                    A[q, k] = s * apk + c * aqk
+                for k in range(4):
+                    qkp = Q[k, p]
+                    qkq = Q[k, q]
+                    Q[k, p] = c * qkp - s * qkq
+                    Q[k, q] = s * qkp + c * qkq
+    best = 0
+    for k in range(1, 4):
+        if A[k, k] > A[best, best]:
+            best = k
+    return Q[:, best].copy()
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _horn_one(S: np.ndarray, r: int, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    nrm = 0.0
+    for i in range(3):
+        for j in range(3):
+            nrm += S[r, i, j] * S[r, i, j]
+    if not nrm > 0.0 or not np.isfinite(nrm):
+        for i in range(3):
+            for j in range(3):
+                out[r, i, j] = 1.0 if i == j else 0.0
+        return
+    inv = 1.0 / np.sqrt(nrm)
+    # Horn's matrix for rotating the first factor onto the second: best P for tr(P^T S) uses S^T.
+    xx = S[r, 0, 0] * inv
+    xy = S[r, 1, 0] * inv
+    xz = S[r, 2, 0] * inv
+    yx = S[r, 0, 1] * inv
+    yy = S[r, 1, 1] * inv
+    yz = S[r, 2, 1] * inv
+    zx = S[r, 0, 2] * inv
+    zy = S[r, 1, 2] * inv
+    zz = S[r, 2, 2] * inv
+    n00 = xx + yy + zz
+    n01 = yz - zy
+    n02 = zx - xz
+    n03 = xy - yx
+    n11 = xx - yy - zz
+    n12 = xy + yx
+    n13 = zx + xz
+    n22 = -xx + yy - zz
+    n23 = yz + zy
+    n33 = -xx - yy + zz
+    # characteristic polynomial λ^4 + c2 λ^2 + c1 λ + c0 (N is traceless, |S|_F = 1 so c2 = -2)
+    detS = xx * (yy * zz - yz * zy) - xy * (yx * zz - yz * zx) + xz * (yx * zy - yy * zx)
+    c2 = -2.0
+    c1 = -8.0 * detS
+    s0 = n00 * n11 - n01 * n01
+    s1 = n00 * n12 - n01 * n02
+    s2 = n00 * n13 - n01 * n03
+    s3 = n01 * n12 - n11 * n02
+    s4 = n01 * n13 - n11 * n03
+    s5 = n02 * n13 - n12 * n03
+    k5 = n22 * n33 - n23 * n23
+    k4 = n12 * n33 - n13 * n23
+    k3 = n12 * n23 - n13 * n22
+    k2 = n02 * n33 - n03 * n23
+    k1 = n02 * n23 - n03 * n22
+    k0 = n02 * n13 - n03 * n12
+    c0 = s0 * k5 - s1 * k4 + s2 * k3 + s3 * k2 - s4 * k1 + s5 * k0
+    lam = np.sqrt(3.0)  # >= σ1 + σ2 + σ3 >= the largest eigenvalue
+    for _ in range(100):
+        lam2 = lam * lam
+        p = (lam2 + c2) * lam2 + c1 * lam + c0
+        dp = (4.0 * lam2 + 2.0 * c2) * lam + c1
+        if not dp > 0.0:
+            break
+        step = p / dp
+        if not step > 1e-16:
+            if step > 0.0:
+                lam -= step
+            break
+        lam -= step
+    a00 = n00 - lam
+    a11 = n11 - lam
+    a22 = n22 - lam
+    a33 = n33 - lam
+    a01 = n01
+    a02 = n02
+    a03 = n03
+    a12 = n12
+    a13 = n13
+    a23 = n23
+    # adjugate of the symmetric A = N - λI through its 2x2 minors; its columns span the eigenvector
+    m0 = a00 * a11 - a01 * a01
+    m1 = a00 * a12 - a01 * a02
+    m2 = a00 * a13 - a01 * a03
+    m3 = a01 * a12 - a11 * a02
+    m4 = a01 * a13 - a11 * a03
+    q5 = a22 * a33 - a23 * a23
+    q4 = a12 * a33 - a13 * a23
+    q3 = a12 * a23 - a13 * a22
+    q2 = a02 * a33 - a03 * a23
+    q1 = a02 * a23 - a03 * a22
+    q0 = a02 * a13 - a03 * a12
+    b00 = a11 * q5 - a12 * q4 + a13 * q3
+    b10 = -a01 * q5 + a12 * q2 - a13 * q1
+    b20 = a01 * q4 - a11 * q2 + a13 * q0
+    b30 = -a01 * q3 + a11 * q1 - a12 * q0
+    b11 = a00 * q5 - a02 * q2 + a03 * q1
+    b21 = -a00 * q4 + a01 * q2 - a03 * q0
+    b31 = a00 * q3 - a01 * q1 + a02 * q0
+    b22 = a03 * m4 - a13 * m2 + a33 * m0
+    b32 = -a03 * m3 + a13 * m1 - a23 * m0
+    b33 = a02 * m3 - a12 * m1 + a22 * m0
+    w, x, y, z = b00, b10, b20, b30
+    best = b00 * b00 + b10 * b10 + b20 * b20 + b30 * b30
+    cn = b10 * b10 + b11 * b11 + b21 * b21 + b31 * b31
+    if cn > best:
+        best = cn
+        w, x, y, z = b10, b11, b21, b31
+    cn = b20 * b20 + b21 * b21 + b22 * b22 + b32 * b32
+    if cn > best:
+        best = cn
+        w, x, y, z = b20, b21, b22, b32
+    cn = b30 * b30 + b31 * b31 + b32 * b32 + b33 * b33
+    if cn > best:
+        best = cn
+        w, x, y, z = b30, b31, b32, b33
+    if best > 1e-60 and np.isfinite(best):
+        f = 1.0 / np.sqrt(best)
+        w *= f
+        x *= f
+        y *= f
+        z *= f
+    else:
+        N = np.empty((4, 4))
+        N[0, 0] = n00
+        N[0, 1] = n01
+        N[0, 2] = n02
+        N[0, 3] = n03
+        N[1, 1] = n11
+        N[1, 2] = n12
+        N[1, 3] = n13
+        N[2, 2] = n22
+        N[2, 3] = n23
+        N[3, 3] = n33
+        for i in range(4):
+            for j in range(i):
+                N[i, j] = N[j, i]
+        v = _jacobi_top_eigvec(N)
+        f = 1.0 / np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + v[3] * v[3])
+        w = v[0] * f
+        x = v[1] * f
+        y = v[2] * f
+        z = v[3] * f
+    out[r, 0, 0] = w * w + x * x - y * y - z * z
+    out[r, 0, 1] = 2.0 * (x * y - w * z)
+    out[r, 0, 2] = 2.0 * (x * z + w * y)
+    out[r, 1, 0] = 2.0 * (x * y + w * z)
+    out[r, 1, 1] = w * w - x * x + y * y - z * z
+    out[r, 1, 2] = 2.0 * (y * z - w * x)
+    out[r, 2, 0] = 2.0 * (x * z - w * y)
+    out[r, 2, 1] = 2.0 * (y * z + w * x)
+    out[r, 2, 2] = w * w - x * x - y * y + z * z
+
+
+@numba.njit(cache=True, nogil=True)
+def _horn_serial(S: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    for r in range(S.shape[0]):
+        _horn_one(S, r, out)
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _horn_parallel(S: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    for r in numba.prange(S.shape[0]):
+        _horn_one(S, r, out)
