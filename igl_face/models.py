@@ -31,8 +31,13 @@ NPZ_FORMAT_VERSION = 1
 
 ENV_MODEL_URL = "IGL_FACE_MODEL_URL"
 
-EOS_COMMIT = "e05ae713fe173809d88f4e5732587963f08db0b4"
-"""The eos commit the SFM files are fetched from (``share/`` folder)."""
+EOS_COMMIT = "6d0b03eb2bab6269dbba6f46c85db0d650de660a"
+"""The eos commit the SFM files are fetched from (``share/`` folder).
+
+A commit of eos's model format version 4 (eos 1.4 and later), whose ``share/`` folder holds the
+``sfm_*`` files. The SHA-256 of each file, not the commit, is what guarantees the bytes: they are
+those of the copies the project is tested with.
+"""
 
 SOURCES: dict[str, dict[str, Any]] = {
     "sfm": {
