@@ -1,0 +1,309 @@
+"""Face IK: drag a few points of a morphable-model face and solve for the model's coefficients.
+
+The mesh is an instance of a linear morphable model, ``x(c) = mean + B c`` with ``B (3N,d)``
+(identity basis and expression basis, scaled so that coefficients are in standard deviations).
+Dragging handle points ``S x`` (vertices or surface points) to targets ``t`` solves the MAP
+estimate under the model's prior ``c ~ N(0, I)`` and Gaussian handle noise of deviation ``sigma``:
+
+    min_c  sum_i (w_i / sigma^2) ||S_i (mean + B c) - t_i||^2 + ||c - c_center||^2
+    s.t.   lo <= c_j <= hi   for the bounded (blendshape) expression weights,
+
+the inverse-kinematics view of a morphable model (as in Blanz and Vetter, "A morphable model for the
+synthesis of 3D faces", SIGGRAPH 1999, section 5, where a user's feature constraints are met by
+the most probable face). ``c_center`` is 0 (the model's prior) or, with ``relative=True``, the
+mesh's current coefficients. The face therefore stays a plausible face: targets the model cannot
+reach are met only approximately, so the plugin declares ``approximate_handles``.
+
+Everything that does not depend on the targets is done in ``prepare``: the handle rows of the
+basis, the ``d x d`` normal matrix and its inverse, and the target-to-vertex map
+``G = B A^-1 S^T W / sigma^2`` (when the handles are few), so that an unbounded ``solve`` is two
+matrix-vector products. Bounded weights are handled in the reduced space of the bounded
+coefficients (at most a handful), by a primal active-set method on a ``q x q`` problem whose
+result moves the unbounded solution along ``B A^-1 E_J``; it is exact, and checked against
+``scipy.optimize.lsq_linear`` in the tests.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numba
+import numpy as np
+import scipy.linalg as sla
+
+from igl_face.deform import Deformer, PreparedDeformation
+from igl_face.errors import DeformError
+from igl_face.handles import Handles
+from igl_face.mesh import Mesh
+
+
+class FaceIK(Deformer):
+    """Face IK: solve morphable-model coefficients that bring dragged points to their targets.
+
+    Parameters
+    ----------
+    sigma : the handle noise in model units (mm for the Surrey Face Model): how far a handle may
+        stay from its target for the price of one standard deviation of the prior. 1 mm is about
+        the precision of a drag on a face 150 mm across; smaller values follow the handles more
+        closely, larger ones keep the face closer to the prior's centre.
+    identity : solve the identity coefficients (otherwise they keep the mesh's values).
+    expression : solve the expression coefficients (otherwise they keep the mesh's values).
+    relative : centre the prior on the mesh's current coefficients instead of the model mean, so
+        that regions without handles keep their shape (the prior then no longer pulls the face
+        towards the mean, only towards where the drag started).
+
+    Blendshape weights, which the model gives no Gaussian prior, get the same unit penalty (a full
+    expression costs as much as one standard deviation of identity), which keeps the problem
+    well-posed when the handles do not see an expression; they are kept within their bounds.
+    """
+
+    name: ClassVar[str] = "face-ik"
+    capabilities: ClassVar[frozenset[str]] = frozenset(
+        {"needs_model", "surface_handles", "soft_handles", "approximate_handles"}
+    )
+
+    def __init__(
+        self,
+        *,
+        sigma: float = 1.0,
+        identity: bool = True,
+        expression: bool = True,
+        relative: bool = False,
+    ) -> None:
+        self.sigma = sigma
+        self.identity = identity
+        self.expression = expression
+        self.relative = relative
+
+    def prepare(self, mesh: Mesh, handles: Handles) -> PreparedFaceIK:
+        return PreparedFaceIK(self, mesh, handles)
+
+
+class PreparedFaceIK(PreparedDeformation):
+    """Face IK bound to one model instance and handle set."""
+
+    def __init__(self, params: FaceIK, mesh: Mesh, handles: Handles) -> None:
+        inst = mesh.instance
+        if inst is None:
+            raise DeformError(
+                "face-ik needs a mesh that is a morphable-model instance (e.g. igl_face.fit(...).mesh "
+                "or model.mesh()); this mesh has none"
+            )
+        sigma = float(params.sigma)
+        if not (np.isfinite(sigma) and sigma > 0):
+            raise DeformError(f"face-ik: sigma must be a positive number, got {params.sigma!r}")
+        if not (params.identity or params.expression):
+            raise DeformError("face-ik: identity=False and expression=False leave nothing to solve")
+        model = inst.model
+        n, p, q = model.n_vertices, model.n_identity, model.n_expression
+        same_faces = mesh.F.shape == model.faces.shape and np.array_equal(mesh.F, model.faces)
+        if mesh.n_vertices != n or not same_faces:
+            raise DeformError(
+                f"face-ik: the mesh ({mesh.n_vertices} vertices) does not have the connectivity of its "
+                f"model '{model.name}' ({n} vertices)"
+            )
+        Vi = inst.vertices
+        dev = float(np.abs(Vi - mesh.V).max())
+        if dev > 1e-6 * max(mesh.bbox_diagonal, 1e-300):
+            raise DeformError(
+                f"face-ik: the mesh's vertices differ from its model instance by up to {dev:.3g}; "
+                "it was edited after being made, so its coefficients no longer describe it"
+            )
+        handles.check(n)
+        self.mesh, self.handles = mesh, handles
+        self.model = model
+
+        Bfull = np.hstack([model.identity_basis, model.expression_basis])  # (3N, p+q)
+        c0 = np.concatenate([inst.identity, inst.expression])
+        free = np.zeros(p + q, bool)
+        free[:p] = bool(params.identity)
+        free[p:] = bool(params.expression)
+        self._free = np.flatnonzero(free)
+        fixed = np.where(free, 0.0, c0)
+        B = np.ascontiguousarray(Bfull[:, self._free])
+        d = B.shape[1]
+        if d == 0:
+            raise DeformError(f"face-ik: model '{model.name}' has no coefficients to solve")
+        base = model.mean.ravel() + Bfull @ fixed  # (3N,)
+
+        k = handles.k
+        H = _handle_rows(B, handles)  # (3k, d)
+        self._h0 = _handle_rows(base[:, None], handles)[:, 0]  # (3k,)
+        w = np.ones(k) if handles.weights is None else np.asarray(handles.weights, np.float64)
+        wrow = np.repeat(w, 3) / sigma**2
+        A = H.T @ (H * wrow[:, None]) + np.eye(d)
+        try:
+            P = sla.cho_solve(sla.cho_factor(A), np.eye(d))
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise DeformError(f"face-ik: the normal matrix cannot be factored: {exc}") from None
+        P = 0.5 * (P + P.T)
+        center = c0[self._free] if params.relative else np.zeros(d)
+        self._M = np.ascontiguousarray(P @ (H.T * wrow[None, :]))  # (d, 3k)
+        self._c_off = P @ center
+        self._H, self._wrow = H, wrow
+        self._c0, self._fixed, self._p = c0, fixed, p
+
+        bounds = np.vstack([np.tile([-np.inf, np.inf], (p, 1)), model.expression_bounds])[self._free]
+        J = np.flatnonzero(np.isfinite(bounds).any(axis=1))
+        self._J, self._lo, self._hi = J, bounds[J, 0].copy(), bounds[J, 1].copy()
+        if J.size:
+            self._PJ = np.ascontiguousarray(P[:, J])
+            self._Q = np.linalg.inv(P[np.ix_(J, J)])
+            self._Q = 0.5 * (self._Q + self._Q.T)
+        # Few handles: map targets (and bound multipliers) straight to vertices, with 3k + |J|
+        # columns instead of d: the solve is bound by reading this matrix.
+        self._G = None
+        if 3 * k + J.size < d:
+            cols = [B @ self._M] + ([B @ self._PJ] if J.size else [])
+            self._G = np.ascontiguousarray(np.hstack(cols))
+            self._v = np.zeros(3 * k + J.size)
+        self._B = B
+        self._base = base
+        self._Vbase = base + B @ self._c_off
+        self._info: dict[str, Any] = {}
+
+    def solve(self, targets: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
+        t = self.handles.check_targets(targets)
+        r = t.ravel() - self._h0
+        c = self._M @ r + self._c_off
+        delta = None
+        n_active = 0
+        if self._J.size:
+            y0 = c[self._J]
+            if (y0 < self._lo).any() or (y0 > self._hi).any():
+                y, ok = _box_qp(self._Q, y0, self._lo, self._hi, 200)
+                if not ok:
+                    raise DeformError("face-ik: the bounded solve did not converge in 200 iterations")
+                delta = self._Q @ (y - y0)
+                c = c + self._PJ @ delta
+                c[self._J] = y
+                n_active = int(np.count_nonzero((y <= self._lo) | (y >= self._hi)))
+        if self._G is not None:
+            v = self._v
+            v[: r.size] = r
+            v[r.size :] = 0.0 if delta is None else delta
+            flat = self._G @ v
+            flat += self._Vbase
+        else:
+            flat = self._B @ c
+            flat += self._base
+        full = self._fixed.copy()
+        full[self._free] = c
+        res = (self._H @ c - r).reshape(-1, 3)
+        self._info = {
+            "identity": full[: self._p],
+            "expression": full[self._p :],
+            "handle_error": float(np.sqrt((res * res).sum(axis=1)).max()),
+            "active_bounds": n_active,
+        }
+        return flat.reshape(-1, 3)
+
+    def instance(self) -> Any:
+        """The ``ModelInstance`` of the last solve (``None`` before the first)."""
+        if not self._info:
+            return None
+        return self.model.instance(self._info["identity"], self._info["expression"])
+
+
+def _handle_rows(B: np.ndarray, handles: Handles) -> np.ndarray:
+    """``(3k, d)``: the rows ``S B`` giving each handle point's coordinates from ``B (3N, d)``."""
+    d = B.shape[1]
+    Bv = B.reshape(-1, 3, d)[handles.vertices]  # (k, 3 corners, 3 coords, d)
+    return np.einsum("kj,kjcd->kcd", handles.bary, Bv).reshape(-1, d)
+
+
+def box_qp(Q: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int = 200) -> np.ndarray:
+    """Minimise ``(y - y0)^T Q (y - y0) / 2`` over the box ``lo <= y <= hi`` (primal active set).
+
+    Parameters
+    ----------
+    Q : (m,m) float64, symmetric positive definite
+    y0 : (m,) float64, the unconstrained minimiser
+    lo, hi : (m,) float64, bounds (may be infinite)
+
+    Returns
+    -------
+    y : (m,) float64, the minimiser; active entries equal their bound exactly.
+
+    Nocedal and Wright, "Numerical Optimization", 2nd ed., algorithm 16.3, specialised to bounds;
+    compiled with numba, since the problem is tiny and solved once per drag.
+    """
+    Q = np.ascontiguousarray(Q, dtype=np.float64)
+    y, ok = _box_qp(Q, np.asarray(y0, np.float64), np.asarray(lo, np.float64),
+                    np.asarray(hi, np.float64), int(max_iter))
+    if not ok:
+        raise DeformError(f"face-ik: bounded solve did not converge in {max_iter} iterations")
+    return y
+
+
+@numba.njit(cache=True)
+def _box_qp(Q, y0, lo, hi, max_iter):  # noqa: ANN001, ANN202
+    m = y0.size
+    y = np.minimum(np.maximum(y0, lo), hi)
+    at = np.zeros(m, np.int64)  # 0 free, -1 at the lower bound, +1 at the upper bound
+    for i in range(m):
+        if y0[i] < lo[i]:
+            at[i] = -1
+        elif y0[i] > hi[i]:
+            at[i] = 1
+    z = np.empty(m)
+    for _ in range(max_iter):
+        nf = 0
+        for i in range(m):
+            if at[i] == 0:
+                nf += 1
+        free = np.empty(nf, np.int64)
+        j = 0
+        for i in range(m):
+            if at[i] == 0:
+                free[j] = i
+                j += 1
+            z[i] = lo[i] if at[i] < 0 else (hi[i] if at[i] > 0 else 0.0)
+        if nf:
+            A = np.empty((nf, nf))
+            b = np.empty(nf)
+            for a in range(nf):
+                fa = free[a]
+                s = 0.0
+                for i in range(m):
+                    s += Q[fa, i] * y0[i]
+                    if at[i] != 0:
+                        s -= Q[fa, i] * z[i]
+                b[a] = s
+                for c in range(nf):
+                    A[a, c] = Q[fa, free[c]]
+            sol = np.linalg.solve(A, b)
+            for a in range(nf):
+                z[free[a]] = sol[a]
+        alpha = 1.0
+        block = -1
+        side = 0
+        for i in range(m):
+            if at[i] == 0 and (z[i] < lo[i] or z[i] > hi[i]):
+                bound = lo[i] if z[i] < lo[i] else hi[i]
+                step = z[i] - y[i]
+                a = (bound - y[i]) / step if step != 0.0 else 0.0
+                a = max(a, 0.0)
+                if a < alpha or block < 0:
+                    alpha, block, side = a, i, (-1 if z[i] < lo[i] else 1)
+        if block >= 0:
+            for i in range(m):
+                y[i] = min(max(y[i] + alpha * (z[i] - y[i]), lo[i]), hi[i])
+            at[block] = side
+            y[block] = lo[block] if side < 0 else hi[block]
+            continue
+        y[:] = z
+        g = Q @ (y - y0)
+        gmax = 1.0
+        for i in range(m):
+            gmax = max(gmax, abs(g[i]))
+        worst = -1
+        wval = 1e-12 * gmax
+        for i in range(m):
+            v = -g[i] if at[i] < 0 else (g[i] if at[i] > 0 else 0.0)
+            if v > wval:
+                worst, wval = i, v
+        if worst < 0:
+            return y, True
+        at[worst] = 0
+    return y, False
