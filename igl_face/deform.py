@@ -28,6 +28,7 @@ CAPABILITIES = {
     "rigid_invariant": "a rigid motion of mesh and targets moves the result by the same motion",
     "needs_model": "the mesh must be a morphable-model instance (Mesh.instance)",
     "iterative": "solve iterates and accepts an initial guess",
+    "approximate_handles": "handles are met in the least-squares sense, not exactly",
 }
 
 
