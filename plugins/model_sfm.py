@@ -99,8 +99,8 @@ class _Reader:
         if n * item_bytes > self.left():
             self.pos = at
             raise ModelError(
-                f"{self.path}: truncated or corrupted at byte {at}: {what} claims {n} elements "
-                f"({n * item_bytes} bytes), only {self.left() - 8} bytes left"
+                f"{self.path}: truncated at byte {at} while reading {what}: it claims {n} elements "
+                f"({n * item_bytes} bytes), only {self.left() - 8} bytes left (or the file is corrupted)"
             )
         return n
 
@@ -123,8 +123,8 @@ class _Reader:
             raise ModelError(f"{self.path}: byte {at}: {what} has negative size {rows}x{cols} (corrupted?)")
         if rows * cols * 4 > self.left():
             raise ModelError(
-                f"{self.path}: truncated or corrupted at byte {at}: {what} claims {rows}x{cols} "
-                f"values, only {self.left()} bytes left"
+                f"{self.path}: truncated at byte {at} while reading {what}: it claims {rows}x{cols} "
+                f"values, only {self.left()} bytes left (or the file is corrupted)"
             )
         return self.array("f4", rows * cols, what).reshape(cols, rows).T
 
