@@ -67,7 +67,8 @@ def read_model_npz(path: str | os.PathLike[str]) -> MorphableModel:
         raise ModelError(f"{p}: format is {arrays['format']!r}, expected {FORMAT!r}")
     v = arrays["format_version"]
     if v.shape != () or v.dtype.kind not in "iu" or int(v) not in SUPPORTED_VERSIONS:
-        raise ModelError(f"{p}: format_version {v!r} is not supported (this igl-face reads "
+        shown = int(v) if v.shape == () and v.dtype.kind in "iu" else repr(v.tolist())
+        raise ModelError(f"{p}: format_version {shown} is not supported (this igl-face reads "
                          f"{', '.join(map(str, SUPPORTED_VERSIONS))}); upgrade igl-face")
     for k in _TEXT:
         if arrays[k].shape != () or arrays[k].dtype.kind != "U":
@@ -88,6 +89,8 @@ def read_model_npz(path: str | os.PathLike[str]) -> MorphableModel:
     std = arrays["identity_std"]
     if std.ndim == 1 and np.any(std <= 0):
         raise ModelError(f"{p}: identity_std must be positive")
+    if arrays["mean"].ndim != 2 or arrays["mean"].shape[1] != 3:
+        raise ModelError(f"{p}: mean must be (N,3), got {arrays['mean'].shape}")
     n3 = arrays["mean"].size
     eb = arrays["expression_basis"]
     if eb.ndim != 2 or eb.shape[0] != n3:
