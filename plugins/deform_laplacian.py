@@ -1,0 +1,164 @@
+"""Laplacian surface editing (Sorkine et al. 2004), as a ``deformer`` plugin.
+
+The differential coordinates ``δ = L V`` of the rest mesh are kept, in the least-squares sense,
+while the handles are met: ``min_x |L x - δ|^2_W``. With ``weights="cotangent"``, ``L`` is the
+cotangent Laplacian and ``W = M^-1`` the inverse Voronoi areas (so the energy integrates the squared
+change of the mean-curvature normal; its normal equations are the biharmonic system ``L M^-1 L``);
+with ``weights="uniform"``, ``L = I - D^-1 A`` (each vertex minus the mean of its neighbours, as in
+Sorkine et al.) and ``W = I``.
+
+The linear form (``rotate=False``) keeps ``δ`` in its rest orientation, so a large drag shears the
+details. The rotated form (``rotate=True``) turns each ``δ_i`` with the local deformation: it
+alternates fitting, for every vertex, the rotation ``R_i`` that best maps its rest one-ring spokes
+onto the deformed ones (weights ``|w_ij|``, in closed form, ``igl_face.rotations``), and solving
+``min_x |L x - R δ|^2_W`` with the one factorisation made in ``prepare``, starting from the linear
+solution. This is the iterative rotation of differential coordinates of Lipman et al. 2004
+("Differential coordinates for interactive mesh editing") in the local/global form of Sorkine &
+Alexa 2007, not the implicit linearised similarity transforms of Sorkine et al. 2004, whose
+coupled ``3n x 3n`` system costs far more to factorise; the rotations here are exact rotations,
+not linearised, so large turns do not scale the details.
+
+Both forms are solved for the displacement ``x - V`` (exact at rest). With cotangent weights the
+linear form equals the biharmonic deformer (``k = 2``), as Botsch & Sorkine 2008 point out.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import scipy.sparse as sp
+from igl_face_plugins.deform_biharmonic import check_constrained, check_inputs, cotangent_operators
+
+from igl_face.deform import Deformer, PreparedDeformation
+from igl_face.energies import arap_terms, cotangent_weights, covariance_scatter, covariances
+from igl_face.errors import DeformError, PluginError
+from igl_face.handles import Handles
+from igl_face.mesh import Mesh
+from igl_face.quadratic import ConstrainedQuadratic
+from igl_face.rotations import fit_rotations
+
+WEIGHTS = ("cotangent", "uniform")
+
+
+class Laplacian(Deformer):
+    """Laplacian surface editing: keep the differential coordinates while meeting the handles.
+
+    Parameters
+    ----------
+    rotate : turn the differential coordinates with the local deformation (rotations fitted to
+        each vertex's one ring, alternated with the linear solve); ``False``: the linear form.
+    weights : ``"cotangent"`` (with inverse-area weighting) or ``"uniform"``.
+    iterations : rotation/solve rounds after the linear solve when ``rotate`` is true.
+
+    Soft handles add ``sum_i w_i |p_i(x) - t_i|^2`` to ``1/2 |L x - δ|^2_W`` scaled so that the
+    system matrix has unit mean diagonal. ``solve(targets, initial)`` with ``rotate`` starts the
+    rotation fit from ``initial`` instead of the linear solution. ``info`` holds ``energies``
+    (``|L x - R δ|^2_W`` after each solve, relative to ``|δ|^2_W``) and ``path`` of the linear solve.
+    """
+
+    name: ClassVar[str] = "laplacian"
+    capabilities: ClassVar[frozenset[str]] = frozenset(
+        {"soft_handles", "surface_handles", "rigid_invariant", "iterative"}
+    )
+
+    def __init__(self, *, rotate: bool = True, weights: str = "cotangent", iterations: int = 4) -> None:
+        self.rotate = rotate
+        self.weights = weights
+        self.iterations = iterations
+
+    def prepare(self, mesh: Mesh, handles: Handles) -> PreparedLaplacian:
+        """Build the Laplacian and the differential coordinates; factorise the system once."""
+        if not isinstance(self.rotate, (bool, np.bool_)):
+            raise PluginError(f"laplacian: rotate must be True or False, got {self.rotate!r}")
+        if self.weights not in WEIGHTS:
+            raise PluginError(f"laplacian: weights must be one of {', '.join(WEIGHTS)}, got {self.weights!r}")
+        it = self.iterations
+        if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 0:
+            raise PluginError(f"laplacian: iterations must be an integer >= 0, got {it!r}")
+        check_inputs(self.name, mesh, handles)
+        return PreparedLaplacian(mesh, handles, bool(self.rotate), self.weights, int(it))
+
+
+class PreparedLaplacian(PreparedDeformation):
+    """Laplacian editing bound to one mesh and handle set, its system factorised."""
+
+    def __init__(self, mesh: Mesh, handles: Handles, rotate: bool, weights: str, iterations: int) -> None:
+        self.mesh = mesh
+        self.handles = handles
+        self.rotate = rotate
+        self.iterations = iterations
+        V, F, n = mesh.V, mesh.F, mesh.n_vertices
+        if weights == "cotangent":
+            L, m = cotangent_operators(mesh)
+            Lop = sp.csr_matrix(-L)
+            w = 1.0 / m
+        else:
+            Lop, w = uniform_laplacian(F, n), np.ones(n)
+        LtW = sp.csr_matrix(Lop.T @ sp.diags(w))
+        Q = sp.csr_matrix(LtW @ Lop)
+        Q = (Q + Q.T) * 0.5
+        check_constrained(Q, handles, n)
+        scale = 1.0 / Q.diagonal().mean()
+        self._LtW = LtW * scale
+        self._Lop, self._w = Lop, w
+        self._delta = np.ascontiguousarray(Lop @ V)
+        self._delta_norm = max(float(np.einsum("i,ij,ij->", w, self._delta, self._delta)), 1e-300)
+        self._rest_points = handles.points(V)
+        # solved for the displacement x - V: exact at rest, and B = 0 in the linear form
+        self._quad = ConstrainedQuadratic(Q * scale, handles, n, reference=self._rest_points)
+        if rotate:
+            Cw = np.abs(cotangent_weights(V, F)) if weights == "cotangent" else np.full(F.shape, 0.5)
+            self._A = covariance_scatter(V, arap_terms(V, F, "spokes", Cw))
+        self._info: dict[str, Any] = {}
+
+    def _energy(self, X: np.ndarray, target_delta: np.ndarray) -> float:
+        r = self._Lop @ X - target_delta
+        return float(np.einsum("i,ij,ij->", self._w, r, r)) / self._delta_norm
+
+    def solve(self, targets: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
+        """Deformed vertices ``(n,3) float64`` for ``targets (k,3)``."""
+        T = self.handles.check_targets(targets)
+        V = self.mesh.V
+        if initial is None or not self.rotate:
+            X = V + self._quad.solve(T - self._rest_points)
+            path = self._quad.last_path
+            energies = [self._energy(X, self._delta)]
+        else:
+            X = _check_initial(initial, self.mesh.V.shape)
+            path = "initial"
+            energies = []
+        if self.rotate:
+            P = np.empty((self.mesh.n_vertices, 3, 3))
+            for _ in range(self.iterations):
+                P = fit_rotations(covariances(self._A, X), out=P)
+                # R_i = P_i^T maps rest spokes onto deformed ones
+                rdelta = np.einsum("nji,nj->ni", P, self._delta)
+                X = V + self._quad.solve(T - self._rest_points, self._LtW @ (rdelta - self._delta))
+                energies.append(self._energy(X, rdelta))
+        self._info = {"path": path, "energies": energies, "iterations": self.iterations if self.rotate else 0}
+        return X
+
+
+def uniform_laplacian(F: np.ndarray, n: int) -> sp.csr_matrix:
+    """``L = I - D^-1 A (n,n)``: each vertex minus the mean of its mesh neighbours (``A`` adjacency)."""
+    i = np.concatenate([F[:, 0], F[:, 1], F[:, 2], F[:, 1], F[:, 2], F[:, 0]])
+    j = np.concatenate([F[:, 1], F[:, 2], F[:, 0], F[:, 0], F[:, 1], F[:, 2]])
+    A = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    A.data[:] = 1.0
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    if (deg == 0).any():
+        raise DeformError(f"vertex {int(np.flatnonzero(deg == 0)[0])} is in no face; clean the mesh first")
+    return sp.csr_matrix(sp.eye(n) - sp.diags(1.0 / deg) @ A)
+
+
+def _check_initial(initial: object, shape: tuple[int, ...]) -> np.ndarray:
+    try:
+        X = np.array(initial, dtype=np.float64, order="C")
+    except (TypeError, ValueError):
+        raise DeformError("initial must be a numeric (n,3) array") from None
+    if X.shape != shape:
+        raise DeformError(f"initial must have shape {shape}, got {X.shape}")
+    if not np.isfinite(X).all():
+        raise DeformError("initial contains NaN or infinite values")
+    return X
