@@ -80,6 +80,11 @@ class Camera:
         )
         return np.linalg.solve(M, rhs.T).T
 
+    @property
+    def euler_angles(self) -> tuple[float, float, float]:
+        """``(yaw, pitch, roll)`` of ``rotation`` in degrees (see ``rotation_from_euler``)."""
+        return euler_from_rotation(self.rotation)
+
     def to_dict(self) -> dict:
         """JSON-ready description."""
         d = {
@@ -90,3 +95,26 @@ class Camera:
         if self.affine is not None:
             d["affine"] = self.affine.tolist()
         return d
+
+
+def rotation_from_euler(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """``(3,3)`` rotation ``Rz(roll) @ Rx(pitch) @ Ry(yaw)`` from angles in degrees.
+
+    Positive yaw turns the face (model ``+z``) towards image right (model ``+x``, the subject's
+    left: eos's sign); positive pitch turns it up (model ``+y``); roll turns it about the view axis.
+    """
+    y, p, r = np.radians([yaw, pitch, roll])
+    cy, sy, cp, sp, cr, sr = np.cos(y), np.sin(y), np.cos(p), np.sin(p), np.cos(r), np.sin(r)
+    Ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, cp, -sp], [0.0, sp, cp]])
+    Rz = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
+    return Rz @ Rx @ Ry
+
+
+def euler_from_rotation(R: np.ndarray) -> tuple[float, float, float]:
+    """``(yaw, pitch, roll)`` in degrees of ``R (3,3)``, inverting ``rotation_from_euler``."""
+    R = np.asarray(R, np.float64)
+    pitch = np.arcsin(np.clip(R[2, 1], -1.0, 1.0))
+    yaw = np.arctan2(-R[2, 0], R[2, 2])
+    roll = np.arctan2(-R[0, 1], R[1, 1])
+    return float(np.degrees(yaw)), float(np.degrees(pitch)), float(np.degrees(roll))

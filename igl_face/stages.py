@@ -1,0 +1,346 @@
+"""The fitter's state and its stage kinds: camera, contour, expression, identity, refine.
+
+A fit is a list of stages run by coordinate descent (``igl_face.fitting``). Each stage is a plugin
+of its kind: it reads a ``FitState`` and returns a new one, never mutating its input and never
+calling another stage. Camera, contour and expression stages work on one view; identity and refine
+stages take every view of one person at once (``Sequence[FitState]``), since they share the
+identity.
+
+The energy all stages descend (per view, ``sigma`` the landmark noise in pixels) is
+
+    E = sum_i w_i ||P(m_i(a, e)) - l_i||^2 / sigma^2 + ||a||^2 + prior(e)
+
+with ``P`` the camera, ``m_i`` the model point in correspondence with landmark ``l_i``, ``a`` the
+identity and ``e`` the expression coefficients: the maximum a posteriori estimate under the
+model's PCA prior and Gaussian pixel noise (Blanz and Vetter 1999; Aldrian and Smith 2013).
+
+``FitCache`` holds what every fit of one model needs (the basis rows of the vertices that can be
+in correspondence, the vertices that can lie on the projected outline), computed once per model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import weakref
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from igl_face.camera import Camera
+from igl_face.model import CONTOUR_LEFT, CONTOUR_RIGHT, N_LANDMARKS, MorphableModel
+from igl_face.plugin import Plugin
+
+DEFAULT_NOISE = 0.03
+"""Landmark noise (standard deviation, per image axis) as a fraction of the model's outer
+eye-corner distance: about 2.8 mm on the Surrey Face Model, 4 px when the eyes are 130 px apart."""
+
+EYE_CORNERS = (36, 45)
+"""0-based ibug indices of the outer eye corners (ibug 37 and 46)."""
+
+
+@dataclass(frozen=True, eq=False)
+class FitState:
+    """One view during a fit. Arrays are never modified in place; stages return new states.
+
+    Attributes
+    ----------
+    model : the morphable model
+    landmarks : (68,2) float64 pixels, NaN rows where a landmark is missing
+    image_size : (w, h) pixels, or None when unknown
+    camera : the current camera, None before the first camera stage
+    identity : (p,) float64, expression : (q,) float64
+    correspondences : (68,) int64, the model vertex of each landmark, -1 where none
+    weights : (68,) float64, weight of each landmark in the energy (0 where unused)
+    iteration : the driver's iteration counter
+    diagnostics : what the last stages report (plain JSON-ready values)
+    """
+
+    model: MorphableModel
+    landmarks: np.ndarray
+    image_size: tuple[int, int] | None
+    camera: Camera | None
+    identity: np.ndarray
+    expression: np.ndarray
+    correspondences: np.ndarray
+    weights: np.ndarray
+    iteration: int = 0
+    diagnostics: Mapping[str, Any] = field(default_factory=dict)
+
+    def replace(self, **changes: Any) -> FitState:
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def active(self) -> np.ndarray:
+        """``(k,) int64``: landmarks that take part in the energy (a vertex, a weight, a position)."""
+        return np.flatnonzero((self.correspondences >= 0) & (self.weights > 0))
+
+
+# ---- stage kinds ----------------------------------------------------------------------------
+class CameraStage(Plugin, ABC):
+    """Base class of camera stages (kind ``camera``): estimate the camera of one view."""
+
+    kind: ClassVar[str] = "camera"
+
+    @abstractmethod
+    def run(self, state: FitState) -> FitState:
+        """The state with a new ``camera`` fitted to the active correspondences."""
+
+
+class ContourStage(Plugin, ABC):
+    """Base class of contour stages (kind ``contour``): correspondences of the outline landmarks."""
+
+    kind: ClassVar[str] = "contour"
+
+    @abstractmethod
+    def run(self, state: FitState) -> FitState:
+        """The state with new ``correspondences``/``weights`` for ibug 1-8 and 10-17."""
+
+
+class ExpressionStage(Plugin, ABC):
+    """Base class of expression stages (kind ``expression``): the expression of one view."""
+
+    kind: ClassVar[str] = "expression"
+
+    @abstractmethod
+    def run(self, state: FitState) -> FitState:
+        """The state with a new ``expression`` (camera and identity fixed)."""
+
+
+class IdentityStage(Plugin, ABC):
+    """Base class of identity stages (kind ``identity``): one identity shared by every view."""
+
+    kind: ClassVar[str] = "identity"
+
+    @abstractmethod
+    def run(self, states: Sequence[FitState]) -> tuple[FitState, ...]:
+        """The states with one new ``identity`` (cameras and expressions fixed)."""
+
+
+class RefineStage(Plugin, ABC):
+    """Base class of refine stages (kind ``refine``): jointly improve cameras and coefficients."""
+
+    kind: ClassVar[str] = "refine"
+
+    @abstractmethod
+    def run(self, states: Sequence[FitState]) -> tuple[FitState, ...]:
+        """The states with new cameras, expressions and one shared identity."""
+
+
+# ---- per-model precomputation ---------------------------------------------------------------
+class FitCache:
+    """Per-model data for fitting, over the compact set of vertices that can be in correspondence.
+
+    Attributes
+    ----------
+    vertices : (K,) int64 model vertex ids of the compact set
+    row_of : (N,) int64, each vertex's row in the compact set, -1 if absent
+    mean : (K,3), identity : (K,3,p), expression : (K,3,q) float64, the model restricted to the set
+    contour_right, contour_left : (c,) int64 compact rows of the contour candidates
+    outline : (h,) int64 compact rows of the vertices that can lie on the projected convex hull
+    eye_distance : float, outer eye-corner distance of the mean (model units)
+    """
+
+    def __init__(self, model: MorphableModel) -> None:
+        lm = model.landmark_vertices
+        outline = outline_candidates(model)
+        ids = np.unique(np.concatenate([lm[lm >= 0], model.contour_right, model.contour_left, outline]))
+        row_of = np.full(model.n_vertices, -1, np.int64)
+        row_of[ids] = np.arange(ids.size)
+        self.vertices = ids
+        self.row_of = row_of
+        n3 = model.n_vertices
+        self.mean = np.ascontiguousarray(model.mean[ids])
+        self.identity = np.ascontiguousarray(model.identity_basis.reshape(n3, 3, -1)[ids])
+        self.expression = np.ascontiguousarray(model.expression_basis.reshape(n3, 3, -1)[ids])
+        self.contour_right = row_of[model.contour_right]
+        self.contour_left = row_of[model.contour_left]
+        self.outline = row_of[outline]
+        self._grams: dict[bytes, np.ndarray] = {}
+        self._contour_mask = np.zeros(N_LANDMARKS, bool)
+        self._contour_mask[contour_landmarks()] = True
+        a, b = lm[list(EYE_CORNERS)]
+        if a >= 0 and b >= 0:
+            self.eye_distance = float(np.linalg.norm(model.mean[a] - model.mean[b]))
+        else:
+            self.eye_distance = 0.4 * float(np.ptp(model.mean[:, 0]))
+
+    def points(self, rows: np.ndarray, identity: np.ndarray, expression: np.ndarray) -> np.ndarray:
+        """``(k,3)`` model points of compact ``rows`` for these coefficients."""
+        P = self.mean[rows] + self.identity[rows] @ identity
+        if expression.size:
+            P = P + self.expression[rows] @ expression
+        return P
+
+
+    def gram(self, rows: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """``(3,p,3,p)``: ``G[a,:,b,:] = sum_i w_i B_i[a]' B_i[b]`` over compact ``rows``, memoised.
+
+        With it the identity block of the normal equations for any camera matrix ``M (2,3)`` is
+        ``tensordot(M'M, G, ((0,1),(0,2)))``, a few thousand operations instead of a product of
+        ``(2k,p)`` Jacobians.
+        """
+        key = rows.tobytes() + w.tobytes()
+        G = self._grams.get(key)
+        if G is None:
+            X = (self.identity[rows] * np.sqrt(w)[:, None, None]).reshape(rows.size, -1)
+            G = (X.T @ X).reshape(3, -1, 3, X.shape[1] // 3)
+            if len(self._grams) > 256:
+                self._grams.clear()
+            self._grams[key] = G
+        return G
+
+    def identity_hessian(self, state: FitState, M: np.ndarray, sigma: float) -> np.ndarray:
+        """``(p,p)``: ``sum_i w_i (M B_i)'(M B_i) / sigma^2`` over the active landmarks of ``state``.
+
+        The fixed landmarks go through the memoised ``gram``; the outline landmarks, whose vertices
+        change, are summed directly.
+        """
+        idx = state.active
+        w = state.weights[idx]
+        rows = self.row_of[state.correspondences[idx]]
+        outline = self._contour_mask[idx]
+        fixed = ~outline
+        H = np.tensordot(M.T @ M, self.gram(rows[fixed], w[fixed]), ((0, 1), (0, 2)))
+        if outline.any():
+            J = np.matmul(M, self.identity[rows[outline]]) * np.sqrt(w[outline])[:, None, None]
+            J = J.reshape(-1, J.shape[2])
+            H = H + J.T @ J
+        return H / (sigma * sigma)
+
+
+_CACHES: weakref.WeakKeyDictionary[MorphableModel, FitCache] = weakref.WeakKeyDictionary()
+
+
+def fit_cache(model: MorphableModel) -> FitCache:
+    """The ``FitCache`` of ``model``, built on first use and kept while the model lives."""
+    c = _CACHES.get(model)
+    if c is None:
+        c = _CACHES[model] = FitCache(model)
+    return c
+
+
+def outline_candidates(model: MorphableModel, n_components: int = 10, spread: float = 3.0) -> np.ndarray:
+    """Vertices that can lie on the convex hull of an orthographic projection of the model.
+
+    The projection of a convex hull is the convex hull of the projection, so only vertices of the
+    3D hull can be extreme in any view. The union is taken over the hulls of the mean and of the
+    mean moved ``spread`` standard deviations along each of the first identity components and
+    along each expression component, which covers the shapes a fit reaches.
+
+    Returns ``(h,) int64`` vertex ids, sorted.
+    """
+    from scipy.spatial import ConvexHull
+
+    n = model.n_vertices
+    shapes = [model.mean]
+    for j in range(min(n_components, model.n_identity)):
+        d = model.identity_basis[:, j].reshape(n, 3)
+        shapes += [model.mean + spread * d, model.mean - spread * d]
+    for j in range(model.n_expression):
+        d = model.expression_basis[:, j].reshape(n, 3)
+        shapes.append(model.mean + d)
+    ids: set[int] = set()
+    for S in shapes:
+        try:
+            ids.update(ConvexHull(S).vertices.tolist())
+        except Exception:  # a flat or degenerate model: every vertex may be extreme
+            return np.arange(n, dtype=np.int64)
+    return np.array(sorted(ids), dtype=np.int64)
+
+
+# ---- helpers shared by the stages -----------------------------------------------------------
+def noise_pixels(state: FitState, noise: float, noise_px: float | None = None) -> float:
+    """The landmark noise standard deviation in pixels: ``noise_px`` if given, else ``noise``
+    (a fraction of the model's eye-corner distance) times the camera's pixels per model unit."""
+    if noise_px is not None:
+        return float(noise_px)
+    scale = state.camera.depth_scale if state.camera is not None else 1.0
+    return float(noise) * fit_cache(state.model).eye_distance * scale
+
+
+def contour_landmarks() -> np.ndarray:
+    """``(16,) int64``: the 0-based ibug indices of the face-outline landmarks (1-8, 10-17)."""
+    return np.concatenate([CONTOUR_RIGHT, CONTOUR_LEFT])
+
+
+def fixed_correspondences(model: MorphableModel) -> np.ndarray:
+    """``(68,) int64``: the model's fixed landmark vertices, -1 for the contour and unmapped ones."""
+    return np.array(model.landmark_vertices, dtype=np.int64)
+
+
+def bounded_least_squares(
+    H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.ndarray | None = None
+) -> np.ndarray:
+    """Minimise ``x.H.x / 2 - g.x`` subject to ``lo <= x <= hi`` (primal active set).
+
+    Parameters
+    ----------
+    H : (q,q) float64 symmetric positive definite, g : (q,) float64
+    lo, hi : (q,) float64 bounds (may be infinite), x0 : (q,) feasible start or None
+
+    Returns ``x : (q,) float64``. Small problems (a few dozen variables) are solved exactly.
+    """
+    q = g.size
+    if q == 0:
+        return np.zeros(0)
+    x = np.clip(np.zeros(q) if x0 is None else np.asarray(x0, np.float64), lo, hi)
+    fixed = (x <= lo) | (x >= hi)
+    for _ in range(4 * q + 4):
+        free = ~fixed
+        y = x.copy()
+        if free.any():
+            rhs = g[free] - H[np.ix_(free, fixed)] @ x[fixed]
+            y[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
+        d = y - x
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = np.where(d < 0, (lo - x) / d, np.where(d > 0, (hi - x) / d, np.inf))
+        step[fixed] = np.inf
+        t = float(step.min()) if step.size else np.inf
+        if t >= 1.0:
+            x = y
+            grad = H @ x - g
+            release = fixed & (((x <= lo) & (grad < 0)) | ((x >= hi) & (grad > 0)))
+            if not release.any():
+                return x
+            j = int(np.argmax(np.where(release, np.abs(grad), -1.0)))
+            fixed[j] = False
+        else:
+            x = np.clip(x + t * d, lo, hi)
+            j = int(np.argmin(step))
+            x[j] = lo[j] if d[j] < 0 else hi[j]
+            fixed[j] = True
+    return x
+
+
+def coefficient_system(state: FitState, block: str, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Normal equations of one coefficient block with everything else fixed.
+
+    For ``block`` ``"identity"`` (``x = a``) or ``"expression"`` (``x = e``), the data term
+    ``sum_i w_i ||M (m0_i + B_i x) + t - l_i||^2 / sigma^2`` equals ``x.H.x - 2 g.x + const``,
+    where ``m0`` is the shape without that block and ``M, t`` the camera. Returns ``H (n,n)`` and
+    ``g (n,)``; the caller adds its prior.
+    """
+    cache = fit_cache(state.model)
+    idx = state.active
+    rows = cache.row_of[state.correspondences[idx]]
+    if block == "identity":
+        B = cache.identity[rows]
+        base = cache.mean[rows]
+        if state.expression.size:
+            base = base + cache.expression[rows] @ state.expression
+    else:
+        B = cache.expression[rows]
+        base = cache.mean[rows] + cache.identity[rows] @ state.identity
+    cam = state.camera
+    M = cam.matrix
+    y = (state.landmarks[idx] - base @ M.T - cam.translation) * (state.weights[idx] / sigma**2)[:, None]
+    g = np.tensordot(B, y @ M, ((0, 1), (0, 1)))
+    if block == "identity":
+        return cache.identity_hessian(state, M, sigma), g
+    J = np.matmul(M, B) * (np.sqrt(state.weights[idx]) / sigma)[:, None, None]
+    J = J.reshape(-1, J.shape[2])
+    return J.T @ J, g

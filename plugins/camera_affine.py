@@ -1,0 +1,31 @@
+"""Affine camera from 3D-2D correspondences (linear least squares on normalised points).
+
+Hartley and Zisserman, Multiple View Geometry (2nd ed.), Alg. 7.2. The camera keeps the nearest
+scaled rotation as its ``scale`` and ``rotation`` (for yaw-dependent stages), and projects with
+the affine matrix itself.
+"""
+
+from __future__ import annotations
+
+from igl_face_plugins.camera_scaled_orthographic import affine_camera, nearest_scaled_rotation
+
+from igl_face.camera import Camera
+from igl_face.stages import CameraStage, FitState, fit_cache
+
+
+class Affine(CameraStage):
+    """Affine camera: the linear least-squares 2x3 projection and translation."""
+
+    name = "affine"
+    capabilities = frozenset({"affine"})
+
+    def __init__(self) -> None:
+        pass
+
+    def run(self, state: FitState) -> FitState:
+        cache = fit_cache(state.model)
+        idx = state.active
+        P = cache.points(cache.row_of[state.correspondences[idx]], state.identity, state.expression)
+        A, t = affine_camera(P, state.landmarks[idx], state.weights[idx])
+        s, R = nearest_scaled_rotation(A)
+        return state.replace(camera=Camera(s, R, t, affine=A))

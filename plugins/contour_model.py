@@ -1,0 +1,61 @@
+"""Contour correspondences among the model's outline candidates, by the current yaw (as eos).
+
+The model lists candidate vertices for the outline of each face side. The camera's yaw chooses
+the side (eos: yaw >= 0, the subject looking to their left, uses the right side); each outline
+landmark of that side takes the nearest projected candidate. Huber et al., "A Multiresolution 3D
+Morphable Face Model and Fitting Framework", VISAPP 2016.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from igl_face.errors import PluginError
+from igl_face.model import CONTOUR_LEFT, CONTOUR_RIGHT
+from igl_face.stages import ContourStage, FitState, contour_landmarks, fit_cache
+
+
+class ModelContour(ContourStage):
+    """Each outline landmark of the side chosen by the yaw takes its nearest projected candidate.
+
+    ``sides="yaw"`` uses one side as eos does; ``"both"`` uses both sides, each with its own
+    candidates; ``frontal`` (degrees) uses both sides while ``|yaw| < frontal``.
+    """
+
+    name = "model-contour"
+    capabilities = frozenset({"needs_contour_candidates"})
+
+    def __init__(self, *, sides: str = "yaw", frontal: float = 0.0, weight: float = 1.0) -> None:
+        self.sides = sides
+        self.frontal = frontal
+        self.weight = weight
+
+    def run(self, state: FitState) -> FitState:
+        if self.sides not in ("yaw", "both"):
+            raise PluginError(
+                f"contour plugin 'model-contour': sides must be 'yaw' or 'both', not {self.sides!r}"
+            )
+        cache = fit_cache(state.model)
+        c = contour_landmarks()
+        corr = state.correspondences.copy()
+        w = state.weights.copy()
+        corr[c], w[c] = -1, 0.0
+        if state.camera is None:
+            return state.replace(correspondences=corr, weights=w)
+        yaw = state.camera.euler_angles[0]
+        use = []
+        if self.sides == "both" or abs(yaw) < self.frontal or yaw >= 0:
+            use.append((CONTOUR_RIGHT, cache.contour_right))
+        if self.sides == "both" or abs(yaw) < self.frontal or yaw < 0:
+            use.append((CONTOUR_LEFT, cache.contour_left))
+        for lms, rows in use:
+            have = lms[np.isfinite(state.landmarks[lms, 0])]
+            if not (have.size and rows.size):
+                continue
+            xy = state.camera.project(cache.points(rows, state.identity, state.expression))
+            d = ((state.landmarks[have, None, :] - xy[None]) ** 2).sum(-1)
+            corr[have] = cache.vertices[rows[d.argmin(1)]]
+            w[have] = self.weight
+        return state.replace(
+            correspondences=corr, weights=w, diagnostics={"contour": self.name, "yaw": yaw}
+        )

@@ -1,0 +1,22 @@
+"""No contour handling: the face-outline landmarks are left out of the fit."""
+
+from __future__ import annotations
+
+from igl_face.stages import ContourStage, FitState, contour_landmarks
+
+
+class NoContour(ContourStage):
+    """Leave the face-outline landmarks (ibug 1-8, 10-17) out of the fit."""
+
+    name = "none"
+
+    def __init__(self) -> None:
+        pass
+
+    def run(self, state: FitState) -> FitState:
+        c = contour_landmarks()
+        corr = state.correspondences.copy()
+        w = state.weights.copy()
+        corr[c] = -1
+        w[c] = 0.0
+        return state.replace(correspondences=corr, weights=w, diagnostics={"contour": "none"})

@@ -1,0 +1,44 @@
+"""Blendshape expression weights: bounded least squares with a small ridge.
+
+Blendshape weights have no Gaussian prior, only bounds (``[0, inf)`` by default, from the model's
+``expression_bounds``); a ridge of ``regularisation`` (in the units of the identity prior) keeps
+nearly dependent blendshapes from cancelling. Solved exactly by a primal active set.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from igl_face.stages import (
+    DEFAULT_NOISE,
+    ExpressionStage,
+    FitState,
+    bounded_least_squares,
+    coefficient_system,
+    noise_pixels,
+)
+
+
+class Blendshapes(ExpressionStage):
+    """Blendshape weights by bounded least squares (camera and identity fixed)."""
+
+    name = "blendshapes"
+    capabilities = frozenset({"bounded"})
+
+    def __init__(
+        self, *, regularisation: float = 1.0, noise: float = DEFAULT_NOISE, noise_px: float | None = None
+    ) -> None:
+        self.regularisation = regularisation
+        self.noise = noise
+        self.noise_px = noise_px
+
+    def run(self, state: FitState) -> FitState:
+        model = state.model
+        q = model.n_expression
+        if q == 0:
+            return state
+        H, g = coefficient_system(state, "expression", noise_pixels(state, self.noise, self.noise_px))
+        H = H + self.regularisation * np.eye(q)
+        lo, hi = model.expression_bounds[:, 0], model.expression_bounds[:, 1]
+        e = bounded_least_squares(H, g, lo, hi, state.expression)
+        return state.replace(expression=e)

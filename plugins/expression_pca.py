@@ -1,0 +1,25 @@
+"""PCA expression coefficients: least squares with the N(0, I) prior (a linear MAP solve)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from igl_face.stages import DEFAULT_NOISE, ExpressionStage, FitState, coefficient_system, noise_pixels
+
+
+class PCAExpression(ExpressionStage):
+    """PCA expression by least squares with its Gaussian prior (camera and identity fixed)."""
+
+    name = "pca"
+    capabilities = frozenset({"prior"})
+
+    def __init__(self, *, noise: float = DEFAULT_NOISE, noise_px: float | None = None) -> None:
+        self.noise = noise
+        self.noise_px = noise_px
+
+    def run(self, state: FitState) -> FitState:
+        q = state.model.n_expression
+        if q == 0:
+            return state
+        H, g = coefficient_system(state, "expression", noise_pixels(state, self.noise, self.noise_px))
+        return state.replace(expression=np.linalg.solve(H + np.eye(q), g))

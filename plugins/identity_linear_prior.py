@@ -1,0 +1,42 @@
+"""Identity coefficients: maximum a posteriori under the PCA prior with Gaussian pixel noise.
+
+With the cameras and expressions fixed the projection is linear in the identity, and the
+posterior mode solves ``(sum_v J_v' J_v / sigma_v^2 + I) a = sum_v J_v' r_v / sigma_v^2``: the
+linear shape-to-landmarks fitting of Aldrian and Smith ("Inverse Rendering of Faces with a 3D
+Morphable Model", PAMI 2013), with every view of one person adding its own term (joint fitting).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from igl_face.stages import DEFAULT_NOISE, FitState, IdentityStage, coefficient_system, noise_pixels
+
+
+class LinearPrior(IdentityStage):
+    """Identity by MAP under the PCA prior and a pixel-noise model, shared by every view.
+
+    ``noise`` is the landmark noise as a fraction of the model's outer eye-corner distance (the
+    regularisation weight is ``sigma^2``); ``noise_px`` fixes it in pixels instead.
+    """
+
+    name = "linear-prior"
+    capabilities = frozenset({"multi_view", "prior"})
+
+    def __init__(self, *, noise: float = DEFAULT_NOISE, noise_px: float | None = None) -> None:
+        self.noise = noise
+        self.noise_px = noise_px
+
+    def run(self, states: Sequence[FitState]) -> tuple[FitState, ...]:
+        model = states[0].model
+        p = model.n_identity
+        H = np.eye(p)
+        g = np.zeros(p)
+        for s in states:
+            Hv, gv = coefficient_system(s, "identity", noise_pixels(s, self.noise, self.noise_px))
+            H += Hv
+            g += gv
+        a = np.linalg.solve(H, g)
+        return tuple(s.replace(identity=a) for s in states)

@@ -1,0 +1,200 @@
+"""Joint refinement of cameras and coefficients by damped Gauss-Newton (Levenberg-Marquardt).
+
+A weak-perspective camera cannot tell face size from camera scale, so camera and shape are
+coupled through the prior alone, and alternating them one at a time converges slowly. Solving
+all of them together converges in a few steps from a linear start. The energy is the fitter's
+MAP energy (``igl_face.stages``) over every view at once: one identity, and per view a camera
+(rotation as a left-multiplied rotation vector, log-scale and translation; or the six entries of
+an affine matrix and translation) and an expression. Bounded expression weights are handled by
+a projected step over the free variables.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from igl_face_plugins.camera_scaled_orthographic import nearest_scaled_rotation
+
+from igl_face.camera import Camera
+from igl_face.stages import DEFAULT_NOISE, FitState, RefineStage, fit_cache, noise_pixels
+
+
+def rotation_vector_matrix(w: np.ndarray) -> np.ndarray:
+    """``(3,3)`` rotation ``exp([w]x)`` of a rotation vector ``w (3,)`` (Rodrigues)."""
+    th = float(np.sqrt(w @ w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + (np.sin(th) / th) * K + ((1.0 - np.cos(th)) / th**2) * (K @ K)
+
+
+class _View:
+    """One view's fixed data and current parameters."""
+
+    __slots__ = ("B", "E", "L", "R", "affine", "cam", "e", "mean", "npose", "s", "sigma", "state", "t", "ww")
+
+    def __init__(self, state: FitState, sigma: float) -> None:
+        cache = fit_cache(state.model)
+        idx = state.active
+        rows = cache.row_of[state.correspondences[idx]]
+        self.state = state
+        self.sigma = sigma
+        self.mean, self.B, self.E = cache.mean[rows], cache.identity[rows], cache.expression[rows]
+        self.L = state.landmarks[idx]
+        self.ww = state.weights[idx] / sigma**2
+        cam = state.camera
+        self.affine = cam.affine is not None
+        self.npose = 8 if self.affine else 6
+        self.R, self.s, self.t = cam.rotation, cam.scale, cam.translation
+        self.cam = cam.affine if self.affine else None
+        self.e = state.expression
+
+    def residuals(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Model points ``P (k,3)``, camera matrix ``M (2,3)``, projections and residuals ``(k,2)``."""
+        P = self.mean + self.B @ a
+        if self.e.size:
+            P = P + self.E @ self.e
+        M = self.cam if self.affine else self.s * np.array([self.R[0], -self.R[1]])
+        proj = P @ M.T + self.t
+        return P, M, proj, proj - self.L
+
+
+class GaussNewton(RefineStage):
+    """Joint Gauss-Newton refinement of cameras, identity and expressions under the prior."""
+
+    name = "gauss-newton"
+    capabilities = frozenset({"multi_view", "prior", "joint"})
+
+    def __init__(
+        self,
+        *,
+        max_steps: int = 8,
+        tolerance: float = 1e-4,
+        noise: float = DEFAULT_NOISE,
+        noise_px: float | None = None,
+        blendshape_regularisation: float = 1.0,
+    ) -> None:
+        self.max_steps = max_steps
+        self.tolerance = tolerance
+        self.noise = noise
+        self.noise_px = noise_px
+        self.blendshape_regularisation = blendshape_regularisation
+
+    def run(self, states: Sequence[FitState]) -> tuple[FitState, ...]:
+        model = states[0].model
+        cache = fit_cache(model)
+        p, q = model.n_identity, model.n_expression
+        views = [_View(s, noise_pixels(s, self.noise, self.noise_px)) for s in states]
+        lam = 1.0 if model.expression_kind == "pca" else float(self.blendshape_regularisation)
+        lo, hi = model.expression_bounds[:, 0], model.expression_bounds[:, 1]
+        bounded = bool(np.isfinite(model.expression_bounds).any())
+        offsets = np.cumsum([p] + [v.npose + q for v in views])
+        n = int(offsets[-1])
+        prior = np.zeros(n)
+        prior[:p] = 1.0
+        for o, v in zip(offsets[:-1], views, strict=False):
+            prior[o + v.npose : o + v.npose + q] = lam
+
+        def energy_of(a: np.ndarray) -> float:
+            E = float(a @ a)
+            for v in views:
+                r = v.residuals(a)[3]
+                E += float(v.ww @ (r * r).sum(1)) + lam * float(v.e @ v.e)
+            return E
+
+        def normal_equations(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            H = np.zeros((n, n))
+            g = np.zeros(n)
+            g[:p] = a
+            for o, v in zip(offsets[:-1], views, strict=False):
+                P, M, proj, r = v.residuals(a)
+                k, m = P.shape[0], v.npose + q
+                Jr = np.zeros((k, 2, m))
+                if v.affine:
+                    Jr[:, 0, 0:3] = P
+                    Jr[:, 1, 3:6] = P
+                    Jr[:, 0, 6] = 1.0
+                    Jr[:, 1, 7] = 1.0
+                else:
+                    sq = v.s * (P @ v.R.T)
+                    Jr[:, 0, 1], Jr[:, 0, 2] = sq[:, 2], -sq[:, 1]
+                    Jr[:, 1, 0], Jr[:, 1, 2] = sq[:, 2], -sq[:, 0]
+                    Jr[:, :, 3] = proj - v.t
+                    Jr[:, 0, 4] = 1.0
+                    Jr[:, 1, 5] = 1.0
+                if q:
+                    Jr[:, :, v.npose :] = np.matmul(M, v.E)
+                rw = r * v.ww[:, None]
+                Jw = Jr * v.ww[:, None, None]
+                sl = slice(o, o + m)
+                H[:p, :p] += cache.identity_hessian(v.state, M, v.sigma)
+                Hx = np.tensordot(v.B, np.einsum("ra,krm->kam", M, Jw), ((0, 1), (0, 1)))
+                H[:p, sl] = Hx
+                H[sl, :p] = Hx.T
+                H[sl, sl] = np.einsum("krm,krn->mn", Jw, Jr)
+                g[:p] += np.tensordot(v.B, rw @ M, ((0, 1), (0, 1)))
+                g[sl] = np.einsum("krm,kr->m", Jr, rw)
+                if q:
+                    g[o + v.npose : o + m] += lam * v.e
+            H[np.diag_indices(n)] += prior
+            return H, g
+
+        a = states[0].identity.copy()
+        energy = energy_of(a)
+        mu = 0.0
+        steps = 0
+        H, g = normal_equations(a)
+        for _ in range(self.max_steps):
+            steps += 1
+            Hd = H.copy()
+            Hd[np.diag_indices(n)] += mu * (np.diag(H) + 1e-9)
+            free = np.ones(n, bool)
+            if bounded and q:
+                for o, v in zip(offsets[:-1], views, strict=False):
+                    gb = g[o + v.npose : o + v.npose + q]
+                    stuck = ((v.e <= lo) & (gb > 0)) | ((v.e >= hi) & (gb < 0))
+                    free[o + v.npose : o + v.npose + q] = ~stuck
+            d = np.zeros(n)
+            if free.all():
+                d = -np.linalg.solve(Hd, g)
+            else:
+                d[free] = -np.linalg.solve(Hd[np.ix_(free, free)], g[free])
+            saved = (a, [(v.R, v.s, v.t, v.cam, v.e) for v in views])
+            a = a + d[:p]
+            for o, v in zip(offsets[:-1], views, strict=False):
+                dp = d[o : o + v.npose]
+                if v.affine:
+                    v.cam = v.cam + dp[:6].reshape(2, 3)
+                    v.t = v.t + dp[6:8]
+                else:
+                    v.R = rotation_vector_matrix(dp[:3]) @ v.R
+                    v.s = v.s * float(np.exp(dp[3]))
+                    v.t = v.t + dp[4:6]
+                if q:
+                    v.e = np.clip(v.e + d[o + v.npose : o + v.npose + q], lo, hi)
+            new_energy = energy_of(a)
+            if new_energy <= energy:
+                done = energy - new_energy <= self.tolerance * energy
+                energy = new_energy
+                mu = mu / 10.0 if mu > 1e-6 else 0.0
+                if done:
+                    break
+                H, g = normal_equations(a)
+            else:
+                a = saved[0]
+                for v, (R, s, t, cam, e) in zip(views, saved[1], strict=False):
+                    v.R, v.s, v.t, v.cam, v.e = R, s, t, cam, e
+                mu = 1e-3 if mu == 0.0 else mu * 10.0
+                if mu > 1e6:
+                    break
+        out = []
+        for st, v in zip(states, views, strict=False):
+            if v.affine:
+                s, R = nearest_scaled_rotation(v.cam)
+                cam = Camera(s, R, v.t, affine=v.cam)
+            else:
+                cam = Camera(v.s, v.R, v.t)
+            diag = {**st.diagnostics, "refine_steps": steps, "energy": energy}
+            out.append(st.replace(camera=cam, identity=a, expression=v.e, diagnostics=diag))
+        return tuple(out)
