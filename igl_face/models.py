@@ -12,10 +12,11 @@ checks each against a pinned SHA-256 and moves it into ``cache_dir()/sfm``.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import hashlib
+import http.client
 import os
+import shutil
 import tempfile
 import urllib.error
 import urllib.request
@@ -163,8 +164,9 @@ def fetch_model(
 
     ``base_url`` (default: ``IGL_FACE_MODEL_URL``, then the pinned eos commit on GitHub) is the URL
     of the folder holding the files; ``dest`` defaults to ``cache_dir()/name``. Files already there
-    with the right checksum are kept. A download that fails or does not match its checksum raises
-    ``ModelError`` and leaves nothing behind for that file.
+    with the right checksum are kept. The others are downloaded beside the folder and moved in only
+    once every one has been verified: a failed download or a checksum mismatch raises ``ModelError``
+    and stores nothing.
     """
     from igl_face.data import cache_dir
 
@@ -173,17 +175,29 @@ def fetch_model(
     src = SOURCES[name]
     base = (base_url or os.environ.get(ENV_MODEL_URL) or src["base_url"]).rstrip("/")
     folder = Path(dest).expanduser() if dest is not None else cache_dir() / name
+    todo = {f: sha for f, sha in src["files"].items()
+            if not ((folder / f).is_file() and _sha256(folder / f) == sha)}
+    if not todo:
+        return folder
     try:
-        folder.mkdir(parents=True, exist_ok=True)
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}-fetch-", dir=folder.parent))
     except OSError as exc:
         raise ModelError(
             f"cannot create the model folder {os.fspath(folder)!r}: {exc.strerror or exc}"
         ) from None
-    for fname, sha in src["files"].items():
-        target = folder / fname
-        if target.is_file() and _sha256(target) == sha:
-            continue
-        _download(f"{base}/{fname}", target, sha, timeout)
+    try:
+        for fname, sha in todo.items():
+            _download(f"{base}/{fname}", staging / fname, sha, timeout)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            for fname in todo:
+                os.replace(staging / fname, folder / fname)
+        except OSError as exc:
+            reason = exc.strerror or exc
+            raise ModelError(f"cannot store the model in {os.fspath(folder)!r}: {reason}") from None
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     return folder
 
 
@@ -196,30 +210,23 @@ def _sha256(path: Path) -> str:
 
 
 def _download(url: str, target: Path, sha: str, timeout: float) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
-    tmp_path = Path(tmp)
-    try:
-        h = hashlib.sha256()
-        with os.fdopen(fd, "wb") as out:
-            try:
-                with urllib.request.urlopen(url, timeout=timeout) as resp:
-                    for block in iter(lambda: resp.read(1 << 20), b""):
-                        h.update(block)
-                        out.write(block)
-            except urllib.error.HTTPError as exc:
-                raise ModelError(f"cannot download {url}: HTTP {exc.code} {exc.reason}") from None
-            except (urllib.error.URLError, OSError, ValueError) as exc:
-                reason = getattr(exc, "reason", None) or exc
-                raise ModelError(f"cannot download {url}: {reason} (no network, or a wrong --url?)") from None
-        if h.hexdigest() != sha:
-            raise ModelError(
-                f"{url}: SHA-256 mismatch (got {h.hexdigest()}, expected {sha}); the download is "
-                "corrupted or not the pinned file, and was not stored"
-            )
-        os.replace(tmp_path, target)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp_path.unlink()
+    h = hashlib.sha256()
+    with open(target, "wb") as out:
+        try:
+            with urllib.request.urlopen(url, timeout=timeout) as resp:
+                for block in iter(lambda: resp.read(1 << 20), b""):
+                    h.update(block)
+                    out.write(block)
+        except urllib.error.HTTPError as exc:
+            raise ModelError(f"cannot download {url}: HTTP {exc.code} {exc.reason}") from None
+        except (urllib.error.URLError, OSError, ValueError, http.client.HTTPException) as exc:
+            reason = getattr(exc, "reason", None) or exc
+            raise ModelError(f"cannot download {url}: {reason} (no network, or a wrong --url?)") from None
+    if h.hexdigest() != sha:
+        raise ModelError(
+            f"{url}: SHA-256 mismatch (got {h.hexdigest()}, expected {sha}); the download is "
+            "corrupted or not the pinned file, and nothing was stored"
+        )
 
 
 __all__ = [
