@@ -78,7 +78,8 @@ def load_model(name_or_path: str | os.PathLike[str] = "sfm", **params: Any) -> M
         name, params = "npz", {**params, "path": s}
     elif os.sep in s or "/" in s or Path(s).suffix:
         raise ModelError(f"{s}: not a model file igl-face can read (expected a .npz file or a model "
-                         f"name: {', '.join(registry.names('model'))})")
+                         f"name: {', '.join(registry.names('model'))}; for a folder of Surrey Face Model "
+                         "files use load_model('sfm', path=FOLDER))")
     else:
         name = s
     loader = registry.create("model", name, **params)
@@ -148,7 +149,7 @@ def save_model_npz(model: MorphableModel, path: str | os.PathLike[str]) -> Path:
     if target.suffix.lower() != ".npz":
         raise ModelError(f"{os.fspath(path)}: a model file must end in .npz")
     with atomic_path(target) as tmp, open(tmp, "wb") as f:
-        np.savez_compressed(f, **model_arrays(model))
+        np.savez(f, **model_arrays(model))
     return target
 
 
