@@ -95,8 +95,13 @@ def cotangent_operators(mesh: Mesh) -> tuple[sp.csr_matrix, np.ndarray]:
     Raises ``DeformError`` for vertices with no area (unreferenced, or only in degenerate faces).
     """
     V, F = mesh.V, mesh.F
+    n = len(V)
     L = sp.csr_matrix(igl.cotmatrix(V, F))
-    m = np.asarray(igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI).diagonal(), dtype=np.float64)
+    m = np.zeros(n)
+    d = np.asarray(igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI).diagonal(), dtype=np.float64)
+    m[: len(d)] = d  # libigl sizes the mass matrix by the largest face index
+    if L.shape != (n, n):
+        L.resize((n, n))
     if not (np.isfinite(L.data).all() and np.isfinite(m).all()):
         raise DeformError("the mesh has degenerate faces: its cotangent weights are not finite")
     bad = np.flatnonzero(~(m > 0))
