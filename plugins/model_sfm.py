@@ -213,11 +213,15 @@ def read_eos_blendshapes(path: str | os.PathLike[str]) -> tuple[list[str], np.nd
     r = _Reader(_read_bytes(path), os.fspath(path))
     names, vectors = _read_blendshapes(r)
     _check_end(r)
+    return names, _stack(vectors, r.path)
+
+
+def _stack(vectors: list[np.ndarray], path: str) -> np.ndarray:
     if not vectors:
-        return names, np.zeros((0, 0))
+        return np.zeros((0, 0))
     if len({v.size for v in vectors}) != 1:
-        raise ModelError(f"{r.path}: blendshapes of different lengths {sorted({v.size for v in vectors})}")
-    return names, np.stack(vectors, axis=1).astype(np.float64)
+        raise ModelError(f"{path}: blendshapes of different lengths {sorted({v.size for v in vectors})}")
+    return np.stack(vectors, axis=1).astype(np.float64)
 
 
 def read_landmark_mapping(path: str | os.PathLike[str], n_vertices: int) -> np.ndarray:
@@ -310,23 +314,31 @@ def load_sfm(path: str | os.PathLike[str] | None = None, *, expressions: bool = 
     basis = shape["basis"].astype(np.float64) * std
 
     kind, names, E = "blendshapes", (), np.zeros((3 * n, 0))
+    src = d / SHAPE_FILE
+    if m["expression"] is not None and m["expression"][0] == "pca":
+        payload = m["expression"][1]
+        if payload["mean"].size == 3 * n:  # eos adds the expression model's mean to every sample
+            mean = mean + payload["mean"].astype(np.float64)
+        if np.any(~(payload["eigenvalues"] > 0)):
+            raise ModelError(f"{src}: the expression model has non-positive eigenvalues (corrupted?)")
     if expressions:
         if m["expression"] is not None:
             ekind, payload = m["expression"]
             if ekind == "pca":
                 kind, E = "pca", payload["basis"].astype(np.float64) * np.sqrt(payload["eigenvalues"])
             else:
-                names, E = tuple(payload[0]), np.stack(payload[1], axis=1).astype(np.float64)
+                names, E = tuple(payload[0]), _stack(payload[1], os.fspath(src))
         else:
-            names, E = read_eos_blendshapes(d / BLENDSHAPES_FILE)
+            src = d / BLENDSHAPES_FILE
+            names, E = read_eos_blendshapes(src)
             names = tuple(names)
+        if E.size == 0:
+            E = np.zeros((3 * n, 0))
         if E.shape[0] != 3 * n:
-            raise ModelError(f"{d / BLENDSHAPES_FILE}: expressions have {E.shape[0] // 3} vertices, "
+            raise ModelError(f"{src}: expressions have {E.shape[0] // 3} vertices, "
                              f"the shape model {n} (files of different models?)")
         if not np.isfinite(E).all():
-            raise ModelError(
-                f"{d / BLENDSHAPES_FILE}: expressions contain NaN or infinite values (corrupted?)"
-            )
+            raise ModelError(f"{src}: expressions contain NaN or infinite values (corrupted?)")
     lm = read_landmark_mapping(d / MAPPING_FILE, n)
     right, left = read_model_contours(d / CONTOURS_FILE, n)
     return MorphableModel(

@@ -284,7 +284,8 @@ def test_reads_eos_pca_expression_model(sfm_copy, eos_model):
     shape = eos_model.get_shape_model()
     ortho = np.asarray(shape.get_orthonormal_pca_basis())[:, 10:14]
     ev = np.array([4.0, 3.0, 2.0, 1.0], np.float32)
-    expr = eos.morphablemodel.PcaModel(np.zeros(3 * 3448, np.float32), ortho, ev, shape.get_triangle_list())
+    offset = np.tile(np.array([0.0, 1.5, -0.5], np.float32), 3448)  # a non-zero expression mean
+    expr = eos.morphablemodel.PcaModel(offset, ortho, ev, shape.get_triangle_list())
     mm = eos.morphablemodel.MorphableModel(shape, expr, eos_model.get_color_model())
     eos.morphablemodel.save_model(mm, str(sfm_copy / "sfm_shape_3448.bin"))
     m = load_sfm(sfm_copy)
@@ -293,7 +294,20 @@ def test_reads_eos_pca_expression_model(sfm_copy, eos_model):
     e = np.array([0.5, -1.0, 0.0, 2.0])
     ref = np.array(mm.draw_sample([], e.tolist(), []).vertices)
     np.testing.assert_allclose(m.shape(None, e), ref, atol=1e-3)
+    ref0 = np.array(mm.draw_sample([], [], []).vertices)
+    np.testing.assert_allclose(m.shape(), ref0, atol=1e-3)
+    np.testing.assert_allclose(load_sfm(sfm_copy, expressions=False).shape(), ref0, atol=1e-3)
 
 
 def test_sfm_module_documents_its_format():
     assert "column-major" in model_sfm.__doc__ and "uint32" in model_sfm.__doc__
+
+
+def test_blendshapes_of_different_lengths(sfm_copy):
+    body = (2).to_bytes(8, "little")
+    for nm, k in ((b"a", 30), (b"b", 33)):
+        body += len(nm).to_bytes(8, "little") + nm + k.to_bytes(4, "little") + (1).to_bytes(4, "little")
+        body += np.ones(k, "<f4").tobytes()
+    (sfm_copy / "expression_blendshapes_3448.bin").write_bytes(body)
+    with pytest.raises(ModelError, match=r"blendshapes of different lengths \[30, 33\]"):
+        load_sfm(sfm_copy)
