@@ -19,10 +19,11 @@ edge ``e`` of face ``f`` (``cotangent_weights``), shared among
 
 So every edge carries its full cotangent weight in total, the three energies agree when all
 rotations are equal, and the quadratic part is always ``tr(U^T (-L) U)`` with ``L`` the cotangent
-Laplacian (``cotmatrix``, libigl's sign: negative semi-definite). The best positions for fixed
-rotations solve ``(-L) U = A^T P`` and the best rotations for fixed positions are the rotations
-closest to the covariances ``S = A U`` (``covariance_scatter``), as in libigl's ``arap_rhs`` and
-``covariance_scatter_matrix`` (up to their layout).
+Laplacian (``cotmatrix``, libigl's sign: negative semi-definite). For fixed rotations the best
+positions solve ``(-L) U = rotation_rhs(A^T, P)``; for fixed positions the best rotations are
+those closest to the covariances ``covariances(A, U)``, with ``A = covariance_scatter(V0, terms)``
+(libigl's ``arap_rhs`` and ``covariance_scatter_matrix``). Note that with negative cotangent
+weights (obtuse triangles) the spokes energy can be negative.
 """
 
 from __future__ import annotations
@@ -116,22 +117,39 @@ def arap_terms(V0: np.ndarray, F: np.ndarray, energy: str = "spokes-and-rims",
 
 
 def covariance_scatter(V0: np.ndarray, terms: ArapTerms) -> sp.csr_matrix:
-    """``A (3r, n)`` sparse with ``S = (A @ U).reshape(r,3,3)``, ``S[k] = sum w e d^T`` per rotation.
+    """``A (3r, n)`` sparse: ``covariances(A, U)`` are the per-rotation ``S[k] = sum w e d^T``.
 
-    ``e`` is a term's rest edge ``V0[s] - V0[d]``, ``d`` its deformed edge ``U[s] - U[d]``. The same
-    matrix builds the global step's right-hand side: ``A.T @ P.reshape(3r,3) = sum w R e``
-    scattered to the edge ends, for rotations ``R[k] = P[k]^T``.
+    ``e`` is a term's rest edge ``V0[s] - V0[d]``, ``d`` its deformed edge ``U[s] - U[d]``. Row
+    ``b*r + k`` holds component ``b`` of rotation ``k`` (libigl's ``covariance_scatter_matrix``
+    layout). The same matrix builds the global step's right-hand side (``rotation_rhs``).
     """
     V0 = np.asarray(V0, dtype=np.float64)
     r, s, d, w, nr = terms
+    n = len(V0)
+    rows = np.concatenate([r, r])
+    cols = np.concatenate([s, d])
     we = w[:, None] * (V0[s] - V0[d])  # (t,3)
-    rows = (3 * r[:, None] + np.arange(3)).ravel()  # (t*3,)
-    rows = np.concatenate([rows, rows])
-    cols = np.concatenate([np.repeat(s, 3), np.repeat(d, 3)])
-    vals = np.concatenate([we.ravel(), -we.ravel()])
-    A = sp.csr_matrix((vals, (rows, cols)), shape=(3 * nr, len(V0)))
-    A.sum_duplicates()
-    return A
+    blocks = []
+    for b in range(3):
+        Ab = sp.csr_matrix((np.concatenate([we[:, b], -we[:, b]]), (rows, cols)), shape=(nr, n))
+        Ab.sum_duplicates()
+        blocks.append(Ab)
+    return sp.vstack(blocks, format="csr")
+
+
+def covariances(A: sp.csr_matrix, U: np.ndarray) -> np.ndarray:
+    """``S (r,3,3)``: the covariance ``sum w e d^T`` of each rotation's terms, for positions ``U (n,3)``."""
+    nr = A.shape[0] // 3
+    return np.ascontiguousarray((A @ U).reshape(3, nr, 3).transpose(1, 0, 2))
+
+
+def rotation_rhs(AT: sp.csr_matrix, P: np.ndarray) -> np.ndarray:
+    """``(n,3)``: ``sum w R e`` scattered to the terms' edge ends, ``+`` at ``s`` and ``-`` at ``d``.
+
+    ``AT`` is ``covariance_scatter(...).T``, ``P (r,3,3)`` the fitted rotations with ``R[k] = P[k]^T``
+    (so that ``|d - R e|`` is the residual). The global step solves ``(-L) U = rotation_rhs``.
+    """
+    return AT @ np.ascontiguousarray(P.transpose(1, 0, 2)).reshape(-1, 3)
 
 
 def _check_pair(V0: object, V: object, F: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -151,7 +169,7 @@ def arap_energy(V0: np.ndarray, V: np.ndarray, F: np.ndarray, energy: str = "spo
     V0, V, F = _check_pair(V0, V, F)
     terms = arap_terms(V0, F, energy)
     A = covariance_scatter(V0, terms)
-    P = fit_rotations((A @ V).reshape(terms.n_rotations, 3, 3), method=rotation_fit)
+    P = fit_rotations(covariances(A, V), method=rotation_fit)
     r, s, d, w, _ = terms
     e = V0[s] - V0[d]
     res = (V[s] - V[d]) - np.einsum("tba,tb->ta", P[r], e)  # R e with R = P^T

@@ -11,11 +11,13 @@ Two methods, both in double precision:
   is the eigenvector of the largest eigenvalue of a symmetric traceless 4x4 matrix ``N(S)``; that
   eigenvalue is found by Newton's method on the characteristic quartic, started above it (it
   converges monotonically there), and the eigenvector is a column of the adjugate of
-  ``N - λI`` (as in Theobald's QCP method, Acta Cryst. A61, 2005). Exactly degenerate inputs
-  fall back to a Jacobi eigen-solver. Compiled with numba, cached on disk.
+  ``N - λI`` (as in Theobald's QCP method, Acta Cryst. A61, 2005). Nearly degenerate inputs,
+  whose top eigenvalue is close to a multiple one, go to a cyclic Jacobi eigen-solver instead.
+  Compiled with numba, cached on disk.
 - ``"svd"``: numpy's batched SVD, the reference.
 
-The quaternion result is a rotation for every finite input (it is built from a unit quaternion);
+The quaternion result is a rotation for every finite input (it is built from a unit quaternion;
+non-finite or zero matrices give the identity);
 it matches the SVD result to about ``1e-15 / gap`` where ``gap = σ2 + det-sign·σ3`` relative to
 ``|S|``, i.e. to ~1e-13 for well-conditioned matrices. Where the best rotation is not unique
 (rank <= 1, or a reflection with ``σ2 == σ3``) both methods return one of the optimal rotations.
@@ -32,6 +34,10 @@ PARALLEL_THRESHOLD = 20_000
 """Fit in parallel threads from this many matrices on (below it, thread start-up costs more)."""
 
 METHODS = ("horn", "svd")
+
+ADJUGATE_MIN = 1e-6
+"""Below this squared adjugate column norm (scale 1), the top eigenvalue is close to multiple and
+its root is inexact (Newton converges linearly on a multiple root): fit by Jacobi instead."""
 
 
 def fit_rotations(S: np.ndarray, method: str = "horn", out: np.ndarray | None = None) -> np.ndarray:
@@ -84,7 +90,7 @@ def _jacobi_top_eigvec(N: np.ndarray) -> np.ndarray:  # pragma: no cover - compi
         for p in range(4):
             for q in range(p + 1, 4):
                 off += A[p, q] * A[p, q]
-        if off < 1e-300:
+        if off < 1e-34:
             break
         for p in range(4):
             for q in range(p + 1, 4):
@@ -227,7 +233,7 @@ def _horn_one(S: np.ndarray, r: int, out: np.ndarray) -> None:  # pragma: no cov
     if cn > best:
         best = cn
         w, x, y, z = b30, b31, b32, b33
-    if best > 1e-60 and np.isfinite(best):
+    if best > ADJUGATE_MIN and np.isfinite(best):
         f = 1.0 / np.sqrt(best)
         w *= f
         x *= f

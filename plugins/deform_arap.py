@@ -1,0 +1,194 @@
+"""As-rigid-as-possible deformation (Sorkine & Alexa 2007), as a ``deformer`` plugin.
+
+Each iteration alternates a local step (the best rotation for every vertex or triangle, fitted
+to its covariance matrix in closed form, ``igl_face.rotations``) and a global step (the best
+positions for those rotations: one back-substitution with the constrained cotangent Laplacian,
+factorised once in ``prepare``, ``igl_face.quadratic``). The energies are those of libigl
+(``igl_face.energies``): ``"spokes"`` (Sorkine & Alexa 2007), ``"spokes-and-rims"`` (Chao et al.
+2010) and ``"elements"`` (one rotation per triangle). With the same energy, handles and number of
+iterations the result is libigl's ``arap_solve``, in double precision throughout.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from igl_face.deform import Deformer, PreparedDeformation
+from igl_face.energies import (
+    ARAP_ENERGIES,
+    arap_terms,
+    cotangent_weights,
+    cotmatrix,
+    covariance_scatter,
+    covariances,
+    rotation_rhs,
+)
+from igl_face.errors import DeformError, HandleError, PluginError
+from igl_face.handles import Handles
+from igl_face.mesh import Mesh
+from igl_face.quadratic import ConstrainedQuadratic
+from igl_face.rotations import METHODS, fit_rotations
+
+
+class Arap(Deformer):
+    """As-rigid-as-possible deformation (Sorkine & Alexa 2007) by local/global iterations.
+
+    Parameters
+    ----------
+    energy : ``"spokes"``, ``"spokes-and-rims"`` (Chao et al. 2010) or ``"elements"``.
+    iterations : number of local/global iterations; with ``tolerance``, the most to run.
+    tolerance : stop once an iteration moves no vertex farther than ``tolerance`` times the
+        bounding-box diagonal (``None``: always run ``iterations``).
+    rotation_fit : ``"horn"`` (compiled closed form, default) or ``"svd"`` (numpy, the reference).
+
+    Soft handles add ``sum_i w_i |p_i(U) - t_i|^2`` to the ARAP energy. ``solve`` starts, when
+    no ``initial`` is given, from the rest mesh with the handle targets written in, as libigl
+    2.6.3 does (a surface handle moves its three vertices by its displacement). ``info`` holds
+    ``energies`` (the energy after each iteration, best rotations, soft terms included),
+    ``initial_energy``, ``iterations``, ``converged`` and ``max_change`` (of the last iteration,
+    relative to the bounding-box diagonal).
+    """
+
+    name = "arap"
+    capabilities = frozenset({"soft_handles", "surface_handles", "rigid_invariant", "iterative"})
+
+    def __init__(
+        self,
+        *,
+        energy: str = "spokes-and-rims",
+        iterations: int = 10,
+        tolerance: float | None = None,
+        rotation_fit: str = "horn",
+    ) -> None:
+        self.energy = energy
+        self.iterations = iterations
+        self.tolerance = tolerance
+        self.rotation_fit = rotation_fit
+
+    def _check_params(self) -> None:
+        if self.energy not in ARAP_ENERGIES:
+            raise PluginError(f"arap: energy must be one of {', '.join(ARAP_ENERGIES)}, got {self.energy!r}")
+        if isinstance(self.iterations, bool) or not isinstance(self.iterations, (int, np.integer)) \
+                or self.iterations < 1:
+            raise PluginError(f"arap: iterations must be an integer >= 1, got {self.iterations!r}")
+        if self.tolerance is not None and not (
+            isinstance(self.tolerance, (int, float)) and np.isfinite(self.tolerance) and self.tolerance > 0
+        ):
+            raise PluginError(f"arap: tolerance must be a positive number or None, got {self.tolerance!r}")
+        if self.rotation_fit not in METHODS:
+            raise PluginError(
+                f"arap: rotation_fit must be one of {', '.join(METHODS)}, got {self.rotation_fit!r}"
+            )
+
+    def prepare(self, mesh: Mesh, handles: Handles) -> PreparedArap:
+        """Cotangent weights, the covariance scatter matrix and one factorisation of the system."""
+        self._check_params()
+        if not isinstance(mesh, Mesh):
+            raise DeformError(f"arap: mesh must be an igl_face.Mesh, got {type(mesh).__name__}")
+        if not isinstance(handles, Handles):
+            raise HandleError(f"arap: handles must be igl_face.Handles, got {type(handles).__name__}")
+        handles.check(mesh.n_vertices)
+        return PreparedArap(self, mesh, handles)
+
+
+class PreparedArap(PreparedDeformation):
+    """ARAP bound to one mesh and handle set: scatter matrices built, system factorised."""
+
+    def __init__(self, params: Arap, mesh: Mesh, handles: Handles) -> None:
+        self.mesh = mesh
+        self.handles = handles
+        self.params = params.get_params()
+        V0 = mesh.V
+        self._V0 = V0
+        C = cotangent_weights(V0, mesh.F)
+        self._L = cotmatrix(V0, mesh.F, C)
+        terms = arap_terms(V0, mesh.F, params.energy, C)
+        self._A = covariance_scatter(V0, terms)
+        self._AT = self._A.T.tocsr()
+        self._rest = float(-np.einsum("ij,ij->", V0, self._L @ V0))
+        self._diag = max(mesh.bbox_diagonal, np.finfo(float).tiny)
+        # E = tr(U^T (-L) U) - 2 tr(U^T rhs) + const  <=>  1/2 tr(U^T Q U) - tr(U^T B), Q = -2L, B = 2 rhs
+        self._quad = ConstrainedQuadratic(-2.0 * self._L, handles, mesh.n_vertices)
+        self._C = handles.constraint_matrix(mesh.n_vertices) if not handles.hard else None
+        self._vertex = handles.is_vertex
+        self._info: dict[str, Any] = {}
+
+    def _start(self, targets: np.ndarray) -> np.ndarray:
+        U = np.array(self._V0, dtype=np.float64, order="C")
+        h = self.handles
+        vi = self._vertex
+        if vi.any():
+            U[h.vertices[vi, 0]] = targets[vi]
+        if not vi.all():
+            surf = ~vi
+            disp = targets[surf] - h.points(self._V0)[surf]
+            idx = h.vertices[surf].ravel()
+            wsum = np.bincount(idx, minlength=len(U)).astype(float)
+            moved = np.zeros_like(U)
+            np.add.at(moved, idx, np.repeat(disp, 3, axis=0))
+            keep = np.ones(len(U), bool)
+            keep[h.vertices[vi, 0]] = False
+            sel = (wsum > 0) & keep
+            U[sel] += moved[sel] / wsum[sel, None]
+        return U
+
+    def _energy(self, U: np.ndarray, S: np.ndarray, P: np.ndarray, targets: np.ndarray) -> float:
+        quad = float(-np.einsum("ij,ij->", U, self._L @ U))
+        e = quad + self._rest - 2.0 * float(np.einsum("rij,rij->", P, S))
+        if self._C is not None:
+            res = self._C @ U - targets
+            e += float(np.einsum("k,ki,ki->", self.handles.weights, res, res))
+        return e
+
+    def solve(self, targets: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
+        """Deformed vertices ``(n,3) float64``; ``initial (n,3)`` starts from a previous result."""
+        T = self.handles.check_targets(targets)
+        U = self._start(T) if initial is None else _check_initial(initial, self._V0.shape)
+        method = self.params["rotation_fit"]
+        tol = self.params["tolerance"]
+        n_iter = int(self.params["iterations"])
+        P = np.empty((self._A.shape[0] // 3, 3, 3))
+        energies: list[float] = []
+        initial_energy = float("nan")
+        converged = False
+        change = float("nan")
+        it = 0
+        while True:
+            S = covariances(self._A, U)
+            P = fit_rotations(S, method=method, out=P if method == "horn" else None)
+            e = self._energy(U, S, P, T)
+            if it == 0:
+                initial_energy = e
+            else:
+                energies.append(e)
+            if it == n_iter or converged:
+                break
+            U_new = self._quad.solve(T, 2.0 * rotation_rhs(self._AT, P))
+            change = float(np.sqrt(np.max(np.sum((U_new - U) ** 2, axis=1)))) / self._diag
+            U = U_new
+            it += 1
+            if tol is not None and change < tol:
+                converged = True
+        self._info = {
+            "energies": energies,
+            "initial_energy": initial_energy,
+            "iterations": it,
+            "converged": converged,
+            "max_change": change,
+            "energy": self.params["energy"],
+        }
+        return U
+
+
+def _check_initial(initial: object, shape: tuple[int, ...]) -> np.ndarray:
+    try:
+        U = np.array(initial, dtype=np.float64, order="C")
+    except (TypeError, ValueError):
+        raise DeformError("initial must be a numeric (n,3) array") from None
+    if U.shape != shape:
+        raise DeformError(f"initial must have shape {shape}, got {U.shape}")
+    if not np.isfinite(U).all():
+        raise DeformError("initial contains NaN or infinite values")
+    return U

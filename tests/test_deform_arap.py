@@ -1,0 +1,459 @@
+"""ARAP deformer: agreement with a double-precision reference and with libigl, and its properties."""
+
+from __future__ import annotations
+
+import igl
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from conftest import data_path
+from igl_face_plugins.deform_arap import Arap
+
+import igl_face as ig
+from igl_face.errors import DeformError, HandleError, PluginError
+from igl_face.rotations import fit_rotations, fit_rotations_svd
+
+ENERGIES = ("spokes", "spokes-and-rims", "elements")
+IGL_ENERGY = {
+    "spokes": igl.ARAP_ENERGY_TYPE_SPOKES,
+    "spokes-and-rims": igl.ARAP_ENERGY_TYPE_SPOKES_AND_RIMS,
+    "elements": igl.ARAP_ENERGY_TYPE_ELEMENTS,
+}
+
+
+# ---- set-ups --------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def knight():
+    """libigl's ARAP tutorial (405): the knight, its selection, the animated handle targets."""
+    mesh = ig.load_mesh(data_path("meshes/decimated-knight.off"))
+    sel = np.loadtxt(data_path("meshes/decimated-knight-selection.dmat"), skiprows=1).astype(int)
+    b = np.flatnonzero(sel >= 0)
+    return mesh, b, sel[b]
+
+
+def tutorial_targets(V, b, groups, t):
+    """The tutorial's handle motion at animation time ``t`` (three groups on circles)."""
+    mid = 0.5 * (V.max(axis=0) + V.min(axis=0))
+    T = V[b].copy()
+    a = 2 * np.pi * t
+    r0, r1 = 0.25 * mid[0], 0.15 * mid[1]
+    m = groups == 0
+    T[m, 0] += r0 * np.sin(0.5 * a)
+    T[m, 1] -= r0 + r0 * np.cos(np.pi + 0.5 * a)
+    m = groups == 1
+    T[m, 1] += r1 + r1 * np.cos(np.pi + 0.15 * a)
+    T[m, 2] -= r1 * np.sin(0.15 * a)
+    m = groups == 2
+    T[m, 2] += r1 + r1 * np.cos(np.pi + 0.35 * a)
+    T[m, 0] += r1 * np.sin(0.35 * a)
+    return T
+
+
+def bar(nx=24, nt=10, length=4.0, radius=0.5):
+    """A closed-side tube along x (open ends), triangulated regularly."""
+    x = np.linspace(0, length, nx)
+    th = np.linspace(0, 2 * np.pi, nt, endpoint=False)
+    X, TH = np.meshgrid(x, th, indexing="ij")
+    V = np.stack([X.ravel(), radius * np.cos(TH).ravel(), radius * np.sin(TH).ravel()], axis=1)
+    F = []
+    for i in range(nx - 1):
+        for j in range(nt):
+            a, b_ = i * nt + j, i * nt + (j + 1) % nt
+            c, d = a + nt, b_ + nt
+            F += [[a, b_, d], [a, d, c]]
+    return ig.Mesh(V, np.array(F))
+
+
+def bent_bar():
+    mesh = bar()
+    V = mesh.V
+    left = np.flatnonzero(V[:, 0] < 0.3)
+    right = np.flatnonzero(V[:, 0] > V[:, 0].max() - 0.3)
+    b = np.concatenate([left, right])
+    th = 0.7
+    R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    T = V[b].copy()
+    T[len(left):] = (V[right] - [4.0, 0, 0]) @ R.T + [3.2, 1.5, 0.3]
+    return mesh, b, T
+
+
+# ---- an independent double-precision reference -------------------------------------------------
+def reference_arap(V, F, energy, C, T, U0, iterations, weights=None, fit="svd"):
+    """Local/global ARAP iterations written out plainly: libigl's weights (cotmatrix_entries), every
+    edge term listed per rotation, rotations by numpy's SVD, the global step by scipy's spsolve on
+    a KKT system (hard handles ``C U = T``) or on the normal equations (soft, weights ``w``).
+    ``fit="igl-single"`` / ``"igl-double"`` fit the rotations with igl.fit_rotations instead, as
+    arap_solve does (covariances scaled by their largest entry first)."""
+    n, m = len(V), len(F)
+    cot = igl.cotmatrix_entries(V, F)
+    L = igl.cotmatrix(V, F)
+    rot, src, dst, w = [], [], [], []
+    for f in range(m):
+        for e, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+            s, d, c = F[f, i], F[f, j], cot[f, e]
+            owners = {"spokes": [s, d], "spokes-and-rims": list(F[f]), "elements": [f]}[energy]
+            for r in owners:
+                rot.append(r)
+                src.append(s)
+                dst.append(d)
+                w.append(c / len(owners))
+    rot, src, dst, w = map(np.asarray, (rot, src, dst, w))
+    nr = m if energy == "elements" else n
+    e = V[src] - V[dst]
+    Q = (-L).tocsc()
+    if weights is None:
+        K = sp.bmat([[Q, C.T], [C, None]], format="csc")
+    else:
+        K = (Q + C.T @ sp.diags(weights) @ C).tocsc()
+    U = U0.copy()
+    for _ in range(iterations):
+        d = U[src] - U[dst]
+        S = np.zeros((nr, 3, 3))
+        np.add.at(S, rot, w[:, None, None] * e[:, :, None] * d[:, None, :])
+        if fit == "svd":
+            u, _, vt = np.linalg.svd(S)
+            u[:, :, 2] *= np.sign(np.linalg.det(u @ vt))[:, None]
+            P = u @ vt
+        else:
+            stack = S.transpose(1, 0, 2).reshape(3 * nr, 3)
+            R = igl.fit_rotations(stack / np.abs(stack).max(), fit == "igl-single")
+            P = R.reshape(3, nr, 3).transpose(1, 2, 0)  # R block r is P_r^T
+        Re = np.einsum("tba,tb->ta", P[rot], e)
+        B = np.zeros((n, 3))
+        np.add.at(B, src, w[:, None] * Re)
+        np.add.at(B, dst, -w[:, None] * Re)
+        if weights is None:
+            U = spla.spsolve(K, np.vstack([B, T]))[:n]
+        else:
+            U = spla.spsolve(K, B + C.T @ (weights[:, None] * T))
+    return U
+
+
+def start(V, b, T):
+    U = V.copy()
+    U[b] = T
+    return U
+
+
+def libigl_arap(V, F, b, T, energy, iterations):
+    data = igl.ARAPData()
+    data.energy = IGL_ENERGY[energy]
+    data.max_iter = iterations
+    igl.arap_precomputation(V, F, 3, b.astype(np.int32), data)
+    return igl.arap_solve(T, data, V.copy())
+
+
+def rel(a, b, mesh):
+    return float(np.abs(a - b).max() / mesh.bbox_diagonal)
+
+
+# ---- agreement --------------------------------------------------------------------------------
+@pytest.mark.parametrize("energy", ENERGIES)
+@pytest.mark.parametrize("t", [0.5, 1.0])
+def test_knight_matches_double_reference(knight, energy, t):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, t)
+    h = ig.Handles.from_vertices(b, T, groups=g)
+    U = Arap(energy=energy, iterations=10).prepare(mesh, h).solve(T)
+    Ur = reference_arap(mesh.V, mesh.F, energy, h.constraint_matrix(mesh.n_vertices), T,
+                        start(mesh.V, b, T), 10)
+    assert rel(U, Ur, mesh) < 1e-9
+    assert rel(U[b], T, mesh) < 1e-9
+
+
+@pytest.mark.parametrize("energy", ENERGIES)
+def test_bar_matches_double_reference_and_libigl(energy):
+    mesh, b, T = bent_bar()
+    h = ig.Handles.from_vertices(b, T)
+    U = Arap(energy=energy, iterations=10).prepare(mesh, h).solve(T)
+    Ur = reference_arap(mesh.V, mesh.F, energy, h.constraint_matrix(mesh.n_vertices), T,
+                        start(mesh.V, b, T), 10)
+    assert rel(U, Ur, mesh) < 1e-9
+    assert rel(U, libigl_arap(mesh.V, mesh.F, b, T, energy, 10), mesh) < 2e-5
+
+
+@pytest.mark.parametrize("t", [0.5, 2.0])
+def test_knight_matches_libigl_default_energy(knight, t):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, t)
+    U = Arap(iterations=10).prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
+    assert rel(U, libigl_arap(mesh.V, mesh.F, b, T, "spokes-and-rims", 10), mesh) < 2e-5
+
+
+@pytest.mark.parametrize("energy", ENERGIES)
+def test_libigl_differs_only_by_its_single_precision_rotations(knight, energy):
+    """libigl's loop with its own double-precision fit is ours; with its float fit it is arap_solve.
+
+    On the knight at t=1 libigl's single-precision fit moves the result by up to ~1e-4 of the
+    bounding-box diagonal (spokes), more than the 2e-5 seen on smoother cases.
+    """
+    mesh, b, g = knight
+    V, F = mesh.V, mesh.F
+    T = tutorial_targets(V, b, g, 1.0)
+    h = ig.Handles.from_vertices(b, T)
+    U = Arap(energy=energy, iterations=10).prepare(mesh, h).solve(T)
+    C = h.constraint_matrix(mesh.n_vertices)
+    U0 = start(V, b, T)
+    assert rel(U, reference_arap(V, F, energy, C, T, U0, 10, fit="igl-double"), mesh) < 1e-9
+    Ul = libigl_arap(V, F, b, T, energy, 10)
+    assert rel(Ul, reference_arap(V, F, energy, C, T, U0, 10, fit="igl-single"), mesh) < 1e-8
+    assert rel(U, Ul, mesh) < 2e-4
+
+
+def test_svd_rotation_fit_path_agrees(knight):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    h = ig.Handles.from_vertices(b, T)
+    U1 = Arap(rotation_fit="horn").prepare(mesh, h).solve(T)
+    U2 = Arap(rotation_fit="svd").prepare(mesh, h).solve(T)
+    assert rel(U1, U2, mesh) < 1e-11
+
+
+# ---- properties -------------------------------------------------------------------------------
+@pytest.mark.parametrize("energy", ENERGIES)
+def test_energy_never_increases(knight, energy):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    p = Arap(energy=energy, iterations=30).prepare(mesh, ig.Handles.from_vertices(b, T))
+    p.solve(T)
+    e = np.array([p.info["initial_energy"], *p.info["energies"]])
+    assert len(e) == 31 and p.info["iterations"] == 30
+    assert np.all(np.diff(e) <= 1e-12 * np.abs(e).max())
+    assert e[-1] < e[1]
+
+
+def test_reported_energy_is_the_arap_energy(knight):
+    from igl_face.energies import arap_energy
+
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    for energy in ENERGIES:
+        p = Arap(energy=energy, iterations=4).prepare(mesh, ig.Handles.from_vertices(b, T))
+        U = p.solve(T)
+        assert p.info["energies"][-1] == pytest.approx(arap_energy(mesh.V, U, mesh.F, energy), rel=1e-9)
+
+
+def test_warm_start_continues_the_iteration(knight):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    h = ig.Handles.from_vertices(b, T)
+    p5 = Arap(iterations=5).prepare(mesh, h)
+    U5 = p5.solve(T)
+    e5 = p5.info["energies"][-1]
+    U55 = p5.solve(T, initial=U5)
+    assert p5.info["initial_energy"] == pytest.approx(e5, rel=1e-12)
+    assert p5.info["energies"][-1] <= e5
+    p10 = Arap(iterations=10).prepare(mesh, h)
+    assert rel(U55, p10.solve(T), mesh) < 1e-10
+
+
+def test_drag_loop_from_previous_result(knight):
+    """Dragging: each frame starts from the last one and stays on its handles."""
+    mesh, b, g = knight
+    p = Arap(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, mesh.V[b]))
+    U = mesh.V
+    for t in np.linspace(0.0, 1.0, 6)[1:]:
+        T = tutorial_targets(mesh.V, b, g, t)
+        U_prev = U
+        U = p.solve(T, initial=U_prev)
+        assert rel(U[b], T, mesh) < 1e-9
+        cold = Arap(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
+        cold.solve(T)
+        assert p.info["energies"][-1] <= cold.info["energies"][-1] * (1 + 1e-9)
+
+
+def test_tolerance_stops_early_and_reports(knight):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 0.5)
+    h = ig.Handles.from_vertices(b, T)
+    p = Arap(iterations=500, tolerance=1e-5).prepare(mesh, h)
+    p.solve(T)
+    info = p.info
+    assert info["converged"] and info["iterations"] < 500 and info["max_change"] < 1e-5
+    assert len(info["energies"]) == info["iterations"]
+    q = Arap(iterations=2, tolerance=1e-14).prepare(mesh, h)
+    q.solve(T)
+    assert not q.info["converged"] and q.info["iterations"] == 2
+
+
+def test_rigid_invariance():
+    mesh, b, T = bent_bar()
+    rng = np.random.default_rng(3)
+    Qm, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    Qm *= np.sign(np.linalg.det(Qm))
+    shift = np.array([1.0, -2.0, 0.5])
+    U = Arap(iterations=5).prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
+    moved = ig.Mesh(mesh.V @ Qm.T + shift, mesh.F)
+    T2 = T @ Qm.T + shift
+    U2 = Arap(iterations=5).prepare(moved, ig.Handles.from_vertices(b, T2)).solve(T2)
+    assert rel(U2, U @ Qm.T + shift, mesh) < 1e-9
+
+
+def test_rigid_motion_is_a_fixed_point(knight):
+    """Handles moved rigidly: the rigidly moved mesh is a solution (zero energy), and stays one."""
+    mesh, b, _ = knight
+    th = 0.4
+    R = np.array([[np.cos(th), 0, np.sin(th)], [0, 1, 0], [-np.sin(th), 0, np.cos(th)]])
+    moved = mesh.V @ R.T + 0.3
+    T = moved[b]
+    p = Arap(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
+    U = p.solve(T, initial=moved)
+    assert rel(U, moved, mesh) < 1e-9
+    scale = -np.einsum("ij,ij->", mesh.V, igl.cotmatrix(mesh.V, mesh.F) @ mesh.V)  # the rest |grad|^2
+    assert abs(p.info["energies"][-1]) < 1e-12 * scale
+    cold = Arap(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
+    cold.solve(T)
+    e = cold.info["energies"]
+    assert e[-1] < e[0] and e[-1] > 0
+
+
+# ---- soft and surface handles -------------------------------------------------------------------
+def test_soft_handles_match_reference_and_tend_to_hard(knight):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 0.5)
+    w = np.linspace(0.5, 2.0, len(b))
+    h = ig.Handles.from_vertices(b, T, weights=w)
+    p = Arap(iterations=8).prepare(mesh, h)
+    U = p.solve(T)
+    Ur = reference_arap(mesh.V, mesh.F, "spokes-and-rims", h.constraint_matrix(mesh.n_vertices), T,
+                        start(mesh.V, b, T), 8, weights=w)
+    assert rel(U, Ur, mesh) < 1e-9
+    e = np.array([p.info["initial_energy"], *p.info["energies"]])
+    assert np.all(np.diff(e) <= 1e-12 * np.abs(e).max())
+    assert rel(U[b], T, mesh) > 1e-4  # soft: not met exactly
+    hard = Arap(iterations=8).prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
+    stiff = Arap(iterations=8).prepare(mesh, h.with_weights(np.full(len(b), 1e8))).solve(T)
+    assert rel(stiff, hard, mesh) < 1e-5
+
+
+def test_surface_handles_are_met_and_match_reference():
+    mesh, b, T = bent_bar()
+    rng = np.random.default_rng(0)
+    V, F = mesh.V, mesh.F
+    ends = np.flatnonzero(np.isin(F, b).all(axis=1))[::2]
+    mid_faces = np.flatnonzero((V[F].mean(axis=1)[:, 0] > 1.5) & (V[F].mean(axis=1)[:, 0] < 2.5))[:3]
+    fids = np.concatenate([ends, mid_faces])
+    bary = rng.dirichlet(np.ones(3), size=len(fids))
+    hs = ig.Handles.from_surface_points(F, fids, bary, np.zeros((len(fids), 3)))
+    pts = hs.points(V)
+    # the end faces follow their vertices' motion; the middle points lift by 0.4
+    Vt = V.copy()
+    Vt[b] = T
+    targets = ig.Handles.from_surface_points(F, fids, bary, np.zeros((len(fids), 3))).points(Vt)
+    targets[len(ends):] = pts[len(ends):] + np.array([0.0, 0.4, 0.0])
+    h = hs.with_targets(targets)
+    p = Arap(iterations=6).prepare(mesh, h)
+    U = p.solve(targets)
+    assert rel(h.points(U), targets, mesh) < 1e-9
+    Ur = reference_arap(V, F, "spokes-and-rims", h.constraint_matrix(mesh.n_vertices), targets,
+                        p._start(targets), 6)
+    assert rel(U, Ur, mesh) < 1e-9
+    e = np.array([p.info["initial_energy"], *p.info["energies"]])
+    assert np.all(np.diff(e[1:]) <= 1e-12 * np.abs(e).max())
+
+
+# ---- rotation fit ---------------------------------------------------------------------------------
+def _random_rotations(rng, k):
+    Q = np.linalg.qr(rng.normal(size=(k, 3, 3)))[0]
+    Q *= np.sign(np.linalg.det(Q))[:, None, None]
+    return Q
+
+
+def _is_rotation(P):
+    return (np.abs(P @ P.transpose(0, 2, 1) - np.eye(3)).max() < 1e-12
+            and np.abs(np.linalg.det(P) - 1).max() < 1e-12)
+
+
+def test_rotation_fit_matches_svd_on_well_conditioned_matrices():
+    rng = np.random.default_rng(1)
+    k = 4000
+    U, Vt = _random_rotations(rng, k), _random_rotations(rng, k)
+    sig = -np.sort(-rng.uniform(0.2, 3.0, size=(k, 3)), axis=1)
+    sig[:, 1] = np.maximum(sig[:, 1], sig[:, 2] + 0.1)  # keeps even the reflections well conditioned
+    sig[:, 0] = np.maximum(sig[:, 0], sig[:, 1])
+    sig[k // 2:, 2] *= -1  # reflections: det < 0
+    scale = 10.0 ** rng.uniform(-8, 8, size=k)
+    S = scale[:, None, None] * (U * sig[:, None, :]) @ Vt
+    P = fit_rotations(S)
+    assert _is_rotation(P)
+    assert np.abs(P - fit_rotations_svd(S)).max() < 1e-12
+    assert np.abs(fit_rotations(S, method="svd") - fit_rotations_svd(S)).max() == 0
+    big = np.concatenate([S] * 6)  # above the parallel threshold
+    assert np.abs(fit_rotations(big) - np.concatenate([P] * 6)).max() == 0
+
+
+def test_rotation_fit_is_optimal_and_valid_on_degenerate_matrices():
+    rng = np.random.default_rng(2)
+    k = 500
+    U, Vt = _random_rotations(rng, k), _random_rotations(rng, k)
+    cases = [
+        np.array([1.0, 0.5, 0.0]),  # rank 2
+        np.array([1.0, 0.0, 0.0]),  # rank 1: not unique
+        np.array([1.0, 0.5, -0.5]),  # reflection with sigma2 == sigma3: not unique
+        np.array([1.0, 1.0, 1.0]),  # a rotation itself
+        np.array([1.0, 1.0, -1.0]),  # an improper rotation
+        np.array([1.0, 1e-9, 1e-12]),
+    ]
+    for sig in cases:
+        S = (U * sig) @ Vt
+        P = fit_rotations(S)
+        assert _is_rotation(P), sig
+        Q = fit_rotations_svd(S)
+        best = np.einsum("rij,rij->r", Q, S)
+        got = np.einsum("rij,rij->r", P, S)
+        assert np.all(got >= best - 1e-12), sig
+    S = np.zeros((3, 3, 3))
+    S[1] = np.nan
+    S[2, 0, 0] = 1.0
+    P = fit_rotations(S)
+    assert np.allclose(P[0], np.eye(3)) and np.allclose(P[1], np.eye(3)) and _is_rotation(P[[0, 2]])
+    rank2 = np.zeros((200, 3, 3))
+    rank2[:, :2, :2] = rng.normal(size=(200, 2, 2))  # planar covariances, as of a flat neighbourhood
+    gap = np.linalg.svd(rank2)[1][:, 1]
+    keep = gap > 0.05
+    assert np.abs(fit_rotations(rank2)[keep] - fit_rotations_svd(rank2)[keep]).max() < 1e-12
+
+
+def test_rotation_fit_rejects_bad_shapes():
+    with pytest.raises(ig.IglFaceError):
+        fit_rotations(np.zeros((3, 3)))
+    with pytest.raises(ig.IglFaceError):
+        fit_rotations(np.zeros((2, 3, 3)), method="qr")
+
+
+# ---- errors and plugin contract -------------------------------------------------------------------
+def test_bad_parameters_and_inputs(knight):
+    mesh, b, _ = knight
+    h = ig.Handles.at_rest(mesh.V, b)
+    for bad in ({"energy": "rims"}, {"iterations": 0}, {"iterations": 2.5}, {"tolerance": -1.0},
+                {"rotation_fit": "qr"}):
+        with pytest.raises(PluginError):
+            Arap(**bad).prepare(mesh, h)
+    p = Arap().prepare(mesh, h)
+    with pytest.raises(HandleError):
+        p.solve(np.zeros((len(b) + 1, 3)))
+    with pytest.raises(DeformError):
+        p.solve(mesh.V[b], initial=np.zeros((3, 3)))
+    with pytest.raises(HandleError):
+        Arap().prepare(mesh, ig.Handles.from_vertices([0, mesh.n_vertices], np.zeros((2, 3))))
+
+
+def test_inputs_are_not_modified(knight):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 0.5)
+    init = mesh.V.copy()
+    T0, init0 = T.copy(), init.copy()
+    p = Arap(iterations=2).prepare(mesh, ig.Handles.from_vertices(b, T))
+    U = p.solve(T, initial=init)
+    assert np.array_equal(T, T0) and np.array_equal(init, init0)
+    assert not np.shares_memory(U, init)
+
+
+def test_registered_with_capabilities():
+    cls = ig.registry.get("deformer", "arap")
+    assert cls is Arap
+    assert {"soft_handles", "surface_handles", "rigid_invariant", "iterative"} <= cls.capabilities
+    d = ig.registry.describe("deformer", "arap")
+    assert d["params"] == {"energy": "spokes-and-rims", "iterations": 10, "tolerance": None,
+                           "rotation_fit": "horn"}
