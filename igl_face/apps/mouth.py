@@ -257,7 +257,9 @@ def carried_expression(target_fit: Any, source_fit: Any, region: MouthRegion) ->
     each vertex; it is applied with ``region.weights`` (1 on the mouth, 0 from the region's border
     on), so the target moves only inside the region and the region's outline stays where the
     target photo has it: an open source mouth opens the target's lips, and the pixels around the
-    region are untouched.
+    region are untouched. A large change of expression can fold the region's inside over its
+    outline; ``swap_mouth`` therefore replaces only pixels inside the region's projection under
+    both the fitted and the carried geometry.
     """
     model = fit_model(target_fit)
     ident = np.asarray(target_fit.identity)
@@ -324,7 +326,12 @@ def swap_mouth(
     rt = rasterize(target_fit.camera.to_image(Vtc), Fc, (tw, th))
     Vs_img = source_fit.camera.to_image(Vsc)
     rs = rasterize(Vs_img, Fc, (sw, sh))
-    in_region = np.isin(rt.face_id, region_faces(region, len(F)))
+    rfaces = region_faces(region, len(F))
+    in_region = np.isin(rt.face_id, rfaces)
+    if carry_expression:
+        V0c, _ = mouth_cap(np.asarray(target_fit.vertices, np.float64), F, region)
+        r0 = rasterize(target_fit.camera.to_image(V0c), Fc, (tw, th))
+        in_region &= np.isin(r0.face_id, rfaces)
     pos = interpolate(rt, Vs_img)  # (th,tw,3): source x, y, depth of each target pixel's surface point
     inside = in_region & (pos[..., 0] >= 0) & (pos[..., 0] < sw) & (pos[..., 1] >= 0) & (pos[..., 1] < sh)
     visible = inside.copy()
