@@ -1,0 +1,162 @@
+"""Laplacian editing: the linear form against a direct KKT solve; the rotated form under twists."""
+
+from __future__ import annotations
+
+import igl
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from igl_face_plugins.deform_laplacian import Laplacian, uniform_laplacian
+
+from igl_face import Handles, Mesh, PluginError, registry
+from igl_face.energies import arap_energy
+from igl_face.testing_deformer import tube
+
+
+def rotation(axis, angle):
+    u = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+@pytest.fixture(scope="module")
+def bar():
+    """A long bumpy tube with its two end rings as handle groups 0 (fixed) and 1 (dragged)."""
+    na, nz = 16, 30
+    V, F = tube(na, nz)
+    V = V * [1, 1, 3]
+    mesh = Mesh(V, F)
+    n = len(V)
+    idx = np.r_[np.arange(na), np.arange(n - na, n)]
+    h = Handles.at_rest(V, idx, groups=np.r_[np.zeros(na, int), np.ones(na, int)])
+    return mesh, h
+
+
+def twist(h: Handles, angle: float, shift=(0.0, 0.0, 0.0)) -> np.ndarray:
+    T = h.targets.copy()
+    top = h.groups == 1
+    c = T[top].mean(axis=0)
+    T[top] = (T[top] - c) @ rotation([0, 0, 1], angle).T + c + shift
+    return T
+
+
+def operators(mesh: Mesh, weights: str):
+    V, F = mesh.V, mesh.F
+    if weights == "cotangent":
+        Lop = sp.csr_matrix(-igl.cotmatrix(V, F))
+        W = sp.diags(1.0 / igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI).diagonal())
+    else:
+        Lop = uniform_laplacian(F, len(V))
+        W = sp.eye(len(V))
+    return Lop, W
+
+
+@pytest.mark.parametrize("weights", ["cotangent", "uniform"])
+def test_linear_form_matches_kkt(bar, weights):
+    mesh, h = bar
+    V = mesh.V
+    Lop, W = operators(mesh, weights)
+    Q = Lop.T @ W @ Lop
+    C = h.constraint_matrix(len(V))
+    T = twist(h, 0.8, (0.5, 0.2, -0.3))
+    A = sp.bmat([[Q, C.T], [C, None]], format="csc")
+    ref = spla.spsolve(A, np.vstack([Lop.T @ W @ (Lop @ V), T]))[: len(V)]
+    X = Laplacian(rotate=False, weights=weights).prepare(mesh, h).solve(T)
+    assert np.abs(X - ref).max() <= 1e-8 * mesh.bbox_diagonal
+    assert np.abs(X[h.indices] - T).max() <= 1e-9 * mesh.bbox_diagonal
+
+
+@pytest.mark.parametrize("rotate", [False, True])
+@pytest.mark.parametrize("weights", ["cotangent", "uniform"])
+def test_translation_keeps_every_differential_coordinate(bar, rotate, weights):
+    mesh, h = bar
+    t = np.array([0.3, -0.7, 1.1])
+    X = Laplacian(rotate=rotate, weights=weights).prepare(mesh, h).solve(h.targets + t)
+    assert np.abs(X - (mesh.V + t)).max() <= 1e-9 * mesh.bbox_diagonal
+
+
+def test_cotangent_linear_form_is_biharmonic(bar):
+    mesh, h = bar
+    T = twist(h, 1.0, (0.3, 0.0, 0.0))
+    a = Laplacian(rotate=False).prepare(mesh, h).solve(T)
+    b = registry.create("deformer", "biharmonic").prepare(mesh, h).solve(T)
+    assert np.abs(a - b).max() <= 1e-9 * mesh.bbox_diagonal
+
+
+def delta_length_change(mesh: Mesh, X: np.ndarray, weights: str) -> float:
+    """Relative change of the lengths of the differential coordinates (the size of the details)."""
+    Lop, W = operators(mesh, weights)
+    d0 = np.linalg.norm(Lop @ mesh.V, axis=1)
+    d1 = np.linalg.norm(Lop @ X, axis=1)
+    w = W.diagonal()
+    return float(np.sqrt(np.sum(w * (d1 - d0) ** 2) / np.sum(w * d0**2)))
+
+
+@pytest.mark.parametrize("weights", ["cotangent", "uniform"])
+def test_rotated_form_keeps_details_under_a_large_twist(bar, weights):
+    mesh, h = bar
+    T = twist(h, 2.0)  # ~115 degrees about the bar's axis
+    lin = Laplacian(rotate=False, weights=weights).prepare(mesh, h).solve(T)
+    p = Laplacian(rotate=True, weights=weights, iterations=8).prepare(mesh, h)
+    rot = p.solve(T)
+    assert np.abs(rot[h.indices] - T).max() <= 1e-9 * mesh.bbox_diagonal
+    assert delta_length_change(mesh, rot, weights) < 0.5 * delta_length_change(mesh, lin, weights)
+    if weights == "cotangent":  # the ARAP energy measures distortion with the same cotangent weights
+        assert arap_energy(mesh.V, rot, mesh.F) < 0.5 * arap_energy(mesh.V, lin, mesh.F)
+    energies = p.info["energies"]
+    assert len(energies) == 9 and energies[-1] < 0.1 * energies[0]
+
+
+def test_rotated_form_follows_a_rigid_motion_of_all_handles(bar):
+    mesh, h = bar
+    R = rotation([1.0, 0.5, 0.2], 1.2)
+    t = np.array([1.0, 2.0, -0.5])
+    T = h.targets @ R.T + t
+    rigid = mesh.V @ R.T + t
+    errs = [
+        np.abs(Laplacian(rotate=it > 0, iterations=it).prepare(mesh, h).solve(T) - rigid).max()
+        for it in (0, 4, 20, 60)
+    ]
+    assert errs[0] > 0.1 * mesh.bbox_diagonal  # the linear form shears the bar
+    assert errs[0] > errs[1] > errs[2] > errs[3]
+    assert errs[3] < 1e-4 * mesh.bbox_diagonal
+
+
+def test_initial_guess_continues_the_iteration(bar):
+    mesh, h = bar
+    T = twist(h, 1.5)
+    p = Laplacian(rotate=True, iterations=2).prepare(mesh, h)
+    X2 = p.solve(T)
+    X4 = p.solve(T, initial=X2)
+    ref = Laplacian(rotate=True, iterations=4).prepare(mesh, h).solve(T)
+    assert np.abs(X4 - ref).max() <= 1e-9 * mesh.bbox_diagonal
+    assert p.info["path"] == "initial"
+
+
+def test_surface_and_soft_handles(bar):
+    mesh, h = bar
+    V, F = mesh.V, mesh.F
+    fixed = np.flatnonzero(h.groups == 0)
+    hs = Handles.from_surface_points(F, [200, 300], [[0.2, 0.3, 0.5], [0.6, 0.2, 0.2]], np.zeros((2, 3)))
+    hh = Handles(np.r_[h.vertices[fixed], hs.vertices], np.r_[h.bary[fixed], hs.bary], np.zeros((18, 3)))
+    T = hh.points(V)
+    T[16:] += [[0.5, 0.0, 0.2], [-0.3, 0.4, 0.0]]
+    for rotate in (False, True):
+        X = Laplacian(rotate=rotate).prepare(mesh, hh).solve(T)
+        assert np.abs(hh.points(X) - T).max() <= 1e-9 * mesh.bbox_diagonal
+    errs = [
+        np.abs(hh.points(Laplacian().prepare(mesh, hh.with_weights(np.full(18, w))).solve(T)) - T).max()
+        for w in (0.1, 10.0, 1e3)
+    ]
+    assert errs[0] > errs[1] > errs[2]
+
+
+def test_bad_parameters(bar):
+    mesh, h = bar
+    with pytest.raises(PluginError, match="weights"):
+        Laplacian(weights="mean-value").prepare(mesh, h)
+    with pytest.raises(PluginError, match="iterations"):
+        Laplacian(iterations=-1).prepare(mesh, h)
+    with pytest.raises(PluginError, match="rotate"):
+        Laplacian(rotate="yes").prepare(mesh, h)
