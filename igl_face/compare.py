@@ -19,6 +19,8 @@ displacement; ``igl_face.figures``), each atomically.
 shared data: the ARAP tutorial (405) with its knight and selection, each group moved as the
 tutorial's animation moves it at ``anim_t = 0.5``, and the biharmonic tutorial (401) with the
 bust of Max, group 1 moved by (0, -50, 0) and the other handle groups by (0, 0, -25).
+``model_face_setup(model)`` gives a model's mean face with ten landmark handles and a smile
+(``SMILE``), the case on which Face IK applies.
 """
 
 from __future__ import annotations
@@ -383,3 +385,43 @@ def _jsonable_info(info: Mapping[str, Any]) -> dict[str, Any]:
             continue
         out[str(k)] = _jsonable(v)
     return out
+
+
+# ---- a model face ---------------------------------------------------------------------------
+SMILE = {
+    # ibug-68 landmark (1-based): its move in mm on a face the size of the SFM mean (scaled to others)
+    31: (0.0, 0.0, 0.0),  # nose tip
+    37: (0.0, 0.0, 0.0),  # right eye, outer corner
+    46: (0.0, 0.0, 0.0),  # left eye, outer corner
+    20: (0.0, 3.0, 0.0),  # right brow, raised
+    25: (0.0, 3.0, 0.0),  # left brow, raised
+    49: (-4.0, 6.0, 0.0),  # right mouth corner, up and out
+    55: (4.0, 6.0, 0.0),  # left mouth corner, up and out
+    52: (0.0, 0.0, 0.0),  # upper lip, centre
+    58: (0.0, -2.0, 0.0),  # lower lip, centre, slightly down
+    9: (0.0, 0.0, 0.0),  # chin
+}
+"""The model-face case: ten landmark handles, a smile with raised brows."""
+
+SFM_DIAGONAL = 262.3
+"""Bounding-box diagonal of the SFM mean face (mm), the scale ``SMILE`` is written for."""
+
+
+def model_face_setup(model: Any = "sfm") -> tuple[Mesh, Handles]:
+    """A model's mean face (a model instance) with the ten ``SMILE`` landmark handles moved.
+
+    ``model`` is a ``MorphableModel`` or a name or ``.npz`` path for ``load_model``. The group of
+    each handle is its ibug landmark number.
+    """
+    from igl_face.models import load_model
+
+    m = load_model(model) if isinstance(model, (str, os.PathLike)) else model
+    mesh = m.mesh()
+    lms = np.array(sorted(SMILE))
+    idx = m.landmark_vertices[lms - 1]
+    if (idx < 0).any():
+        raise IglFaceError(f"model '{m.name}' has no vertex for ibug landmark(s) {lms[idx < 0].tolist()}")
+    scale = mesh.bbox_diagonal / SFM_DIAGONAL
+    moves = np.array([SMILE[i] for i in lms]) * scale
+    handles = Handles.from_vertices(idx, mesh.V[idx] + moves, groups=lms)
+    return mesh, handles

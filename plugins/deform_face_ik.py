@@ -89,9 +89,15 @@ class PreparedFaceIK(PreparedDeformation):
                 "face-ik needs a mesh that is a morphable-model instance (e.g. igl_face.fit(...).mesh "
                 "or model.mesh()); this mesh has none"
             )
-        sigma = float(params.sigma)
-        if not (np.isfinite(sigma) and sigma > 0):
+        try:
+            sigma = float(params.sigma)
+        except (TypeError, ValueError):
+            sigma = float("nan")
+        if isinstance(params.sigma, bool) or not (np.isfinite(sigma) and sigma > 0):
             raise DeformError(f"face-ik: sigma must be a positive number, got {params.sigma!r}")
+        for flag in ("identity", "expression", "relative"):
+            if not isinstance(getattr(params, flag), (bool, np.bool_)):
+                raise DeformError(f"face-ik: {flag} must be True or False, got {getattr(params, flag)!r}")
         if not (params.identity or params.expression):
             raise DeformError("face-ik: identity=False and expression=False leave nothing to solve")
         model = inst.model
@@ -150,6 +156,7 @@ class PreparedFaceIK(PreparedDeformation):
             self._PJ = np.ascontiguousarray(P[:, J])
             self._Q = np.linalg.inv(P[np.ix_(J, J)])
             self._Q = 0.5 * (self._Q + self._Q.T)
+            _box_qp(self._Q, -np.ones(J.size), self._lo, self._hi, 200)  # compile or load it now
         # Few handles: map targets (and bound multipliers) straight to vertices, with 3k + |J|
         # columns instead of d: the solve is bound by reading this matrix.
         self._G = None

@@ -264,3 +264,10 @@ def test_surrey_face_model_ten_handles():
     np.testing.assert_allclose(V, model.shape(ref[: model.n_identity], ref[model.n_identity:]),
                                atol=1e-9 * mesh.bbox_diagonal)
     assert (info["expression"] >= 0).all()
+
+
+@pytest.mark.parametrize("params", [{"sigma": 0.0}, {"sigma": "oops"}, {"sigma": True}, {"identity": "yes"}])
+def test_bad_parameters_are_named(toy, params):
+    mesh = toy.mesh()
+    with pytest.raises(DeformError, match=next(iter(params))):
+        FaceIK(**params).prepare(mesh, Handles.at_rest(mesh.V, [0]))

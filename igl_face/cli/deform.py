@@ -7,8 +7,10 @@
 
 ``MESH`` is a mesh file (OBJ, OFF, PLY, STL), or ``model:sfm`` / ``model:PATH.npz`` for the mean
 face of a morphable model as a model instance (so that ``face-ik`` applies; give its handles as
-JSON), or, for ``compare``, ``libigl:knight`` / ``libigl:bust`` for the libigl tutorial set-ups
-from the shared data (their selection files and tutorial motions; ``--handles`` not needed).
+JSON; without ``--handles`` the model-face case of ``igl_face.compare.model_face_setup`` is used:
+ten landmark handles and a smile), or ``libigl:knight`` / ``libigl:bust`` for the libigl
+tutorial set-ups from the shared data (their selection files and tutorial motions; no
+``--handles`` needed).
 ``H`` is a handle file (``.json``, or a libigl selection ``.dmat`` whose targets are the rest
 positions); ``--move GROUP=dx,dy,dz`` translates one handle group's targets (``-1``: every
 group not moved otherwise). Parameter values are Python literals (``10``, ``1e-3``, ``True``,
@@ -36,9 +38,11 @@ from igl_face.mesh import Mesh
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("deform", help="deform a mesh with one method",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("mesh", metavar="MESH", help="mesh file, or model:sfm / model:PATH.npz")
+    p.add_argument("mesh", metavar="MESH", help="mesh file, model:sfm / model:PATH.npz, or libigl:knight / "
+                   "libigl:bust")
     p.add_argument("--method", required=True, help="deformer name (see `igl-face plugins --kind deformer`)")
-    p.add_argument("--handles", required=True, metavar="H", help="handles (.json or .dmat selection)")
+    p.add_argument("--handles", metavar="H", help="handles (.json or .dmat selection); required "
+                   "except for model: and libigl: cases")
     p.add_argument("--out", required=True, metavar="OUT", help="deformed mesh (.obj, .off, .ply, .stl)")
     p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE", help="method parameter")
     p.add_argument("--move", action="append", default=[], metavar="GROUP=DX,DY,DZ",
@@ -100,7 +104,7 @@ def parse_moves(items: list[str]) -> dict[int, np.ndarray]:
 
 def load_case(spec: str, handles_path: str | None, moves: list[str]) -> tuple[Mesh, Handles, list[str], str]:
     """The mesh and handles named on the command line, the input files, and a case label."""
-    from igl_face.compare import libigl_setup, translate_groups
+    from igl_face.compare import libigl_setup
 
     inputs: list[str] = []
     if spec.startswith("libigl:"):
@@ -114,9 +118,14 @@ def load_case(spec: str, handles_path: str | None, moves: list[str]) -> tuple[Me
             name = spec.split(":", 1)[1]
             if not name:
                 raise IglFaceError("MESH 'model:' needs a model name or .npz path, e.g. model:sfm")
-            mesh = load_model(name).mesh()
             if os.path.exists(name):
                 inputs.append(name)
+            if not handles_path:
+                from igl_face.compare import model_face_setup
+
+                mesh, handles = model_face_setup(load_model(name))
+                return translate_case(mesh, handles, moves, inputs, spec)
+            mesh = load_model(name).mesh()
         else:
             from igl_face.mesh import load_mesh
 
@@ -131,6 +140,13 @@ def load_case(spec: str, handles_path: str | None, moves: list[str]) -> tuple[Me
         handles = Handles.load(handles_path, mesh.V, mesh.F)
     if handles_path:
         inputs.append(handles_path)
+    return translate_case(mesh, handles, moves, inputs, spec)
+
+
+def translate_case(mesh: Mesh, handles: Handles, moves: list[str], inputs: list[str],
+                   spec: str) -> tuple[Mesh, Handles, list[str], str]:
+    from igl_face.compare import translate_groups
+
     if moves:
         handles = translate_groups(handles, parse_moves(moves))
     return mesh, handles, inputs, spec
