@@ -247,25 +247,36 @@ def _read_json(text: str, name: str) -> np.ndarray:
     return _point_list(doc, name)
 
 
+def _ljson_points(group: Any) -> Any:
+    lms = group.get("landmarks") if isinstance(group, dict) else None
+    return lms.get("points") if isinstance(lms, dict) else None
+
+
 def _read_ljson(text: str, name: str) -> np.ndarray:
     doc = _json(text, name)
     if not isinstance(doc, dict):
         raise LandmarkError(f"{name}: not a menpo .ljson file (expected a JSON object)")
-    if "groups" in doc and isinstance(doc["groups"], dict):
-        groups = {k: g for k, g in doc["groups"].items() if isinstance(g, dict)}
-        sizes = {k: len(g.get("landmarks", {}).get("points", []) or []) for k, g in groups.items()}
-        pick = [k for k, s in sizes.items() if s == N_IBUG68] or list(groups)
-        if len(pick) != 1:
-            raise LandmarkError(f"{name}: {len(groups)} landmark groups ({', '.join(groups)}), none or "
-                                "several of 68 points; keep one group")
-        doc = groups[pick[0]]
-    elif "groups" in doc and isinstance(doc["groups"], list):
-        yx = [lm for g in doc["groups"] for lm in g.get("landmarks", [])]
+    groups = doc.get("groups")
+    if isinstance(groups, list):  # version 1: [{"label", "landmarks": [{"point": [y, x]}, ...]}, ...]
+        yx: list = []
+        for g in groups:
+            lms = g.get("landmarks") if isinstance(g, dict) else None
+            if not isinstance(lms, list):
+                raise LandmarkError(f"{name}: malformed .ljson group (expected a list of landmarks)")
+            yx.extend(lms)
         return _swap_shift(_point_list(yx, name))
-    lms = doc.get("landmarks")
-    if not isinstance(lms, dict) or "points" not in lms:
+    if isinstance(groups, dict):  # version 3: {"groups": {name: {"landmarks": {"points": ...}}}}
+        found = {k: _ljson_points(g) for k, g in groups.items()}
+        found = {k: v for k, v in found.items() if isinstance(v, list)}
+        pick = [k for k, v in found.items() if len(v) == N_IBUG68] or list(found)
+        if len(pick) != 1:
+            raise LandmarkError(f"{name}: {len(found)} landmark groups ({', '.join(found)}), none or "
+                                "several of 68 points; keep one group")
+        return _swap_shift(_point_list(found[pick[0]], name))
+    points = _ljson_points(doc)
+    if points is None:
         raise LandmarkError(f"{name}: not a menpo .ljson file: no landmarks.points")
-    return _swap_shift(_point_list(lms["points"], name))
+    return _swap_shift(_point_list(points, name))
 
 
 def _swap_shift(yx: np.ndarray) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 
 import numpy as np
@@ -277,3 +278,49 @@ def test_mirror_of_a_real_face_is_a_face():
     m[:, 0] = 1280 - m[:, 0]
     assert m[L.RIGHT_EYE_OUTER, 0] < m[L.LEFT_EYE_OUTER, 0]
     assert m[L.CONTOUR_RIGHT, 0].mean() < m[L.CONTOUR_LEFT, 0].mean()
+
+
+@pytest.mark.parametrize(
+    "name,text",
+    [
+        ("s.ljson", '{"groups": 5}'), ("s.ljson", '{"groups": {"a": 5}}'),
+        ("s.ljson", '{"groups": {"a": {"landmarks": 5}}}'),
+        ("s.ljson", '{"groups": {"a": {"landmarks": {"points": 5}}}}'), ("s.ljson", '{"groups": [5]}'),
+        ("s.ljson", '{"groups": [{"landmarks": 5}]}'), ("s.ljson", '{"landmarks": {"points": {"a": 1}}}'),
+        ("s.json", '{"points": 5}'), ("s.json", "null"), ("s.json", '[{"point": 5}]'),
+        ("s.json", "[[Infinity, 1]]"), ("s.json", '[[1, [2]]]'),
+    ],
+)
+def test_odd_structures_are_landmark_errors(tmp_path, name, text):
+    p = tmp_path / name
+    p.write_text(text)
+    with pytest.raises(LandmarkError, match=name.replace(".", r"\.")):
+        load_landmarks(p)
+
+
+def test_fuzzed_files_never_crash(tmp_path):
+    """Random edits of valid files load as 68 points or raise LandmarkError, never anything else."""
+    import random
+
+    rng = random.Random(0)
+    valid = {".pts": "version: 1\nn_points: 68\n{\n" + "1.5 2.5\n" * 68 + "}\n",
+             ".json": json.dumps(np.ones((68, 2)).tolist()),
+             ".ljson": json.dumps({"landmarks": {"points": np.ones((68, 2)).tolist()}}),
+             ".csv": "x,y\n" + "1,2\n" * 68}
+    alphabet = "0123456789.,;{}[]\"\n -eEnaNinfx:#"
+    for ext, text in valid.items():
+        p = tmp_path / f"f{ext}"
+        for _ in range(100):
+            t = list(text)
+            for _ in range(rng.randint(1, 4)):
+                k = rng.randrange(len(t)) if t else 0
+                r = rng.random()
+                if r < 0.4 and t:
+                    del t[k]
+                elif r < 0.8:
+                    t.insert(k, rng.choice(alphabet))
+                else:
+                    t = t[:k]
+            p.write_text("".join(t))
+            with contextlib.suppress(LandmarkError):
+                assert load_landmarks(p).shape == (68, 2)
