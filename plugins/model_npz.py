@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import os
 import zipfile
+import zlib
 from pathlib import Path
 from typing import ClassVar
 
@@ -47,6 +48,7 @@ SUPPORTED_VERSIONS = (1,)
 _FLOAT = ("mean", "identity_basis", "identity_std", "expression_basis", "expression_bounds")
 _INT = ("faces", "landmark_vertices", "contour_right", "contour_left")
 _TEXT = ("name", "units", "expression_kind")
+_UNREADABLE = (OSError, ValueError, EOFError, KeyError, RuntimeError, zipfile.BadZipFile, zlib.error)
 _REQUIRED = ("format", "format_version", *_TEXT, *_FLOAT, *_INT, "expression_names")
 
 
@@ -58,7 +60,7 @@ def read_model_npz(path: str | os.PathLike[str]) -> MorphableModel:
             arrays = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise ModelError(f"{p}: model file not found") from None
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+    except _UNREADABLE as exc:
         raise ModelError(f"{p}: not a readable .npz model file ({type(exc).__name__}: {exc})") from None
     missing = [k for k in _REQUIRED if k not in arrays]
     if missing:

@@ -180,3 +180,29 @@ def test_plugin_conformance():
     from igl_face.testing import check_plugin
 
     check_plugin("model", "npz")
+
+
+@pytest.mark.parametrize("saver", [np.savez, np.savez_compressed])
+def test_damaged_npz_never_crashes(tmp_path, saver):
+    """Random byte changes and truncations give a ModelError (or a valid model), never another error."""
+    import random
+
+    src = tmp_path / "ok.npz"
+    saver(src, **model_arrays(toy_model()))
+    data = src.read_bytes()
+    rng = random.Random(0)
+    p = tmp_path / "damaged.npz"
+    errors = 0
+    for _ in range(150):
+        b = bytearray(data)
+        for _ in range(rng.randint(1, 3)):
+            b[rng.randrange(len(b))] = rng.randrange(256)
+        if rng.random() < 0.2:
+            b = b[:rng.randrange(len(b))]
+        p.write_bytes(bytes(b))
+        try:
+            read_model_npz(p)
+        except ModelError as exc:
+            assert "damaged.npz" in str(exc)
+            errors += 1
+    assert errors > 0
