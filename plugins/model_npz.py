@@ -114,7 +114,7 @@ def read_model_npz(path: str | os.PathLike[str]) -> MorphableModel:
 
 
 class NpzModel(ModelLoader):
-    """A morphable model stored in igl-face's documented ``.npz`` format.
+    """A morphable model stored in igl-face's documented .npz format.
 
     Parameters
     ----------
