@@ -32,7 +32,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from igl_face.deform import Deformer, PreparedDeformation
-from igl_face.errors import DeformError
+from igl_face.errors import DeformError, HandleError, MeshError
 from igl_face.handles import Handles
 from igl_face.mesh import Mesh
 
@@ -83,6 +83,10 @@ class PreparedFaceIK(PreparedDeformation):
     """Face IK bound to one model instance and handle set."""
 
     def __init__(self, params: FaceIK, mesh: Mesh, handles: Handles) -> None:
+        if not isinstance(mesh, Mesh):
+            raise MeshError(f"face-ik: mesh must be an igl_face.Mesh, got {type(mesh).__name__}")
+        if not isinstance(handles, Handles):
+            raise HandleError(f"face-ik: handles must be igl_face.Handles, got {type(handles).__name__}")
         inst = mesh.instance
         if inst is None:
             raise DeformError(
