@@ -103,26 +103,29 @@ def mesh_info(mesh: Mesh) -> dict[str, Any]:
     ``boundary_edges``, ``non_manifold_edges``, ``edge_manifold``, ``non_manifold_vertices``,
     ``vertex_manifold``, ``manifold``, ``boundary_loops`` (holes and borders), ``boundary_loop_sizes``,
     ``components``, ``component_faces`` (largest first), ``unreferenced_vertices``, ``duplicate_faces``,
-    ``degenerate_faces`` (a repeated vertex), ``zero_area_faces``, ``closed``, ``euler_characteristic``,
+    ``degenerate_faces`` (a repeated vertex; left out of the edge, loop and component counts),
+    ``zero_area_faces``, ``closed``, ``euler_characteristic``,
     ``genus`` (for a closed manifold with one component, else ``None``).
     """
     V, F = mesh.V, mesh.F
     n, m = len(V), len(F)
-    topo = edge_topology(F)
+    is_degenerate = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
+    Ft = F[~is_degenerate]  # a face with a repeated vertex has no proper edges: leave it out of topology
+    topo = edge_topology(Ft)
     E, count, _ = topo
-    loops = boundary_loops(F, n, topo)
-    comp = face_components(F, topo)
+    loops = boundary_loops(Ft, n, topo) if len(Ft) else []
+    comp = face_components(Ft, topo) if len(Ft) else np.zeros(0, np.int64)
     comp_sizes = np.sort(np.bincount(comp))[::-1]
-    nmv = non_manifold_vertices(F, n, topo)
+    nmv = non_manifold_vertices(Ft, n, topo) if len(Ft) else np.zeros(0, np.int64)
     used = np.zeros(n, bool)
     used[F.ravel()] = True
     S = np.sort(F, axis=1)
     S = S[np.lexsort((S[:, 2], S[:, 1], S[:, 0]))]
     dup = int((S[1:] == S[:-1]).all(axis=1).sum())
-    degenerate = int(((F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])).sum())
+    degenerate = int(is_degenerate.sum())
     area2 = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
     n_used = int(used.sum())
-    chi = n_used - len(E) + m
+    chi = n_used - len(E) + len(Ft)
     nm_edges = int((count > 2).sum())
     closed = not loops
     manifold = nm_edges == 0 and len(nmv) == 0
