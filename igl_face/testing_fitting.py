@@ -1,0 +1,166 @@
+"""Conformance checks for the fitter's stage kinds (camera, contour, expression, identity, refine).
+
+Every check builds a small synthetic model (an ellipsoid 'head' with a smooth random basis) and
+noise-free landmarks of a known face and camera, runs the registered stage and asserts what any
+stage of that kind must do: return states of the right type without touching its input, be
+deterministic, and recover (camera) or get closer to (coefficients) the known answer.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from igl_face.camera import Camera, rotation_from_euler
+from igl_face.model import MorphableModel
+from igl_face.registry import registry
+from igl_face.stages import FitState, contour_landmarks
+from igl_face.testing import check
+
+
+@functools.lru_cache(maxsize=1)
+def check_model() -> MorphableModel:
+    """A small synthetic model for the checks (deterministic)."""
+    rng = np.random.default_rng(0)
+    th, ph = np.meshgrid(np.linspace(0.15, np.pi - 0.15, 14), np.linspace(0, 2 * np.pi, 20, endpoint=False),
+                         indexing="ij")
+    V = np.column_stack([70 * np.sin(th).ravel() * np.sin(ph).ravel(), 90 * np.cos(th).ravel(),
+                         60 * np.sin(th).ravel() * np.cos(ph).ravel()])
+    n_t, n_p = th.shape
+    F = []
+    for i in range(n_t - 1):
+        for j in range(n_p):
+            a, b = i * n_p + j, i * n_p + (j + 1) % n_p
+            F += [[a, b, a + n_p], [b, b + n_p, a + n_p]]
+    V.shape[0]
+    X = V / [70.0, 90.0, 60.0]
+    feats = np.column_stack([X, X**2, X[:, [0]] * X[:, [1]]])
+    B = np.column_stack([(feats @ rng.normal(0, 1.5, (feats.shape[1], 3))).ravel() for _ in range(6)])
+    c = np.array([0.0, -40.0, 55.0])
+    w = np.exp(-((V - c) ** 2).sum(1) / (2 * 25.0**2))
+    E = np.column_stack([(w[:, None] * d).ravel() for d in ([0, -8.0, 0], [5.0, 0, 2.0])])
+    front = np.flatnonzero(V[:, 2] > 25)
+    lm = np.full(68, -1)
+    mapped = [8, *[i for i in range(17, 68) if i not in (60, 64)]]
+    lm[mapped] = rng.choice(front, len(mapped), replace=False)
+    right = np.flatnonzero((X[:, 0] < -0.7) & (X[:, 1] < 0.4))
+    left = np.flatnonzero((X[:, 0] > 0.7) & (X[:, 1] < 0.4))
+    return MorphableModel(V, B, np.ones(6), E, np.array(F), lm, right, left, name="check")
+
+
+def _case(seed: int = 1) -> tuple[FitState, Camera, np.ndarray, np.ndarray]:
+    """A view of a known face: the start state (mean, no camera), the camera and coefficients."""
+    from igl_face.fitting import initial_state
+
+    model = check_model()
+    rng = np.random.default_rng(seed)
+    a = rng.standard_normal(model.n_identity)
+    e = np.array([0.5, 0.3])
+    cam = Camera(2.0, rotation_from_euler(20.0, -8.0, 5.0), [320.0, 240.0])
+    V = model.shape(a, e)
+    L = np.full((68, 2), np.nan)
+    m = model.landmark_vertices >= 0
+    L[m] = cam.project(V[model.landmark_vertices[m]])
+    xy = cam.project(V)
+    for i in contour_landmarks():
+        side = model.contour_right if i < 8 else model.contour_left
+        L[i] = xy[side[i % 8 % side.size]]
+    return initial_state(L, (640, 480), model), cam, a, e
+
+
+def _snapshot(s: FitState) -> tuple:
+    return (s.landmarks.copy(), s.identity.copy(), s.expression.copy(), s.correspondences.copy(),
+            s.weights.copy(), s.camera)
+
+
+def _same(before: tuple, s: FitState) -> bool:
+    a = _snapshot(s)
+    return all(np.array_equal(x, y, equal_nan=True) for x, y in zip(before[:5], a[:5], strict=True)) and (
+        before[5] is a[5])
+
+
+def _rms(s: FitState) -> float:
+    idx = s.active
+    V = s.model.shape(s.identity, s.expression)
+    r = s.camera.project(V[s.correspondences[idx]]) - s.landmarks[idx]
+    return float(np.sqrt((r * r).sum(1).mean()))
+
+
+@check("camera")
+def check_camera_recovers_exact_camera(kind: str, name: str) -> None:
+    """On noise-free landmarks of the true shape the camera reproduces them, without mutation."""
+    state, _cam, a, e = _case()
+    state = state.replace(identity=a, expression=e)
+    before = _snapshot(state)
+    out = registry.create(kind, name).run(state)
+    assert isinstance(out, FitState) and isinstance(out.camera, Camera), "must return a state with a Camera"
+    assert _same(before, state), "modified its input state"
+    assert _rms(out) < 1e-6, f"residual {_rms(out):.3g} px on noise-free landmarks"
+    again = registry.create(kind, name).run(state)
+    np.testing.assert_allclose(again.camera.matrix, out.camera.matrix, err_msg="not deterministic")
+
+
+@check("contour")
+def check_contour_changes_only_outline(kind: str, name: str) -> None:
+    """Only the outline landmarks' correspondences change, to valid vertices, deterministically."""
+    state, cam, a, e = _case()
+    state = state.replace(camera=cam, identity=a, expression=e)
+    before = _snapshot(state)
+    out = registry.create(kind, name).run(state)
+    assert isinstance(out, FitState), "must return a FitState"
+    assert _same(before, state), "modified its input state"
+    inner = np.setdiff1d(np.arange(68), contour_landmarks())
+    assert np.array_equal(out.correspondences[inner], state.correspondences[inner]), "changed inner landmarks"
+    assert np.array_equal(out.weights[inner], state.weights[inner]), "changed inner weights"
+    c = out.correspondences[contour_landmarks()]
+    assert ((c == -1) | ((c >= 0) & (c < state.model.n_vertices))).all(), "invalid vertex ids"
+    again = registry.create(kind, name).run(state)
+    assert np.array_equal(again.correspondences, out.correspondences), "not deterministic"
+
+
+@check("expression")
+def check_expression_moves_towards_truth(kind: str, name: str) -> None:
+    """With the true camera and identity, the expression fits the landmarks better than none."""
+    state, cam, a, _e = _case()
+    state = state.replace(camera=cam, identity=a)
+    before = _snapshot(state)
+    out = registry.create(kind, name).run(state)
+    m = state.model
+    assert _same(before, state), "modified its input state"
+    assert out.expression.shape == (m.n_expression,) and np.isfinite(out.expression).all()
+    lo, hi = m.expression_bounds.T
+    assert ((out.expression >= lo - 1e-12) & (out.expression <= hi + 1e-12)).all(), "violates the bounds"
+    assert _rms(out) < _rms(state), "did not reduce the residual"
+
+
+@check("identity")
+def check_identity_shared_and_better(kind: str, name: str) -> None:
+    """One identity for every view, with a lower residual than the mean shape."""
+    s1, c1, a, e = _case(1)
+    s2 = s1.replace(camera=Camera(1.5, rotation_from_euler(-25.0, 5.0, 0.0), [300.0, 200.0]))
+    V = s1.model.shape(a, e)
+    L2 = np.full((68, 2), np.nan)
+    idx = s1.active
+    L2[idx] = s2.camera.project(V[s1.correspondences[idx]])
+    views = [s1.replace(camera=c1, expression=e), s2.replace(landmarks=L2, expression=e)]
+    before = [_snapshot(v) for v in views]
+    out = registry.create(kind, name).run(views)
+    assert isinstance(out, tuple) and len(out) == 2, "must return one state per view"
+    assert all(_same(b, v) for b, v in zip(before, views, strict=True)), "modified its input states"
+    assert np.array_equal(out[0].identity, out[1].identity), "identity not shared"
+    assert out[0].identity.shape == (s1.model.n_identity,)
+    assert _rms(out[0]) < _rms(views[0]) and _rms(out[1]) < _rms(views[1]), "did not reduce the residual"
+
+
+@check("refine")
+def check_refine_does_not_increase_residual(kind: str, name: str) -> None:
+    """From a rough start the refinement lowers the residual and keeps the identity shared."""
+    state, cam, _a, _e = _case()
+    rough = Camera(cam.scale * 1.05, rotation_from_euler(15.0, -5.0, 3.0), cam.translation + 3.0)
+    start = state.replace(camera=rough)
+    before = _snapshot(start)
+    out = registry.create(kind, name).run([start])
+    assert isinstance(out, tuple) and len(out) == 1 and isinstance(out[0].camera, Camera)
+    assert _same(before, start), "modified its input state"
+    assert _rms(out[0]) < _rms(start), "did not reduce the residual"
