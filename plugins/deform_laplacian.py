@@ -18,6 +18,12 @@ Alexa 2007, not the implicit linearised similarity transforms of Sorkine et al. 
 coupled ``3n x 3n`` system costs far more to factorise; the rotations here are exact rotations,
 not linearised, so large turns do not scale the details.
 
+Cost: the linear form is one back-substitution per solve, or, when every handle group moves
+affinely, one dense product with responses precomputed in ``prepare`` (``igl_face.quadratic``);
+the rotated form adds ``iterations`` rounds of a rotation fit and a back-substitution (at 112k
+vertices about 0.1 s a round), and converges slowly for large turns: pass the previous result as
+``initial`` while dragging so that the rounds accumulate.
+
 Both forms are solved for the displacement ``x - V`` (exact at rest). With cotangent weights the
 linear form equals the biharmonic deformer (``k = 2``), as Botsch & Sorkine 2008 point out.
 """
