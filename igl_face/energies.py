@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 
@@ -59,34 +60,32 @@ def cotangent_weights(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     Edge ``e`` of face ``f`` joins ``F[f, (e+1)%3]`` and ``F[f, (e+2)%3]``, as in libigl's
     ``cotmatrix_entries``. Degenerate (zero-area) faces get weight 0 instead of infinity.
     """
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
-    P = V[F]  # (m,3,3)
-    C = np.zeros((len(F), 3))
-    for k in range(3):
-        a = P[:, (k + 1) % 3] - P[:, k]
-        b = P[:, (k + 2) % 3] - P[:, k]
-        cross = np.linalg.norm(np.cross(a, b), axis=1)
-        dot = np.einsum("ij,ij->i", a, b)
-        ok = cross > 0
-        C[ok, k] = 0.5 * dot[ok] / cross[ok]
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    C = np.empty((len(F), 3))
+    _cot_kernel(V, F, C)
     return C
 
 
 def cotmatrix(V: np.ndarray, F: np.ndarray, C: np.ndarray | None = None) -> sp.csr_matrix:
-    """``L (n,n)`` sparse cotangent Laplacian, ``L[i,j] = (cot α_ij + cot β_ij)/2``, rows sum to 0."""
-    F = np.asarray(F, dtype=np.int64)
+    """``L (n,n)`` sparse cotangent Laplacian, ``L[i,j] = (cot α_ij + cot β_ij)/2``, rows sum to 0.
+
+    Its pattern is ``vertex_adjacency``: every edge and the diagonal (cancelling entries stay).
+    """
+    F = np.ascontiguousarray(F, dtype=np.int64)
     if C is None:
         C = cotangent_weights(V, F)
     n = len(V)
-    i = F[:, EDGES[:, 0]].ravel()
-    j = F[:, EDGES[:, 1]].ravel()
-    c = C.ravel()
-    L = sp.coo_matrix(
-        (np.concatenate([c, c, -c, -c]), (np.concatenate([i, j, i, j]), np.concatenate([j, i, i, j]))),
-        shape=(n, n),
-    )
-    return L.tocsr()
+    indptr, indices = vertex_adjacency(n, F)
+    data = np.zeros(len(indices))
+    _fill_laplacian(F, np.ascontiguousarray(C, dtype=np.float64), indptr, indices, data)
+    return sp.csr_matrix((data, indices, indptr), shape=(n, n))
+
+
+def vertex_adjacency(n: int, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(indptr (n+1,), indices)`` int64: each vertex's neighbours and itself, sorted."""
+    indptr, indices, _, _ = _adjacency(n, np.ascontiguousarray(F, dtype=np.int64))
+    return indptr, indices
 
 
 def arap_terms(V0: np.ndarray, F: np.ndarray, energy: str = "spokes-and-rims",
@@ -116,6 +115,59 @@ def arap_terms(V0: np.ndarray, F: np.ndarray, energy: str = "spokes-and-rims",
     return ArapTerms(rot.ravel(), s.ravel(), d.ravel(), w.ravel(), len(V0))
 
 
+class ArapScatter(NamedTuple):
+    """An ARAP energy's covariance scatter as row-compressed arrays, both ways round.
+
+    By rotation: ``S[k][b, :] = sum_j data[j, b] U[indices[j], :]`` over ``j`` in row ``k``
+    (``sum w e d^T``, the local step; ``rotations.fit_rotations_sparse``). By vertex, the
+    transpose: ``rhs[v, :] = sum_j sum_b t_data[j, b] P[t_indices[j]][b, :]`` (the global
+    step's right-hand side ``sum w R e`` scattered to edge ends; ``rotations.scatter_rotations``).
+    """
+
+    indptr: np.ndarray
+    indices: np.ndarray
+    data: np.ndarray
+    t_indptr: np.ndarray
+    t_indices: np.ndarray
+    t_data: np.ndarray
+    n_rotations: int
+
+    def matrix(self) -> sp.csr_matrix:
+        """The scatter as ``A (3r, n)`` in ``covariance_scatter``'s layout."""
+        n = len(self.t_indptr) - 1
+        return sp.vstack([sp.csr_matrix((self.data[:, b].copy(), self.indices, self.indptr),
+                                        shape=(self.n_rotations, n)) for b in range(3)], format="csr")
+
+
+def arap_scatter(V0: np.ndarray, F: np.ndarray, energy: str = "spokes-and-rims",
+                 C: np.ndarray | None = None) -> ArapScatter:
+    """The covariance scatter of ``energy`` on rest mesh ``V0 (n,3)``, ``F (m,3)``, compiled.
+
+    The same operator as ``covariance_scatter(V0, arap_terms(V0, F, energy))``, built straight
+    from the faces (no term list), for the deformer's per-mesh preparation.
+    """
+    V0 = np.ascontiguousarray(V0, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    if energy not in ARAP_ENERGIES:
+        raise IglFaceError(f"unknown ARAP energy {energy!r}; use one of {', '.join(ARAP_ENERGIES)}")
+    if C is None:
+        C = cotangent_weights(V0, F)
+    C = np.ascontiguousarray(C, dtype=np.float64)
+    n, m = len(V0), len(F)
+    kind = ARAP_ENERGIES.index(energy)
+    adj_ptr, adj, vf_ptr, vf = _adjacency(n, F)
+    if energy == "elements":
+        ptr, idx = np.arange(0, 3 * m + 1, 3, dtype=np.int64), np.sort(F, axis=1).ravel()
+        t_ptr, t_idx = vf_ptr, vf
+    else:
+        ptr, idx, t_ptr, t_idx = adj_ptr, adj, adj_ptr, adj
+    data = np.zeros((len(idx), 3))
+    t_data = np.zeros((len(t_idx), 3))
+    _fill_scatter(V0, F, C, kind, ptr, idx, data, False)
+    _fill_scatter(V0, F, C, kind, t_ptr, t_idx, t_data, True)
+    return ArapScatter(ptr, idx, data, t_ptr, t_idx, t_data, m if energy == "elements" else n)
+
+
 def covariance_scatter(V0: np.ndarray, terms: ArapTerms) -> sp.csr_matrix:
     """``A (3r, n)`` sparse: ``covariances(A, U)`` are the per-rotation ``S[k] = sum w e d^T``.
 
@@ -125,16 +177,12 @@ def covariance_scatter(V0: np.ndarray, terms: ArapTerms) -> sp.csr_matrix:
     """
     V0 = np.asarray(V0, dtype=np.float64)
     r, s, d, w, nr = terms
-    n = len(V0)
-    rows = np.concatenate([r, r])
-    cols = np.concatenate([s, d])
     we = w[:, None] * (V0[s] - V0[d])  # (t,3)
-    blocks = []
-    for b in range(3):
-        Ab = sp.csr_matrix((np.concatenate([we[:, b], -we[:, b]]), (rows, cols)), shape=(nr, n))
-        Ab.sum_duplicates()
-        blocks.append(Ab)
-    return sp.vstack(blocks, format="csr")
+    indptr, indices, data = _coo_to_csr(nr, np.concatenate([r, r]), np.concatenate([s, d]),
+                                        np.concatenate([we, -we]))
+    shape = (nr, len(V0))
+    return sp.vstack([sp.csr_matrix((data[:, b].copy(), indices, indptr), shape=shape) for b in range(3)],
+                     format="csr")
 
 
 def covariances(A: sp.csr_matrix, U: np.ndarray) -> np.ndarray:
@@ -220,3 +268,184 @@ def max_displacement(V0: np.ndarray, V: np.ndarray) -> float:
     if V.shape != V0.shape or V0.ndim != 2 or V0.shape[1] != 3:
         raise MeshError(f"V and V0 must both have shape (n,3), got {V.shape} and {V0.shape}")
     return float(np.linalg.norm(V - V0, axis=1).max())
+
+
+# ---- compiled construction kernels ------------------------------------------------------------
+@numba.njit(cache=True, nogil=True)
+def _cot_kernel(V: np.ndarray, F: np.ndarray, C: np.ndarray) -> None:  # pragma: no cover - compiled
+    for f in range(F.shape[0]):
+        for k in range(3):
+            o = F[f, k]
+            p = F[f, (k + 1) % 3]
+            q = F[f, (k + 2) % 3]
+            a0 = V[p, 0] - V[o, 0]
+            a1 = V[p, 1] - V[o, 1]
+            a2 = V[p, 2] - V[o, 2]
+            b0 = V[q, 0] - V[o, 0]
+            b1 = V[q, 1] - V[o, 1]
+            b2 = V[q, 2] - V[o, 2]
+            c0 = a1 * b2 - a2 * b1
+            c1 = a2 * b0 - a0 * b2
+            c2 = a0 * b1 - a1 * b0
+            cross = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+            C[f, k] = 0.5 * (a0 * b0 + a1 * b1 + a2 * b2) / cross if cross > 0.0 else 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _coo_to_csr(nrows: int, rows: np.ndarray, cols: np.ndarray, vals: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """Row-compressed arrays with sorted, summed duplicates; ``vals (t,k)`` carries k values."""
+    t = rows.shape[0]
+    k = vals.shape[1]
+    start = np.zeros(nrows + 1, np.int64)
+    for i in range(t):
+        start[rows[i] + 1] += 1
+    for r in range(nrows):
+        start[r + 1] += start[r]
+    fill = start[:-1].copy()
+    bcols = np.empty(t, np.int64)
+    bvals = np.empty((t, k))
+    for i in range(t):
+        p = fill[rows[i]]
+        fill[rows[i]] += 1
+        bcols[p] = cols[i]
+        for q in range(k):
+            bvals[p, q] = vals[i, q]
+    indptr = np.zeros(nrows + 1, np.int64)
+    indices = np.empty(t, np.int64)
+    data = np.zeros((t, k))
+    tmp = np.empty(k)
+    nnz = 0
+    for r in range(nrows):
+        lo = start[r]
+        hi = start[r + 1]
+        for a in range(lo + 1, hi):  # insertion sort of the row's entries by column
+            c = bcols[a]
+            for q in range(k):
+                tmp[q] = bvals[a, q]
+            b = a
+            while b > lo and bcols[b - 1] > c:
+                bcols[b] = bcols[b - 1]
+                for q in range(k):
+                    bvals[b, q] = bvals[b - 1, q]
+                b -= 1
+            bcols[b] = c
+            for q in range(k):
+                bvals[b, q] = tmp[q]
+        last = -1
+        for a in range(lo, hi):
+            if bcols[a] != last:
+                last = bcols[a]
+                indices[nnz] = last
+                nnz += 1
+            for q in range(k):
+                data[nnz - 1, q] += bvals[a, q]
+        indptr[r + 1] = nnz
+    return indptr, indices[:nnz].copy(), data[:nnz].copy()
+
+
+@numba.njit(cache=True, nogil=True)
+def _adjacency(n: int, F: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
+    m = F.shape[0]
+    vf_ptr = np.zeros(n + 1, np.int64)
+    for f in range(m):
+        for k in range(3):
+            vf_ptr[F[f, k] + 1] += 1
+    for v in range(n):
+        vf_ptr[v + 1] += vf_ptr[v]
+    fill = vf_ptr[:-1].copy()
+    vf = np.empty(3 * m, np.int64)
+    longest = 0
+    for f in range(m):
+        for k in range(3):
+            v = F[f, k]
+            vf[fill[v]] = f
+            fill[v] += 1
+    for v in range(n):
+        longest = max(longest, vf_ptr[v + 1] - vf_ptr[v])
+    buf = np.empty(2 * longest + 1, np.int64)
+    indptr = np.zeros(n + 1, np.int64)
+    indices = np.empty(n + 6 * m, np.int64)
+    nnz = 0
+    for v in range(n):
+        cnt = 1
+        buf[0] = v
+        for a in range(vf_ptr[v], vf_ptr[v + 1]):
+            f = vf[a]
+            for k in range(3):
+                u = F[f, k]
+                if u != v:
+                    buf[cnt] = u
+                    cnt += 1
+        for a in range(1, cnt):
+            c = buf[a]
+            b = a
+            while b > 0 and buf[b - 1] > c:
+                buf[b] = buf[b - 1]
+                b -= 1
+            buf[b] = c
+        last = -1
+        for a in range(cnt):
+            if buf[a] != last:
+                last = buf[a]
+                indices[nnz] = last
+                nnz += 1
+        indptr[v + 1] = nnz
+    return indptr, indices[:nnz].copy(), vf_ptr, vf
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _find(indptr: np.ndarray, indices: np.ndarray, r: int, c: int) -> int:  # pragma: no cover
+    for j in range(indptr[r], indptr[r + 1]):
+        if indices[j] == c:
+            return j
+    return -1
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_laplacian(F: np.ndarray, C: np.ndarray, indptr: np.ndarray, indices: np.ndarray,
+                    data: np.ndarray) -> None:  # pragma: no cover - compiled
+    for f in range(F.shape[0]):
+        for e in range(3):
+            i = F[f, (e + 1) % 3]
+            j = F[f, (e + 2) % 3]
+            c = C[f, e]
+            data[_find(indptr, indices, i, j)] += c
+            data[_find(indptr, indices, j, i)] += c
+            data[_find(indptr, indices, i, i)] -= c
+            data[_find(indptr, indices, j, j)] -= c
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _add3(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, transpose: bool, r: int, v: int,
+          w: float, e0: float, e1: float, e2: float) -> None:  # pragma: no cover - compiled
+    j = _find(indptr, indices, v, r) if transpose else _find(indptr, indices, r, v)
+    data[j, 0] += w * e0
+    data[j, 1] += w * e1
+    data[j, 2] += w * e2
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_scatter(V: np.ndarray, F: np.ndarray, C: np.ndarray, kind: int, indptr: np.ndarray,
+                  indices: np.ndarray, data: np.ndarray, transpose: bool) -> None:  # pragma: no cover
+    for f in range(F.shape[0]):
+        for e in range(3):
+            s = F[f, (e + 1) % 3]
+            d = F[f, (e + 2) % 3]
+            c = C[f, e]
+            e0 = V[s, 0] - V[d, 0]
+            e1 = V[s, 1] - V[d, 1]
+            e2 = V[s, 2] - V[d, 2]
+            if kind == 0:  # spokes: the edge's two end vertices, c/2 each
+                for r in (s, d):
+                    _add3(indptr, indices, data, transpose, r, s, 0.5 * c, e0, e1, e2)
+                    _add3(indptr, indices, data, transpose, r, d, -0.5 * c, e0, e1, e2)
+            elif kind == 1:  # spokes and rims: the face's three vertices, c/3 each
+                for k in range(3):
+                    r = F[f, k]
+                    _add3(indptr, indices, data, transpose, r, s, c / 3.0, e0, e1, e2)
+                    _add3(indptr, indices, data, transpose, r, d, -c / 3.0, e0, e1, e2)
+            else:  # elements: the face, weight c
+                _add3(indptr, indices, data, transpose, f, s, c, e0, e1, e2)
+                _add3(indptr, indices, data, transpose, f, d, -c, e0, e1, e2)

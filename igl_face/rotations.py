@@ -74,11 +74,17 @@ def fit_rotations_svd(S: np.ndarray) -> np.ndarray:
 
 
 def warm_up() -> None:
-    """Compile (or load from the cache) both kernels, so that later calls pay no compile time."""
+    """Compile (or load from the cache) the kernels, so that later calls pay no compile time."""
     S = np.eye(3)[None].repeat(2, axis=0)
     out = np.empty_like(S)
     _horn_serial(S, out)
     _horn_parallel(S, out)
+    indptr = np.array([0, 1, 2], dtype=np.int64)
+    indices = np.array([0, 1], dtype=np.int64)
+    _sparse_fit_serial(indptr, indices, S[0], S[0], out)
+    _sparse_fit_parallel(indptr, indices, S[0], S[0], out)
+    _scatter_serial(indptr, indices, S[0], out, S[0], 1.0)
+    _scatter_parallel(indptr, indices, S[0], out, S[0], 1.0)
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True)
@@ -127,10 +133,15 @@ def _jacobi_top_eigvec(N: np.ndarray) -> np.ndarray:  # pragma: no cover - compi
 
 @numba.njit(cache=True, fastmath=False, nogil=True)
 def _horn_one(S: np.ndarray, r: int, out: np.ndarray) -> None:  # pragma: no cover - compiled
-    nrm = 0.0
-    for i in range(3):
-        for j in range(3):
-            nrm += S[r, i, j] * S[r, i, j]
+    _horn_fit(S[r, 0, 0], S[r, 0, 1], S[r, 0, 2], S[r, 1, 0], S[r, 1, 1], S[r, 1, 2],
+              S[r, 2, 0], S[r, 2, 1], S[r, 2, 2], out, r)
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True, inline="always")
+def _horn_fit(s00: float, s01: float, s02: float, s10: float, s11: float, s12: float,
+              s20: float, s21: float, s22: float, out: np.ndarray, r: int) -> None:  # pragma: no cover
+    nrm = s00 * s00 + s01 * s01 + s02 * s02 + s10 * s10 + s11 * s11 + s12 * s12
+    nrm += s20 * s20 + s21 * s21 + s22 * s22
     if not nrm > 0.0 or not np.isfinite(nrm):
         for i in range(3):
             for j in range(3):
@@ -138,15 +149,15 @@ def _horn_one(S: np.ndarray, r: int, out: np.ndarray) -> None:  # pragma: no cov
         return
     inv = 1.0 / np.sqrt(nrm)
     # Horn's matrix for rotating the first factor onto the second: best P for tr(P^T S) uses S^T.
-    xx = S[r, 0, 0] * inv
-    xy = S[r, 1, 0] * inv
-    xz = S[r, 2, 0] * inv
-    yx = S[r, 0, 1] * inv
-    yy = S[r, 1, 1] * inv
-    yz = S[r, 2, 1] * inv
-    zx = S[r, 0, 2] * inv
-    zy = S[r, 1, 2] * inv
-    zz = S[r, 2, 2] * inv
+    xx = s00 * inv
+    xy = s10 * inv
+    xz = s20 * inv
+    yx = s01 * inv
+    yy = s11 * inv
+    yz = s21 * inv
+    zx = s02 * inv
+    zy = s12 * inv
+    zz = s22 * inv
     n00 = xx + yy + zz
     n01 = yz - zy
     n02 = zx - xz
@@ -281,3 +292,107 @@ def _horn_serial(S: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - 
 def _horn_parallel(S: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
     for r in numba.prange(S.shape[0]):
         _horn_one(S, r, out)
+
+
+def fit_rotations_sparse(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, U: np.ndarray,
+                         out: np.ndarray) -> float:
+    """Covariances from a row-compressed scatter, and their best rotations, in one compiled pass.
+
+    Row ``r`` of the scatter (``indptr (r+1,) int64``, ``indices (nnz,) int64``, ``data (nnz,3)``)
+    gives ``S[r][b, :] = sum_j data[j, b] U[indices[j], :]`` for positions ``U (n,3)``; the best
+    rotation of each ``S[r]`` (as ``fit_rotations``) is written to ``out (r,3,3)``. Returns
+    ``sum_r tr(out[r]^T S[r])``. This is ARAP's local step without forming ``S``.
+    """
+    if len(indptr) - 1 >= PARALLEL_THRESHOLD:
+        return float(_sparse_fit_parallel(indptr, indices, data, U, out))
+    return float(_sparse_fit_serial(indptr, indices, data, U, out))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sparse_fit_row(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, U: np.ndarray,
+                    out: np.ndarray, r: int) -> float:  # pragma: no cover - compiled
+    s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
+    for j in range(indptr[r], indptr[r + 1]):
+        v = indices[j]
+        a0 = data[j, 0]
+        a1 = data[j, 1]
+        a2 = data[j, 2]
+        u0 = U[v, 0]
+        u1 = U[v, 1]
+        u2 = U[v, 2]
+        s00 += a0 * u0
+        s01 += a0 * u1
+        s02 += a0 * u2
+        s10 += a1 * u0
+        s11 += a1 * u1
+        s12 += a1 * u2
+        s20 += a2 * u0
+        s21 += a2 * u1
+        s22 += a2 * u2
+    _horn_fit(s00, s01, s02, s10, s11, s12, s20, s21, s22, out, r)
+    return (out[r, 0, 0] * s00 + out[r, 0, 1] * s01 + out[r, 0, 2] * s02
+            + out[r, 1, 0] * s10 + out[r, 1, 1] * s11 + out[r, 1, 2] * s12
+            + out[r, 2, 0] * s20 + out[r, 2, 1] * s21 + out[r, 2, 2] * s22)
+
+
+@numba.njit(cache=True, nogil=True)
+def _sparse_fit_serial(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, U: np.ndarray,
+                       out: np.ndarray) -> float:  # pragma: no cover - compiled
+    total = 0.0
+    for r in range(len(indptr) - 1):
+        total += _sparse_fit_row(indptr, indices, data, U, out, r)
+    return total
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _sparse_fit_parallel(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, U: np.ndarray,
+                         out: np.ndarray) -> float:  # pragma: no cover - compiled
+    total = 0.0
+    for r in numba.prange(len(indptr) - 1):
+        total += _sparse_fit_row(indptr, indices, data, U, out, r)
+    return total
+
+
+def scatter_rotations(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, P: np.ndarray,
+                      out: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """``out[v, :] = scale * sum_j sum_b data[j, b] P[indices[j]][b, :]`` over row ``v``, compiled.
+
+    With the by-vertex arrays of ``energies.ArapScatter`` this is ARAP's global right-hand side
+    ``sum w R e`` for rotations ``R = P^T``. ``out (n,3)`` is written and returned.
+    """
+    if len(indptr) - 1 >= PARALLEL_THRESHOLD:
+        _scatter_parallel(indptr, indices, data, P, out, scale)
+    else:
+        _scatter_serial(indptr, indices, data, P, out, scale)
+    return out
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _scatter_row(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, P: np.ndarray,
+                 out: np.ndarray, scale: float, v: int) -> None:  # pragma: no cover - compiled
+    b0 = b1 = b2 = 0.0
+    for j in range(indptr[v], indptr[v + 1]):
+        r = indices[j]
+        d0 = data[j, 0]
+        d1 = data[j, 1]
+        d2 = data[j, 2]
+        b0 += d0 * P[r, 0, 0] + d1 * P[r, 1, 0] + d2 * P[r, 2, 0]
+        b1 += d0 * P[r, 0, 1] + d1 * P[r, 1, 1] + d2 * P[r, 2, 1]
+        b2 += d0 * P[r, 0, 2] + d1 * P[r, 1, 2] + d2 * P[r, 2, 2]
+    out[v, 0] = scale * b0
+    out[v, 1] = scale * b1
+    out[v, 2] = scale * b2
+
+
+@numba.njit(cache=True, nogil=True)
+def _scatter_serial(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, P: np.ndarray,
+                    out: np.ndarray, scale: float) -> None:  # pragma: no cover - compiled
+    for v in range(len(indptr) - 1):
+        _scatter_row(indptr, indices, data, P, out, scale, v)
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _scatter_parallel(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, P: np.ndarray,
+                      out: np.ndarray, scale: float) -> None:  # pragma: no cover - compiled
+    for v in numba.prange(len(indptr) - 1):
+        _scatter_row(indptr, indices, data, P, out, scale, v)

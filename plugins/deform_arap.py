@@ -16,20 +16,12 @@ from typing import Any
 import numpy as np
 
 from igl_face.deform import Deformer, PreparedDeformation
-from igl_face.energies import (
-    ARAP_ENERGIES,
-    arap_terms,
-    cotangent_weights,
-    cotmatrix,
-    covariance_scatter,
-    covariances,
-    rotation_rhs,
-)
+from igl_face.energies import ARAP_ENERGIES, arap_scatter, cotangent_weights, cotmatrix, covariances
 from igl_face.errors import DeformError, HandleError, PluginError
 from igl_face.handles import Handles
 from igl_face.mesh import Mesh
 from igl_face.quadratic import ConstrainedQuadratic
-from igl_face.rotations import METHODS, fit_rotations
+from igl_face.rotations import METHODS, fit_rotations_sparse, fit_rotations_svd, scatter_rotations
 
 
 class Arap(Deformer):
@@ -104,9 +96,8 @@ class PreparedArap(PreparedDeformation):
         self._V0 = V0
         C = cotangent_weights(V0, mesh.F)
         self._L = cotmatrix(V0, mesh.F, C)
-        terms = arap_terms(V0, mesh.F, params.energy, C)
-        self._A = covariance_scatter(V0, terms)
-        self._AT = self._A.T.tocsr()
+        self._scatter = arap_scatter(V0, mesh.F, params.energy, C)
+        self._A = self._scatter.matrix() if params.rotation_fit == "svd" else None
         self._rest = float(-np.einsum("ij,ij->", V0, self._L @ V0))
         self._diag = max(mesh.bbox_diagonal, np.finfo(float).tiny)
         # E = tr(U^T (-L) U) - 2 tr(U^T rhs) + const  <=>  1/2 tr(U^T Q U) - tr(U^T B), Q = -2L, B = 2 rhs
@@ -134,9 +125,17 @@ class PreparedArap(PreparedDeformation):
             U[sel] += moved[sel] / wsum[sel, None]
         return U
 
-    def _energy(self, U: np.ndarray, S: np.ndarray, P: np.ndarray, targets: np.ndarray) -> float:
-        quad = float(-np.einsum("ij,ij->", U, self._L @ U))
-        e = quad + self._rest - 2.0 * float(np.einsum("rij,rij->", P, S))
+    def _local(self, U: np.ndarray, P: np.ndarray) -> float:
+        """Best rotations for ``U`` into ``P``; returns ``sum tr(P^T S)``."""
+        sc = self._scatter
+        if self._A is None:
+            return fit_rotations_sparse(sc.indptr, sc.indices, sc.data, U, P)
+        S = covariances(self._A, U)
+        P[:] = fit_rotations_svd(S)
+        return float(np.einsum("rij,rij->", P, S))
+
+    def _energy(self, U: np.ndarray, fit: float, targets: np.ndarray) -> float:
+        e = float(-np.einsum("ij,ij->", U, self._L @ U)) + self._rest - 2.0 * fit
         if self._C is not None:
             res = self._C @ U - targets
             e += float(np.einsum("k,ki,ki->", self.handles.weights, res, res))
@@ -146,26 +145,26 @@ class PreparedArap(PreparedDeformation):
         """Deformed vertices ``(n,3) float64``; ``initial (n,3)`` starts from a previous result."""
         T = self.handles.check_targets(targets)
         U = self._start(T) if initial is None else _check_initial(initial, self._V0.shape)
-        method = self.params["rotation_fit"]
         tol = self.params["tolerance"]
         n_iter = int(self.params["iterations"])
-        P = np.empty((self._A.shape[0] // 3, 3, 3))
+        sc = self._scatter
+        P = np.empty((sc.n_rotations, 3, 3))
+        B = np.empty_like(U)
         energies: list[float] = []
         initial_energy = float("nan")
         converged = False
         change = float("nan")
         it = 0
         while True:
-            S = covariances(self._A, U)
-            P = fit_rotations(S, method=method, out=P if method == "horn" else None)
-            e = self._energy(U, S, P, T)
+            e = self._energy(U, self._local(U, P), T)
             if it == 0:
                 initial_energy = e
             else:
                 energies.append(e)
             if it == n_iter or converged:
                 break
-            U_new = self._quad.solve(T, 2.0 * rotation_rhs(self._AT, P))
+            scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0)
+            U_new = self._quad.solve(T, B)
             change = float(np.sqrt(np.max(np.sum((U_new - U) ** 2, axis=1)))) / self._diag
             U = U_new
             it += 1

@@ -31,7 +31,10 @@ def test_cotangent_weights_and_laplacian_match_libigl():
     V, F = grid()
     C = en.cotangent_weights(V, F)
     assert np.abs(C - igl.cotmatrix_entries(V, F)).max() < 1e-12
-    assert abs(en.cotmatrix(V, F) - igl.cotmatrix(V, F)).max() < 1e-12
+    L = en.cotmatrix(V, F)
+    assert abs(L - igl.cotmatrix(V, F)).max() < 1e-12
+    indptr, indices = en.vertex_adjacency(len(V), F)
+    assert np.array_equal(L.indptr, indptr) and np.array_equal(L.indices, indices)
 
 
 def test_degenerate_face_gets_zero_weight():
@@ -125,3 +128,24 @@ def test_errors():
         en.max_displacement(V, V[:, :2])
     with pytest.raises(MeshError):
         en.area_change(np.zeros_like(V), V, F)
+
+
+@pytest.mark.parametrize("energy", en.ARAP_ENERGIES)
+def test_compiled_scatter_is_the_term_scatter(energy):
+    from igl_face.rotations import fit_rotations, fit_rotations_sparse, scatter_rotations
+
+    V, F = grid(7)
+    A = en.covariance_scatter(V, en.arap_terms(V, F, energy))
+    sc = en.arap_scatter(V, F, energy)
+    assert sc.n_rotations == A.shape[0] // 3
+    assert abs(sc.matrix() - A).max() < 1e-15
+    rng = np.random.default_rng(6)
+    U = rng.normal(size=V.shape)
+    S = en.covariances(A, U)
+    P = np.empty_like(S)
+    tr = fit_rotations_sparse(sc.indptr, sc.indices, sc.data, U, P)
+    assert np.abs(P - fit_rotations(S)).max() < 1e-14
+    assert tr == pytest.approx(np.einsum("rij,rij->", P, S), rel=1e-12)
+    out = np.empty_like(U)
+    scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, out, 2.0)
+    assert np.abs(out - 2.0 * en.rotation_rhs(sp_t(A), P)).max() < 1e-13
