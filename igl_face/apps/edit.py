@@ -6,7 +6,8 @@ its target is the point at the same depth whose projection is the drag's end. Th
 deformed with a registered deformer plugin, and the photo follows the motion of the projected mesh:
 every pixel covered by the deformed, projected, visible mesh takes its colour from the same surface
 point (triangle and barycentric coordinates) on the rest projection, a piecewise affine warp. Off
-the face the backward displacement is extended from the nearest face pixel and faded to zero
+the face the rim's backward displacement is extended smoothly (multi-scale normalised convolution)
+and faded to zero
 with the distance to the face, so nothing tears at the outline and pixels far from the face are
 copied unchanged.
 
@@ -220,22 +221,24 @@ def _handles(F: np.ndarray, fid: np.ndarray, bary: np.ndarray, targets: np.ndarr
 
 
 def warp_field(V1_img: np.ndarray, V0_xy: np.ndarray, F: np.ndarray, size: tuple[int, int],
-               fade: float = 0.15) -> np.ndarray:
+               fade: float = 0.15, rim: int = 2) -> np.ndarray:
     """Backward displacement ``(h,w,2) float32`` taking the rest projection to the deformed one.
 
     ``V1_img (n,3)``: deformed vertices in image space (x, y, depth); ``V0_xy (n,2)``: their rest
     projections. Inside the deformed mesh's visible projection, each pixel's displacement points to
-    the same surface point on the rest projection (a piecewise affine map). Outside, the boundary's
-    displacement is extended from the nearest face pixel (lightly smoothed) and multiplied by a
-    smoothstep of the distance to the face, reaching 0 at ``fade`` times the face's bounding-box
-    diagonal: continuous at the outline, zero far from the face.
+    the same surface point on the rest projection (a piecewise affine map). The outermost ``rim``
+    pixels of the projection (edge-on triangles at the silhouette, whose rest positions are
+    unreliable) and everything outside take the displacement of the face's edge, extended by
+    normalised convolution summed over Gaussian scales from 1 pixel to the fade width (smooth, and
+    dominated by the nearest edge pixels next to the face, so continuous there), times a smoothstep
+    of the distance that reaches 0 at ``fade`` times the face's bounding-box diagonal.
     """
     w, h = size
     ras = rasterize(V1_img, F, (w, h))
-    m = ras.mask
     disp = np.zeros((h, w, 2), np.float32)
-    if not m.any():
+    if not ras.mask.any():
         return disp
+    m = ras.mask
     src = interpolate(ras, V0_xy)
     cx, cy = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
     inner = np.zeros((h, w, 2), np.float32)
@@ -244,18 +247,40 @@ def warp_field(V1_img: np.ndarray, V0_xy: np.ndarray, F: np.ndarray, size: tuple
     ys, xs = np.nonzero(m)
     diag = float(np.hypot(np.ptp(xs) + 1, np.ptp(ys) + 1))
     reach = max(fade * diag, 2.0)
-    dist, label = cv2.distanceTransformWithLabels((~m).astype(np.uint8), cv2.DIST_L2, 5,
-                                                  labelType=cv2.DIST_LABEL_PIXEL)
-    zero = np.flatnonzero((~m).ravel() == 0)  # label l marks the l-th zero pixel in raster order
-    nearest = zero[np.clip(label.ravel() - 1, 0, zero.size - 1)]
-    ext = inner.reshape(-1, 2)[nearest].reshape(h, w, 2)
-    sigma = max(reach / 20.0, 1.0)
-    ext = cv2.GaussianBlur(ext, (0, 0), sigma)
+    k3 = np.ones((3, 3), np.uint8)
+    core = cv2.erode(m.astype(np.uint8), k3, iterations=rim) > 0 if rim > 0 else m
+    if not core.any():
+        core = m
+    dist = cv2.distanceTransform((~core).astype(np.uint8), cv2.DIST_L2, 5)
+    ring = (core & (cv2.erode(core.astype(np.uint8), k3) == 0)).astype(np.float32)
+    by, bx = np.nonzero(dist <= reach + 1)
+    box = np.s_[by.min():by.max() + 1, bx.min():bx.max() + 1]
+    r = ring[box]
+    vr = inner[box] * r[..., None]
+    num = np.zeros_like(vr)
+    den = np.zeros_like(r)
+    sigma = 1.0
+    while sigma <= 2 * reach:
+        num += _blur(vr, sigma)
+        den += _blur(r, sigma)
+        sigma *= 2.0
+    ext = np.zeros_like(inner)
+    ext[box] = num / np.maximum(den, 1e-12)[..., None]
     t = np.clip(1.0 - dist / reach, 0.0, 1.0)
     wgt = (t * t * (3.0 - 2.0 * t)).astype(np.float32)
-    disp = np.where(m[..., None], inner, ext * wgt[..., None]).astype(np.float32)
+    disp = np.where(core[..., None], inner, ext * wgt[..., None]).astype(np.float32)
     disp[~np.isfinite(disp)] = 0.0
     return disp
+
+
+def _blur(a: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian blur of ``a``; wide ones on an area-downsampled copy (a Gaussian pyramid step)."""
+    if sigma <= 4.0:
+        return cv2.GaussianBlur(a, (0, 0), sigma)
+    h, w = a.shape[:2]
+    f = sigma / 2.0
+    small = cv2.resize(a, (max(1, round(w / f)), max(1, round(h / f))), interpolation=cv2.INTER_AREA)
+    return cv2.resize(cv2.GaussianBlur(small, (0, 0), 2.0), (w, h), interpolation=cv2.INTER_LINEAR)
 
 
 def warp_image(img: np.ndarray, disp: np.ndarray) -> np.ndarray:
