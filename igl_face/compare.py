@@ -28,7 +28,9 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import time
+import types
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -425,3 +427,15 @@ def model_face_setup(model: Any = "sfm") -> tuple[Mesh, Handles]:
     moves = np.array([SMILE[i] for i in lms]) * scale
     handles = Handles.from_vertices(idx, mesh.V[idx] + moves, groups=lms)
     return mesh, handles
+
+
+class _CallableModule(types.ModuleType):
+    """``igl_face.compare`` names both this module and its ``compare`` function (the package's lazy
+    export); once the module is imported it shadows the function on the package, so calling the
+    module calls the function."""
+
+    def __call__(self, *args: Any, **kwargs: Any) -> ComparisonReport:
+        return compare(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

@@ -196,3 +196,13 @@ def test_sfm_model_face(tmp_path):
     assert (ik.info["expression"] >= 0).all()
     write_report(report, tmp_path)
     assert json.loads((tmp_path / "report.json").read_text())["mesh"]["model_instance"] is True
+
+
+def test_package_level_compare_is_callable(face_case):
+    import igl_face
+    import igl_face.compare as module
+
+    mesh, handles = face_case
+    for fn in (igl_face.compare, module):
+        report = fn(mesh, handles, methods=["face-ik"])
+        assert list(report.results) == ["face-ik"]
