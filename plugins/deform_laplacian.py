@@ -8,21 +8,28 @@ with ``weights="uniform"``, ``L = I - D^-1 A`` (each vertex minus the mean of it
 Sorkine et al.) and ``W = I``.
 
 The linear form (``rotate=False``) keeps ``δ`` in its rest orientation, so a large drag shears the
-details. The rotated form (``rotate=True``) turns each ``δ_i`` with the local deformation: it
-alternates fitting, for every vertex, the rotation ``R_i`` that best maps its rest one-ring spokes
-onto the deformed ones (weights ``|w_ij|``, in closed form, ``igl_face.rotations``), and solving
-``min_x |L x - R δ|^2_W`` with the one factorisation made in ``prepare``, starting from the linear
-solution. This is the iterative rotation of differential coordinates of Lipman et al. 2004
-("Differential coordinates for interactive mesh editing") in the local/global form of Sorkine &
-Alexa 2007, not the implicit linearised similarity transforms of Sorkine et al. 2004, whose
-coupled ``3n x 3n`` system costs far more to factorise; the rotations here are exact rotations,
-not linearised, so large turns do not scale the details.
+details. The rotated form (``rotate=True``) turns each ``δ_i`` by a rotation ``R_i`` that follows
+the deformation and solves ``min_x |L x - R δ|^2_W`` with the same factorisation:
+
+1. each handle group's rotation is fitted to its targets (Kabsch/Horn; identity for groups of fewer
+   than three non-collinear points), and spread over the surface by blending with the groups'
+   biharmonic weights, projected back onto rotations (the handle-driven propagation of Zayer et
+   al. 2005, "Harmonic guidance for surface deformation");
+2. ``iterations`` rounds then refit every vertex's rotation to its deformed one-ring spokes
+   (weights ``|w_ij|``, closed form, ``igl_face.rotations``) and re-solve: the iterative rotation
+   of differential coordinates of Lipman et al. 2004 ("Differential coordinates for interactive
+   mesh editing"), in the local/global form of Sorkine & Alexa 2007. A solve from ``initial``
+   skips step 1 and runs at least one round, so a drag that passes its last result refines as it
+   goes.
+
+The rotations are exact rotations, not the linearised similarity transforms of Sorkine et al. 2004
+(whose coupled ``3n x 3n`` system costs far more to factorise), so large turns do not scale the
+details, and a rigid motion of all handles moves the mesh rigidly.
 
 Cost: the linear form is one back-substitution per solve, or, when every handle group moves
-affinely, one dense product with responses precomputed in ``prepare`` (``igl_face.quadratic``);
-the rotated form adds ``iterations`` rounds of a rotation fit and a back-substitution (at 112k
-vertices about 0.1 s a round), and converges slowly for large turns: pass the previous result as
-``initial`` while dragging so that the rounds accumulate.
+affinely, one dense product with responses precomputed in ``prepare`` (``igl_face.quadratic``).
+The rotated form costs one back-substitution and one batched rotation fit, plus as much again per
+round (at 112k vertices about 0.1 s each).
 
 Both forms are solved for the displacement ``x - V`` (exact at rest). With cotangent weights the
 linear form equals the biharmonic deformer (``k = 2``), as Botsch & Sorkine 2008 point out.
@@ -45,6 +52,7 @@ from igl_face.quadratic import ConstrainedQuadratic
 from igl_face.rotations import fit_rotations
 
 WEIGHTS = ("cotangent", "uniform")
+MAX_GROUPS = 16
 
 
 class Laplacian(Deformer):
@@ -52,15 +60,16 @@ class Laplacian(Deformer):
 
     Parameters
     ----------
-    rotate : turn the differential coordinates with the local deformation (rotations fitted to
-        each vertex's one ring, alternated with the linear solve); ``False``: the linear form.
+    rotate : turn the differential coordinates with the deformation (handle-group rotations
+        blended over the surface, then refitted to each one ring); ``False``: the linear form.
     weights : ``"cotangent"`` (with inverse-area weighting) or ``"uniform"``.
-    iterations : rotation/solve rounds after the linear solve when ``rotate`` is true.
+    iterations : rounds of per-vertex rotation refits when ``rotate`` is true (see the module doc;
+        with uniform weights, many rounds can drift on irregular meshes).
 
     Soft handles add ``sum_i w_i |p_i(x) - t_i|^2`` to ``1/2 |L x - δ|^2_W`` scaled so that the
-    system matrix has unit mean diagonal. ``solve(targets, initial)`` with ``rotate`` starts the
-    rotation fit from ``initial`` instead of the linear solution. ``info`` holds ``energies``
-    (``|L x - R δ|^2_W`` after each solve, relative to ``|δ|^2_W``) and ``path`` of the linear solve.
+    system matrix has unit mean diagonal. ``info`` holds ``energies`` (``|L x - R δ|^2_W`` after
+    each solve, relative to ``|δ|^2_W``), ``iterations`` (rounds run) and ``path`` of the first solve
+    (``"groups"`` for the precomputed rigid-group responses, ``"factor"``, or ``"initial"``).
     """
 
     name: ClassVar[str] = "laplacian"
@@ -68,7 +77,7 @@ class Laplacian(Deformer):
         {"soft_handles", "surface_handles", "rigid_invariant", "iterative"}
     )
 
-    def __init__(self, *, rotate: bool = True, weights: str = "cotangent", iterations: int = 4) -> None:
+    def __init__(self, *, rotate: bool = True, weights: str = "cotangent", iterations: int = 1) -> None:
         self.rotate = rotate
         self.weights = weights
         self.iterations = iterations
@@ -116,7 +125,48 @@ class PreparedLaplacian(PreparedDeformation):
         if rotate:
             Cw = np.abs(cotangent_weights(V, F)) if weights == "cotangent" else np.full(F.shape, 0.5)
             self._A = covariance_scatter(V, arap_terms(V, F, "spokes", Cw))
+            self._prepare_group_rotations()
         self._info: dict[str, Any] = {}
+
+    def _prepare_group_rotations(self) -> None:
+        """Per handle group: rest points centred, and the group's smooth weight field ``(n,)``."""
+        h = self.handles
+        labels = np.unique(h.groups)
+        if len(labels) > MAX_GROUPS:
+            groups = [np.arange(h.k)]
+            W = np.ones((self.mesh.n_vertices, 1))
+        else:
+            groups = [np.flatnonzero(h.groups == g) for g in labels]
+            W = np.empty((self.mesh.n_vertices, len(groups)))
+            for gi, rows in enumerate(groups):
+                ind = np.zeros((h.k, 3))
+                ind[rows] = 1.0
+                W[:, gi] = self._quad.solve(ind)[:, 0]
+        self._groups = []
+        for rows in groups:
+            Pc = self._rest_points[rows] - self._rest_points[rows].mean(axis=0)
+            s = np.linalg.svd(Pc, compute_uv=False) if len(rows) >= 3 else np.zeros(1)
+            turns = len(s) >= 2 and s[1] > 1e-9 * s[0]
+            self._groups.append((rows, Pc, turns))
+        self._W = W
+
+    def _group_rotations(self, T: np.ndarray) -> np.ndarray | None:
+        """``(n,3,3)`` rotations blended from each group's best-fit rotation; None if all are identity."""
+        S = np.zeros((len(self._groups), 3, 3))
+        any_turn = False
+        for gi, (rows, Pc, turns) in enumerate(self._groups):
+            if turns:
+                Tc = T[rows] - T[rows].mean(axis=0)
+                S[gi] = Tc.T @ Pc
+                any_turn = True
+            else:
+                S[gi] = np.eye(3)
+        if not any_turn:
+            return None
+        Rg = fit_rotations(S)
+        if np.abs(Rg - np.eye(3)).max() == 0.0:
+            return None
+        return fit_rotations(np.einsum("ng,gab->nab", self._W, Rg))
 
     def _energy(self, X: np.ndarray, target_delta: np.ndarray) -> float:
         r = self._Lop @ X - target_delta
@@ -126,23 +176,34 @@ class PreparedLaplacian(PreparedDeformation):
         """Deformed vertices ``(n,3) float64`` for ``targets (k,3)``."""
         T = self.handles.check_targets(targets)
         V = self.mesh.V
-        if initial is None or not self.rotate:
+        if not self.rotate:
             X = V + self._quad.solve(T - self._rest_points)
             path = self._quad.last_path
             energies = [self._energy(X, self._delta)]
+        elif initial is None:
+            R = self._group_rotations(T)
+            if R is None:
+                X = V + self._quad.solve(T - self._rest_points)
+                energies = [self._energy(X, self._delta)]
+            else:
+                rdelta = np.einsum("nab,nb->na", R, self._delta)
+                X = V + self._quad.solve(T - self._rest_points, self._LtW @ (rdelta - self._delta))
+                energies = [self._energy(X, rdelta)]
+            path = self._quad.last_path
         else:
             X = _check_initial(initial, self.mesh.V.shape)
             path = "initial"
             energies = []
+        rounds = self.iterations if initial is None else max(self.iterations, 1)
         if self.rotate:
             P = np.empty((self.mesh.n_vertices, 3, 3))
-            for _ in range(self.iterations):
+            for _ in range(rounds):
                 P = fit_rotations(covariances(self._A, X), out=P)
                 # R_i = P_i^T maps rest spokes onto deformed ones
                 rdelta = np.einsum("nji,nj->ni", P, self._delta)
                 X = V + self._quad.solve(T - self._rest_points, self._LtW @ (rdelta - self._delta))
                 energies.append(self._energy(X, rdelta))
-        self._info = {"path": path, "energies": energies, "iterations": self.iterations if self.rotate else 0}
+        self._info = {"path": path, "energies": energies, "iterations": rounds if self.rotate else 0}
         return X
 
 

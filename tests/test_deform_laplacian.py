@@ -93,34 +93,65 @@ def delta_length_change(mesh: Mesh, X: np.ndarray, weights: str) -> float:
     return float(np.sqrt(np.sum(w * (d1 - d0) ** 2) / np.sum(w * d0**2)))
 
 
+@pytest.mark.parametrize("iterations", [0, 1, 4])
 @pytest.mark.parametrize("weights", ["cotangent", "uniform"])
-def test_rotated_form_keeps_details_under_a_large_twist(bar, weights):
+def test_rotated_form_keeps_details_under_a_large_twist(bar, weights, iterations):
     mesh, h = bar
-    T = twist(h, 2.0)  # ~115 degrees about the bar's axis
-    lin = Laplacian(rotate=False, weights=weights).prepare(mesh, h).solve(T)
-    p = Laplacian(rotate=True, weights=weights, iterations=8).prepare(mesh, h)
+    T = twist(h, 2.0, (0.5, 0.0, 0.0))  # ~115 degrees about the bar's axis, and a shift
+    plin = Laplacian(rotate=False, weights=weights).prepare(mesh, h)
+    lin = plin.solve(T)
+    p = Laplacian(rotate=True, weights=weights, iterations=iterations).prepare(mesh, h)
     rot = p.solve(T)
     assert np.abs(rot[h.indices] - T).max() <= 1e-9 * mesh.bbox_diagonal
-    assert delta_length_change(mesh, rot, weights) < 0.5 * delta_length_change(mesh, lin, weights)
+    assert delta_length_change(mesh, rot, weights) < 0.2 * delta_length_change(mesh, lin, weights)
     if weights == "cotangent":  # the ARAP energy measures distortion with the same cotangent weights
-        assert arap_energy(mesh.V, rot, mesh.F) < 0.5 * arap_energy(mesh.V, lin, mesh.F)
-    energies = p.info["energies"]
-    assert len(energies) == 9 and energies[-1] < 0.1 * energies[0]
+        assert arap_energy(mesh.V, rot, mesh.F) < 0.6 * arap_energy(mesh.V, lin, mesh.F)
+    assert len(p.info["energies"]) == iterations + 1 and p.info["iterations"] == iterations
+    assert p.info["energies"][-1] < 0.1 * plin.info["energies"][0]
 
 
-def test_rotated_form_follows_a_rigid_motion_of_all_handles(bar):
+def test_rotation_refits_lower_the_distortion(bar):
+    mesh, h = bar
+    T = twist(h, 3.0)
+    e = [arap_energy(mesh.V, Laplacian(iterations=it).prepare(mesh, h).solve(T), mesh.F) for it in (0, 2, 8)]
+    assert e[0] > e[1] > e[2]
+
+
+@pytest.mark.parametrize("weights", ["cotangent", "uniform"])
+def test_rotated_form_follows_a_rigid_motion_of_all_handles(bar, weights):
     mesh, h = bar
     R = rotation([1.0, 0.5, 0.2], 1.2)
     t = np.array([1.0, 2.0, -0.5])
     T = h.targets @ R.T + t
     rigid = mesh.V @ R.T + t
-    errs = [
-        np.abs(Laplacian(rotate=it > 0, iterations=it).prepare(mesh, h).solve(T) - rigid).max()
-        for it in (0, 4, 20, 60)
-    ]
-    assert errs[0] > 0.1 * mesh.bbox_diagonal  # the linear form shears the bar
-    assert errs[0] > errs[1] > errs[2] > errs[3]
-    assert errs[3] < 1e-4 * mesh.bbox_diagonal
+    lin = Laplacian(rotate=False, weights=weights).prepare(mesh, h).solve(T)
+    assert np.abs(lin - rigid).max() > 0.1 * mesh.bbox_diagonal  # the linear form shears the bar
+    for it in (0, 3):
+        X = Laplacian(weights=weights, iterations=it).prepare(mesh, h).solve(T)
+        assert np.abs(X - rigid).max() <= 1e-9 * mesh.bbox_diagonal
+
+
+def test_groups_too_small_to_turn(bar):
+    mesh, h = bar
+    # the fixed ring and single-vertex groups: no group turns, so the first solve is the linear one
+    groups = np.where(h.groups == 0, 0, 1 + np.arange(h.k) % 8)
+    hh = Handles(h.vertices, h.bary, h.targets, None, groups)
+    T = twist(h, 1.0)
+    X = Laplacian(iterations=0).prepare(mesh, hh).solve(T)
+    assert np.abs(X - Laplacian(rotate=False).prepare(mesh, hh).solve(T)).max() <= 1e-9 * mesh.bbox_diagonal
+
+
+def test_many_groups_share_one_rotation_and_stay_rigid_invariant(bar):
+    mesh, h = bar
+    hh = Handles(h.vertices, h.bary, h.targets, None, np.arange(h.k))  # more groups than MAX_GROUPS
+    T = twist(h, 1.0)
+    R = rotation([0.3, 1.0, 0.0], 0.9)
+    mesh2 = Mesh(mesh.V @ R.T, mesh.F)
+    h2 = Handles(hh.vertices, hh.bary, hh.targets @ R.T, None, hh.groups)
+    X = Laplacian(iterations=2).prepare(mesh, hh).solve(T)
+    X2 = Laplacian(iterations=2).prepare(mesh2, h2).solve(T @ R.T)
+    assert np.abs(X2 - X @ R.T).max() <= 1e-9 * mesh.bbox_diagonal
+    assert np.abs(X[hh.indices] - T).max() <= 1e-9 * mesh.bbox_diagonal
 
 
 def test_initial_guess_continues_the_iteration(bar):
