@@ -209,6 +209,7 @@ class _Core:
                 rhs += B
             return self.factor.solve(rhs)
         x = np.empty((self.N, m))
+        y = np.zeros((0, m))
         if self.factor is not None:
             rhs = -(self.R @ T)
             if B is not None:

@@ -168,3 +168,14 @@ def test_unconstrained_components(mesh):
     assert unconstrained_components(Q2, c).tolist() == [n]
     c[n + 7] = True
     assert unconstrained_components(Q2, c).size == 0
+
+
+def test_no_free_unknowns_left():
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    Q = sp.csr_matrix(-igl.cotmatrix(V, np.array([[0, 1, 2]])))
+    h = Handles(
+        np.array([[0, 0, 0], [1, 1, 1], [0, 1, 2]]), np.array([[1.0, 0, 0], [1, 0, 0], [0.2, 0.3, 0.5]]),
+        np.array([[0.0, 0, 0], [1, 0, 0], [0.3, 0.3, 0.3]]),
+    )
+    x = ConstrainedQuadratic(Q, h, 3).solve(h.targets)
+    assert np.abs(h.constraint_matrix(3) @ x - h.targets).max() < 1e-15
