@@ -1,0 +1,267 @@
+"""Deformation benchmark: every registered deformer against raw libigl, in the same run.
+
+    python benchmarks/deform.py [--sizes 3500,28000,112000] [--repeat 5] [--iterations 10]
+
+Meshes: pymeshlab's sample bunny (28k vertices), decimated with fast-simplification and
+upsampled with igl.upsample to the requested sizes. Handles: about 10% of the vertices, in two
+groups as in the libigl tutorials, the lowest 5% (fixed) and the highest 5% (rotated by 20
+degrees and moved by 10% of the bounding-box diagonal); a second set of targets adds a per-vertex
+perturbation, so that no group moves rigidly ("arbitrary targets").
+
+Columns: prepare and solve seconds (medians of ``--repeat`` runs after a warm-up), per-iteration
+seconds for iterative methods, and the first call in this process (prepare + solve, which
+includes numba's compile or cache load); ratios are libigl's time over ours (above 1: faster),
+except ``prepare / libigl`` (ours over libigl's: below 1 is faster). Baselines:
+``igl.arap_precomputation`` / ``igl.arap_solve`` (the same iteration count, spokes-and-rims),
+``igl.min_quad_with_fixed_precompute`` / ``_solve`` with the biharmonic operator
+``L M^-1 L``, and ``igl.harmonic(k=2)`` (a one-shot call that factorises every time).
+Face IK runs on the Surrey Face Model (3448 vertices, 10 landmark handles) when the model is
+available (``IGL_FACE_DATA``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import igl
+import numpy as np
+import scipy.sparse as sp
+
+import igl_face as ig
+from igl_face.registry import registry
+
+
+def timed(fn: Callable[[], object], repeat: int) -> float:
+    """Median wall time of ``repeat`` calls (after the caller's warm-up)."""
+    ts = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def bunny() -> tuple[np.ndarray, np.ndarray]:
+    import pymeshlab
+
+    path = Path(pymeshlab.__file__).parent / "tests" / "sample_meshes" / "bunny.obj"
+    if not path.exists():
+        sys.exit(f"pymeshlab's sample bunny is not at {path}")
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(path))
+    m = ms.current_mesh()
+    return m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
+
+
+def mesh_of_size(V: np.ndarray, F: np.ndarray, size: int) -> ig.Mesh:
+    import fast_simplification
+
+    while len(V) < 0.95 * size:
+        V, F = igl.upsample(V, F)
+    if len(V) > 1.05 * size:
+        V, F = fast_simplification.simplify(V, F, target_reduction=1.0 - size / len(V))
+        used = np.unique(F)
+        remap = np.full(len(V), -1)
+        remap[used] = np.arange(len(used))
+        V, F = V[used], remap[F]
+    return ig.Mesh(V, F)
+
+
+def handle_setup(mesh: ig.Mesh) -> tuple[ig.Handles, np.ndarray, np.ndarray]:
+    """Handles (two groups, 10% of vertices), rigid-group targets and arbitrary targets."""
+    V = mesh.V
+    n = len(V)
+    order = np.argsort(V[:, 1], kind="stable")
+    k = max(1, n // 20)
+    fixed, moved = order[:k], order[-k:]
+    b = np.concatenate([fixed, moved])
+    groups = np.r_[np.zeros(k, np.int64), np.ones(k, np.int64)]
+    th = np.radians(20)
+    R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    c = V[moved].mean(axis=0)
+    rigid = V[b].copy()
+    rigid[k:] = (V[moved] - c) @ R.T + c + np.array([0.1, 0.0, 0.0]) * mesh.bbox_diagonal
+    rng = np.random.default_rng(0)
+    arbitrary = rigid + 0.005 * mesh.bbox_diagonal * rng.normal(size=rigid.shape)
+    return ig.Handles.from_vertices(b, rigid, groups=groups), rigid, arbitrary
+
+
+def bench_deformer(name: str, mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndarray,
+                   arbitrary: np.ndarray, repeat: int, iterations: int) -> dict:
+    cls = registry.get("deformer", name)
+    if "needs_model" in cls.capabilities:
+        return {"skip": "needs a morphable-model instance; the bunny is not one (see the Face IK row)"}
+    params = {"iterations": iterations} if "iterations" in cls.param_names() else {}
+    deformer = registry.create("deformer", name, **params)
+    t = time.perf_counter()
+    try:
+        prepared = deformer.prepare(mesh, handles)
+        prepared.solve(rigid)
+    except ig.IglFaceError as exc:
+        return {"skip": f"cannot apply: {exc}"}
+    first = time.perf_counter() - t
+    prep = timed(lambda: deformer.prepare(mesh, handles), max(1, min(repeat, 3)))
+    solve_rigid = timed(lambda: prepared.solve(rigid), repeat)
+    prepared.solve(arbitrary)
+    solve_any = timed(lambda: prepared.solve(arbitrary), repeat)
+    per_it = None
+    if "iterative" in cls.capabilities:
+        its = prepared.info.get("iterations") or iterations
+        per_it = solve_any / max(int(its), 1)
+    return {"prepare": prep, "solve_rigid": solve_rigid, "solve_any": solve_any, "per_it": per_it,
+            "first": first}
+
+
+def bench_libigl(mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndarray, arbitrary: np.ndarray,
+                 repeat: int, iterations: int) -> dict[str, dict]:
+    V, F = mesh.V, mesh.F
+    b = handles.indices
+    out: dict[str, dict] = {}
+
+    def arap_pre() -> igl.ARAPData:
+        data = igl.ARAPData()
+        data.energy = igl.ARAP_ENERGY_TYPE_SPOKES_AND_RIMS
+        data.max_iter = iterations
+        igl.arap_precomputation(V, F, 3, b.astype(np.int32), data)
+        return data
+
+    data = arap_pre()
+    igl.arap_solve(rigid, data, V.copy())
+    pre = timed(arap_pre, max(1, min(repeat, 3)))
+    sol = timed(lambda: igl.arap_solve(arbitrary, data, V.copy()), max(1, min(repeat, 3)))
+    out["arap"] = {"prepare": pre, "solve_rigid": sol, "solve_any": sol, "per_it": sol / iterations}
+
+    L = igl.cotmatrix(V, F)
+    M = igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI)
+    Q = sp.csc_matrix(L @ sp.diags(1.0 / M.diagonal()) @ L)
+
+    def mq_pre() -> object:
+        d = igl.min_quad_with_fixed_data()
+        igl.min_quad_with_fixed_precompute(Q, b.astype(np.int64), sp.csc_matrix((0, len(V))), True, d)
+        return d
+
+    d = mq_pre()
+    zeros = np.zeros((len(V), 3))
+    empty = np.zeros((0, 3))
+    igl.min_quad_with_fixed_solve(d, zeros, rigid, empty)
+    pre = timed(mq_pre, max(1, min(repeat, 3)))
+    s_r = timed(lambda: igl.min_quad_with_fixed_solve(d, zeros, rigid, empty), repeat)
+    s_a = timed(lambda: igl.min_quad_with_fixed_solve(d, zeros, arbitrary, empty), repeat)
+    out["biharmonic"] = {"prepare": pre, "solve_rigid": s_r, "solve_any": s_a}
+    h = timed(lambda: igl.harmonic(V, F, b.astype(np.int64), arbitrary, 2), max(1, min(repeat, 2)))
+    out["harmonic"] = {"prepare": None, "solve_rigid": h, "solve_any": h}
+    return out
+
+
+def bench_face_ik(repeat: int) -> dict:
+    if "face-ik" not in registry.names("deformer"):
+        return {"skip": "no face-ik deformer registered"}
+    if not os.environ.get("IGL_FACE_DATA"):
+        return {"skip": "IGL_FACE_DATA is not set: the Surrey Face Model is needed"}
+    try:
+        model = ig.load_model("sfm")
+        mesh = model.mesh()
+    except ig.IglFaceError as exc:
+        return {"skip": f"the Surrey Face Model could not be loaded: {exc}"}
+    lm = np.asarray(model.landmark_vertices)
+    idx = np.unique(lm[lm >= 0])
+    idx = idx[np.linspace(0, len(idx) - 1, 10).astype(int)]
+    T = mesh.V[idx] + np.random.default_rng(1).normal(scale=2.0, size=(10, 3))
+    h = ig.Handles.from_vertices(idx, T)
+    deformer = registry.create("deformer", "face-ik")
+    t = time.perf_counter()
+    prepared = deformer.prepare(mesh, h)
+    prepared.solve(T)
+    first = time.perf_counter() - t
+    prep = timed(lambda: deformer.prepare(mesh, h), repeat)
+    sol = timed(lambda: prepared.solve(T), max(repeat, 50))
+    return {"prepare": prep, "solve_rigid": sol, "solve_any": sol, "first": first, "n": mesh.n_vertices}
+
+
+def fmt(x: float | None, unit: str = "s") -> str:
+    if x is None:
+        return "—"
+    if unit == "x":
+        return f"{x:.2f}x"
+    return f"{x * 1e3:.1f} ms" if x < 1 else f"{x:.2f} s"
+
+
+def ratio(a: float | None, b: float | None) -> float | None:
+    return None if a is None or b is None or b == 0 else a / b
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="3500,28000,112000", help="vertex counts, comma-separated")
+    ap.add_argument("--repeat", type=int, default=5, help="timed runs per measurement (median)")
+    ap.add_argument("--iterations", type=int, default=10, help="ARAP iterations (ours and libigl's)")
+    ap.add_argument("--deformers", default="", help="only these deformers (comma-separated)")
+    args = ap.parse_args(argv)
+    sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
+    names = registry.names("deformer")
+    if args.deformers:
+        names = [n for n in names if n in args.deformers.split(",")]
+    for f in registry.failures():
+        print(f"note: {f.kind} plugin {f.name} failed to load: {f.error}")
+    import platform
+
+    print(f"# Deformation benchmark ({platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"libigl {getattr(igl, '__version__', '2.6')}, repeat {args.repeat}, "
+          f"ARAP iterations {args.iterations})\n")
+    V0, F0 = bunny()
+    header = ("| vertices | method | prepare | solve, rigid groups | solve, arbitrary targets | "
+              "per iteration | first call | prepare / libigl | solve speed-up vs libigl |")
+    print(header)
+    print("|" + "---|" * 9)
+    skipped: list[str] = []
+    for size in sizes:
+        mesh = mesh_of_size(V0, F0, size)
+        handles, rigid, arbitrary = handle_setup(mesh)
+        n = mesh.n_vertices
+        base = bench_libigl(mesh, handles, rigid, arbitrary, args.repeat, args.iterations)
+        for name in names:
+            r = bench_deformer(name, mesh, handles, rigid, arbitrary, args.repeat, args.iterations)
+            if "skip" in r:
+                skipped.append(f"{name} at {n}: {r['skip']}")
+                continue
+            ref = base.get("arap" if name == "arap" else "biharmonic")
+            if name == "arap":
+                speed = ratio(ref["per_it"], r["per_it"])
+                speed_txt = f"{fmt(speed, 'x')} per iteration"
+            else:
+                speed = ratio(ref["solve_any"], r["solve_any"])
+                sr = ratio(ref["solve_rigid"], r["solve_rigid"])
+                speed_txt = f"{fmt(sr, 'x')} rigid, {fmt(speed, 'x')} arbitrary"
+            print(f"| {n} | {name} | {fmt(r['prepare'])} | {fmt(r['solve_rigid'])} | {fmt(r['solve_any'])} | "
+                  f"{fmt(r['per_it'])} | {fmt(r['first'])} | {fmt(ratio(r['prepare'], ref['prepare']), 'x')} "
+                  f"| {speed_txt} |")
+        b = base["arap"]
+        print(f"| {n} | libigl arap_precomputation / arap_solve | {fmt(b['prepare'])} "
+              f"| {fmt(b['solve_rigid'])} | {fmt(b['solve_any'])} | {fmt(b['per_it'])} | — | 1 | 1 |")
+        b = base["biharmonic"]
+        print(f"| {n} | libigl min_quad_with_fixed, biharmonic | {fmt(b['prepare'])} "
+              f"| {fmt(b['solve_rigid'])} | {fmt(b['solve_any'])} | — | — | 1 | 1 |")
+        b = base["harmonic"]
+        print(f"| {n} | libigl harmonic k=2 (one-shot) | — | {fmt(b['solve_rigid'])} | {fmt(b['solve_any'])} "
+              f"| — | — | — | — |")
+        sys.stdout.flush()
+    if "face-ik" in names:
+        r = bench_face_ik(args.repeat)
+        if "skip" in r:
+            skipped.append(f"face-ik on the Surrey Face Model: {r['skip']}")
+        else:
+            print(f"| {r['n']} (SFM) | face-ik, 10 handles | {fmt(r['prepare'])} | {fmt(r['solve_rigid'])} "
+                  f"| {fmt(r['solve_any'])} | — | {fmt(r['first'])} | — | — |")
+    for s in skipped:
+        print(f"\nskipped: {s}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
