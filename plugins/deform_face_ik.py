@@ -128,7 +128,7 @@ class PreparedFaceIK(PreparedDeformation):
         free = np.zeros(p + q, bool)
         free[:p] = bool(params.identity)
         free[p:] = bool(params.expression)
-        self._free = np.flatnonzero(free)
+        self._free = np.flatnonzero(free).astype(np.int64)
         fixed = np.where(free, 0.0, c0)
         B = np.ascontiguousarray(Bfull[:, self._free])
         d = B.shape[1]
@@ -150,61 +150,51 @@ class PreparedFaceIK(PreparedDeformation):
         center = c0[self._free] if params.relative else np.zeros(d)
         self._M = np.ascontiguousarray(P @ (H.T * wrow[None, :]))  # (d, 3k)
         self._c_off = P @ center
-        self._H, self._wrow = H, wrow
         self._c0, self._fixed, self._p = c0, fixed, p
 
         bounds = np.vstack([np.tile([-np.inf, np.inf], (p, 1)), model.expression_bounds])[self._free]
-        J = np.flatnonzero(np.isfinite(bounds).any(axis=1))
+        J = np.flatnonzero(np.isfinite(bounds).any(axis=1)).astype(np.int64)
         self._J, self._lo, self._hi = J, bounds[J, 0].copy(), bounds[J, 1].copy()
+        self._PJ = np.ascontiguousarray(P[:, J])
+        self._Q = np.eye(0)
         if J.size:
-            self._PJ = np.ascontiguousarray(P[:, J])
             self._Q = np.linalg.inv(P[np.ix_(J, J)])
-            self._Q = 0.5 * (self._Q + self._Q.T)
-            _box_qp(self._Q, -np.ones(J.size), self._lo, self._hi, 200)  # compile or load it now
+            self._Q = np.ascontiguousarray(0.5 * (self._Q + self._Q.T))
         # Few handles: map targets (and bound multipliers) straight to vertices, with 3k + |J|
         # columns instead of d: the solve is bound by reading this matrix.
         self._G = None
+        self._nv = 0
         if 3 * k + J.size < d:
-            cols = [B @ self._M] + ([B @ self._PJ] if J.size else [])
-            self._G = np.ascontiguousarray(np.hstack(cols))
-            self._v = np.zeros(3 * k + J.size)
+            self._G = np.ascontiguousarray(np.hstack([B @ self._M, B @ self._PJ]))
+            self._nv = 3 * k + J.size
         self._B = B
         self._base = base
         self._Vbase = base + B @ self._c_off
+        self._H = np.ascontiguousarray(H)
         self._info: dict[str, Any] = {}
+        # compile, or load from numba's cache, now rather than on the first drag
+        _solve_coefficients(self._M, self._c_off, self._H, np.zeros(3 * k), J, self._lo, self._hi,
+                            self._Q, self._PJ, self._free, self._fixed.copy(), np.empty(self._nv))
 
     def solve(self, targets: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
         t = self.handles.check_targets(targets)
         r = t.ravel() - self._h0
-        c = self._M @ r + self._c_off
-        delta = None
-        n_active = 0
-        if self._J.size:
-            y0 = c[self._J]
-            if (y0 < self._lo).any() or (y0 > self._hi).any():
-                y, ok = _box_qp(self._Q, y0, self._lo, self._hi, 200)
-                if not ok:
-                    raise DeformError("face-ik: the bounded solve did not converge in 200 iterations")
-                delta = self._Q @ (y - y0)
-                c = c + self._PJ @ delta
-                c[self._J] = y
-                n_active = int(np.count_nonzero((y <= self._lo) | (y >= self._hi)))
+        full = self._fixed.copy()
+        v = np.empty(self._nv)
+        n_active, err, ok = _solve_coefficients(self._M, self._c_off, self._H, r, self._J, self._lo,
+                                                self._hi, self._Q, self._PJ, self._free, full, v)
+        if not ok:
+            raise DeformError("face-ik: the bounded solve did not converge in 200 iterations")
         if self._G is not None:
-            v = self._v
-            v[: r.size] = r
-            v[r.size :] = 0.0 if delta is None else delta
             flat = self._G @ v
             flat += self._Vbase
         else:
-            flat = self._B @ c
+            flat = self._B @ full[self._free]
             flat += self._base
-        full = self._fixed.copy()
-        full[self._free] = c
-        res = (self._H @ c - r).reshape(-1, 3)
         self._info = {
             "identity": full[: self._p],
             "expression": full[self._p :],
-            "handle_error": float(np.sqrt((res * res).sum(axis=1)).max()),
+            "handle_error": err,
             "active_bounds": n_active,
         }
         return flat.reshape(-1, 3)
@@ -318,3 +308,42 @@ def _box_qp(Q, y0, lo, hi, max_iter):  # noqa: ANN001, ANN202
             return y, True
         at[worst] = 0
     return y, False
+
+
+@numba.njit(cache=True)
+def _solve_coefficients(M, c_off, H, r, J, lo, hi, Q, PJ, free, full, v):  # noqa: ANN001, ANN202
+    """The MAP coefficients for handle residuals ``r``: written into ``full`` at ``free``, and the
+    vector ``v = [r, bound multipliers]`` that ``G`` maps to vertices. Returns (active bounds,
+    largest handle error, converged)."""
+    c = M @ r + c_off
+    nJ = J.size
+    delta = np.zeros(nJ)
+    active = 0
+    ok = True
+    if nJ:
+        y0 = np.empty(nJ)
+        infeasible = False
+        for i in range(nJ):
+            y0[i] = c[J[i]]
+            if y0[i] < lo[i] or y0[i] > hi[i]:
+                infeasible = True
+        if infeasible:
+            y, ok = _box_qp(Q, y0, lo, hi, 200)
+            delta = Q @ (y - y0)
+            c += PJ @ delta
+            for i in range(nJ):
+                c[J[i]] = y[i]
+                if y[i] <= lo[i] or y[i] >= hi[i]:
+                    active += 1
+    for i in range(free.size):
+        full[free[i]] = c[i]
+    m3 = r.size
+    if v.size:
+        v[:m3] = r
+        v[m3:] = delta
+    res = H @ c - r
+    err = 0.0
+    for h in range(m3 // 3):
+        e = np.sqrt(res[3 * h] ** 2 + res[3 * h + 1] ** 2 + res[3 * h + 2] ** 2)
+        err = max(err, e)
+    return active, err, ok
