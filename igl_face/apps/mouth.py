@@ -443,10 +443,10 @@ def _outline(mask: np.ndarray) -> list[list[list[int]]]:
     return [c.reshape(-1, 2).tolist() for c in contours]
 
 
-def preview(before: np.ndarray, after: np.ndarray, *images: np.ndarray, height: int = 512) -> np.ndarray:
-    """Images side by side as one RGB uint8 picture of the given height."""
+def preview(*images: np.ndarray, labels: tuple[str, ...] = (), height: int = 512) -> np.ndarray:
+    """Images side by side as one RGB uint8 picture of the given height, each with an optional label."""
     tiles = []
-    for im in (before, after, *images):
+    for i, im in enumerate(images):
         col, _ = colour_layout(im)
         a = col.astype(np.float32)
         if col.dtype == np.uint16:
@@ -454,9 +454,16 @@ def preview(before: np.ndarray, after: np.ndarray, *images: np.ndarray, height: 
         if a.ndim == 2:
             a = np.repeat(a[:, :, None], 3, axis=2)
         s = height / a.shape[0]
-        tiles.append(cv2.resize(a, (max(1, round(a.shape[1] * s)), height), interpolation=cv2.INTER_AREA))
-    gap = np.full((height, 8, 3), 255.0, np.float32)
+        t = cv2.resize(a, (max(1, round(a.shape[1] * s)), height), interpolation=cv2.INTER_AREA)
+        t = np.ascontiguousarray(np.clip(t, 0, 255).astype(np.uint8))
+        if i < len(labels) and labels[i]:
+            scale = height / 700
+            org = (8, max(12, round(28 * scale)))
+            cv2.putText(t, labels[i], org, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 4, cv2.LINE_AA)
+            cv2.putText(t, labels[i], org, cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(t)
+    gap = np.full((height, 8, 3), 255, np.uint8)
     row = [tiles[0]]
     for t in tiles[1:]:
         row += [gap, t]
-    return np.clip(np.hstack(row), 0, 255).astype(np.uint8)
+    return np.hstack(row)

@@ -105,7 +105,7 @@ def _crop_preview(before: np.ndarray, after: np.ndarray, mask: np.ndarray) -> np
         pad = max(np.ptp(xs), np.ptp(ys))
         grown[max(0, ys.min() - pad):ys.max() + pad + 1, max(0, xs.min() - pad):xs.max() + pad + 1] = True
     x0, y0, x1, y1 = _box(grown)
-    return preview(before[y0:y1, x0:x1], after[y0:y1, x0:x1])
+    return preview(before[y0:y1, x0:x1], after[y0:y1, x0:x1], labels=("before", "after"))
 
 
 def parse_drag(text: str) -> tuple[float, float, float, float]:
@@ -190,7 +190,8 @@ def run_edit(args: argparse.Namespace) -> int:
         tiles = [r.image for r in results.values()]
         x0, y0, x1, y1 = _crop_box(img, tiles)
         pics = [img, *tiles, _handles_picture(img, next(iter(results.values())))]
-        write_image(args.preview, preview(*(t[y0:y1, x0:x1] for t in pics)))
+        labels = ("original", *results, f"drags (red), reached by {next(iter(results))} (green)")
+        write_image(args.preview, preview(*(t[y0:y1, x0:x1] for t in pics), labels=labels))
     return 0
 
 
