@@ -154,3 +154,40 @@ def test_mesh_is_immutable_and_copies():
     with pytest.raises(AttributeError):
         m.V = V0  # type: ignore[misc]
 
+
+
+def test_committed_samples_are_current(tmp_path):
+    """meshes/ holds exactly what the generators write (deterministic, each file < 200 KB)."""
+    from pathlib import Path
+
+    from igl_face.samples import write_samples
+
+    repo = Path(__file__).resolve().parent.parent / "meshes"
+    for p in write_samples(tmp_path):
+        assert p.stat().st_size < 200_000, p.name
+        assert (repo / p.name).read_bytes() == p.read_bytes(), f"meshes/{p.name} is stale: rerun make_samples"
+
+
+def test_sample_drags_are_what_they_say():
+    from igl_face.meshinfo import mesh_info
+    from igl_face.samples import sample, sample_path
+
+    mesh, h = sample("bar")
+    assert 2000 <= mesh.n_vertices <= 5000 and mesh_info(mesh)["closed"]
+    rest = h.points(mesh.V)
+    fixed, end = h.groups == 0, h.groups == 1
+    assert np.array_equal(h.targets[fixed], rest[fixed]) and np.allclose(rest[fixed, 0], -2)
+    # the moved end is a rigid motion of the rest end: 45 degrees of twist composed with 20 of bend
+    P, Q = rest[end] - rest[end].mean(0), h.targets[end] - h.targets[end].mean(0)
+    U, _, Wt = np.linalg.svd(P.T @ Q)
+    d = np.sign(np.linalg.det(Wt.T @ U.T))  # the end is planar: exclude the reflection
+    R = Wt.T @ np.diag([1, 1, d]) @ U.T
+    assert np.allclose(Q, P @ R.T, atol=1e-12)
+    angle = np.degrees(np.arccos((np.trace(R) - 1) / 2))
+    assert np.isclose(angle, 2 * np.degrees(np.arccos(np.cos(np.radians(22.5)) * np.cos(np.radians(10)))))
+    for name in ("plane", "sphere", "bumpy"):
+        m, hh = sample(name)
+        assert (np.linalg.norm(hh.targets - hh.points(m.V), axis=1) > 0).any()
+        assert set(hh.groups.tolist()) == {0, 1}
+        loaded = load_mesh(sample_path(name))
+        assert np.array_equal(loaded.V, m.V) and np.array_equal(loaded.F, m.F)
