@@ -267,11 +267,12 @@ def _diagnostics(states: Sequence[FitState], it: int, change: float, seconds: fl
     for s in states:
         idx = s.active
         r = _residuals(s)[idx]
+        corr = np.where(s.weights > 0, s.correspondences, -1)
         views.append({
-            "rms_residual_px": float(np.sqrt(np.mean(r * r))),
-            "mean_residual_px": float(np.mean(r)),
+            "rms_residual_px": float(np.sqrt(r @ r / r.size)),
+            "mean_residual_px": float(r.sum() / r.size),
             "n_correspondences": int(idx.size),
-            "correspondences": {int(i): int(s.correspondences[i]) for i in idx},
+            "correspondences": corr.tolist(),
             **{k: v for k, v in s.diagnostics.items() if isinstance(v, (int, float, str))},
         })
     d: dict[str, Any] = {"iteration": it, "change": change, "seconds": seconds}

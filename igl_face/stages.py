@@ -27,6 +27,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+import numba
 import numpy as np
 
 from igl_face.camera import Camera
@@ -177,21 +178,28 @@ class FitCache:
 
 
     def gram(self, rows: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """``(3,p,3,p)``: ``G[a,:,b,:] = sum_i w_i B_i[a]' B_i[b]`` over compact ``rows``, memoised.
+        """``(3,3,p,p)``: ``G[a,b] = sum_i w_i B_i[a]' B_i[b]`` over compact ``rows``, memoised.
 
         With it the identity block of the normal equations for any camera matrix ``M (2,3)`` is
-        ``tensordot(M'M, G, ((0,1),(0,2)))``, a few thousand operations instead of a product of
-        ``(2k,p)`` Jacobians.
+        ``sum_ab (M'M)_ab G[a,b]``, a few thousand operations instead of a product of ``(2k,p)``
+        Jacobians.
         """
         key = rows.tobytes() + w.tobytes()
         G = self._grams.get(key)
         if G is None:
             X = (self.identity[rows] * np.sqrt(w)[:, None, None]).reshape(rows.size, -1)
-            G = (X.T @ X).reshape(3, -1, 3, X.shape[1] // 3)
+            p = X.shape[1] // 3
+            G = np.ascontiguousarray((X.T @ X).reshape(3, p, 3, p).transpose(0, 2, 1, 3))
             if len(self._grams) > 256:
                 self._grams.clear()
             self._grams[key] = G
         return G
+
+    def split_rows(self, state: FitState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(idx, rows, outline)`` of the active landmarks: landmark indices, compact rows, and a
+        mask of the outline landmarks (whose vertices change between iterations)."""
+        idx = state.active
+        return idx, self.row_of[state.correspondences[idx]], self._contour_mask[idx]
 
     def identity_hessian(self, state: FitState, M: np.ndarray, sigma: float) -> np.ndarray:
         """``(p,p)``: ``sum_i w_i (M B_i)'(M B_i) / sigma^2`` over the active landmarks of ``state``.
@@ -199,12 +207,12 @@ class FitCache:
         The fixed landmarks go through the memoised ``gram``; the outline landmarks, whose vertices
         change, are summed directly.
         """
-        idx = state.active
+        idx, rows, outline = self.split_rows(state)
         w = state.weights[idx]
-        rows = self.row_of[state.correspondences[idx]]
-        outline = self._contour_mask[idx]
         fixed = ~outline
-        H = np.tensordot(M.T @ M, self.gram(rows[fixed], w[fixed]), ((0, 1), (0, 2)))
+        G = self.gram(rows[fixed], w[fixed])
+        p = G.shape[2]
+        H = ((M.T @ M).ravel() @ G.reshape(9, p * p)).reshape(p, p)
         if outline.any():
             J = np.matmul(M, self.identity[rows[outline]]) * np.sqrt(w[outline])[:, None, None]
             J = J.reshape(-1, J.shape[2])
@@ -284,34 +292,50 @@ def bounded_least_squares(
 
     Returns ``x : (q,) float64``. Small problems (a few dozen variables) are solved exactly.
     """
-    q = g.size
-    if q == 0:
+    if g.size == 0:
         return np.zeros(0)
-    x = np.clip(np.zeros(q) if x0 is None else np.asarray(x0, np.float64), lo, hi)
+    x = np.clip(np.zeros(g.size) if x0 is None else np.asarray(x0, np.float64), lo, hi)
+    return _active_set(np.ascontiguousarray(H, np.float64), np.ascontiguousarray(g, np.float64),
+                       np.ascontiguousarray(lo, np.float64), np.ascontiguousarray(hi, np.float64), x)
+
+
+@numba.njit(cache=True)
+def _active_set(H, g, lo, hi, x):  # noqa: ANN001, ANN202
+    q = g.size
     fixed = (x <= lo) | (x >= hi)
     for _ in range(4 * q + 4):
-        free = ~fixed
+        fi = np.flatnonzero(~fixed)
+        xi = np.flatnonzero(fixed)
         y = x.copy()
-        if free.any():
-            rhs = g[free] - H[np.ix_(free, fixed)] @ x[fixed]
-            y[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
-        d = y - x
-        with np.errstate(divide="ignore", invalid="ignore"):
-            step = np.where(d < 0, (lo - x) / d, np.where(d > 0, (hi - x) / d, np.inf))
-        step[fixed] = np.inf
-        t = float(step.min()) if step.size else np.inf
+        if fi.size:
+            rhs = g[fi] - H[fi][:, xi] @ x[xi]
+            y[fi] = np.linalg.solve(H[fi][:, fi], rhs)
+        t = np.inf
+        j = -1
+        for i in fi:
+            d = y[i] - x[i]
+            if d < 0:
+                st = (lo[i] - x[i]) / d
+            elif d > 0:
+                st = (hi[i] - x[i]) / d
+            else:
+                st = np.inf
+            if st < t:
+                t, j = st, i
         if t >= 1.0:
             x = y
             grad = H @ x - g
-            release = fixed & (((x <= lo) & (grad < 0)) | ((x >= hi) & (grad > 0)))
-            if not release.any():
+            best, jr = -1.0, -1
+            for i in xi:
+                out = (x[i] <= lo[i] and grad[i] < 0) or (x[i] >= hi[i] and grad[i] > 0)
+            if out and abs(grad[i]) > best:
+                    best, jr = abs(grad[i]), i
+            if jr < 0:
                 return x
-            j = int(np.argmax(np.where(release, np.abs(grad), -1.0)))
-            fixed[j] = False
+            fixed[jr] = False
         else:
-            x = np.clip(x + t * d, lo, hi)
-            j = int(np.argmin(step))
-            x[j] = lo[j] if d[j] < 0 else hi[j]
+            x = np.minimum(np.maximum(x + t * (y - x), lo), hi)
+            x[j] = lo[j] if y[j] < x[j] else hi[j]
             fixed[j] = True
     return x
 

@@ -41,7 +41,8 @@ def nearest_scaled_rotation(A: np.ndarray) -> tuple[float, np.ndarray]:
     """``(s, R (3,3))`` with ``s * FLIP @ R[:2]`` nearest to ``A (2,3)`` (SVD of ``FLIP @ A``)."""
     U, S, Vt = np.linalg.svd(FLIP @ A, full_matrices=False)
     R2 = U @ Vt
-    R = np.vstack([R2, np.cross(R2[0], R2[1])])
+    a, b = R2
+    R = np.array([a, b, [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]])
     return float(S.mean()), R
 
 

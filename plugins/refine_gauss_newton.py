@@ -82,6 +82,39 @@ class GaussNewton(RefineStage):
         self.blendshape_regularisation = blendshape_regularisation
 
     def run(self, states: Sequence[FitState]) -> tuple[FitState, ...]:
+        if len(states) == 1 and states[0].camera.affine is None and self.max_steps > 0:
+            fast = self._run_compiled(states[0])
+            if fast is not None:
+                return (fast,)
+        return self._run_numpy(states)
+
+    def _run_compiled(self, st: FitState) -> FitState | None:
+        try:
+            from igl_face_plugins._gauss_newton_kernel import gauss_newton_single
+        except ImportError:  # numba unavailable: the numpy path does the same
+            return None
+        model = st.model
+        cache = fit_cache(model)
+        sigma = noise_pixels(st, self.noise, self.noise_px)
+        idx, rows, outline = cache.split_rows(st)
+        w = st.weights[idx]
+        fixed = ~outline
+        G = cache.gram(rows[fixed], w[fixed])
+        p = model.n_identity
+        lam = 1.0 if model.expression_kind == "pca" else float(self.blendshape_regularisation)
+        lo, hi = model.expression_bounds[:, 0], model.expression_bounds[:, 1]
+        cam = st.camera
+        R, s, t, a, e, steps, energy = gauss_newton_single(
+            cache.mean[rows], cache.identity[rows], cache.expression[rows], st.landmarks[idx],
+            w / sigma**2, G.reshape(9, p * p), 1.0 / sigma**2, np.flatnonzero(outline),
+            cam.rotation, cam.scale, cam.translation, st.identity.astype(np.float64),
+            st.expression.astype(np.float64), lo, hi, lam, bool(np.isfinite(model.expression_bounds).any()),
+            int(self.max_steps), float(self.tolerance),
+        )
+        diag = {**st.diagnostics, "refine_steps": int(steps), "energy": float(energy)}
+        return st.replace(camera=Camera(s, R, t), identity=a, expression=e, diagnostics=diag)
+
+    def _run_numpy(self, states: Sequence[FitState]) -> tuple[FitState, ...]:
         model = states[0].model
         cache = fit_cache(model)
         p, q = model.n_identity, model.n_expression
