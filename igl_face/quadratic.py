@@ -24,6 +24,7 @@ libigl tutorials), the solution is a sum of responses precomputed at prepare tim
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -35,6 +36,19 @@ from igl_face.errors import DeformError, HandleError
 from igl_face.handles import Handles
 
 __all__ = ["CholeskyFactor", "ConstrainedQuadratic", "unconstrained_components"]
+
+
+@functools.cache
+def _blas_controller() -> Any:
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
+def single_blas_thread() -> Any:
+    """A context in which BLAS runs on one thread: thin dense products are many times faster so
+    (and do not stall when the cores are busy)."""
+    return _blas_controller().limit(limits=1, user_api="blas")
 
 
 class CholeskyFactor:
@@ -325,13 +339,14 @@ class ConstrainedQuadratic:
         if T.shape != (self.k, 3):
             raise HandleError(f"targets must have shape ({self.k}, 3), got {T.shape}")
         if B is None and self._resp is not None:
-            Z = self._affine_params(T)
-            if Z is not None:
-                self.last_path = "groups"
-                x = (self._resp @ Z.ravel()).reshape(self.n, 3) if self.coupled else self._resp @ Z
-                if self._x0 is not None:
-                    x += self._x0
-                return x
+            with single_blas_thread():
+                Z = self._affine_params(T)
+                if Z is not None:
+                    self.last_path = "groups"
+                    x = (self._resp @ Z.ravel()).reshape(self.n, 3) if self.coupled else self._resp @ Z
+                    if self._x0 is not None:
+                        x += self._x0
+                    return x
         self.last_path = "factor"
         Bx = self.B if B is None else _check_B(B, self.n)
         if self.coupled:
