@@ -5,7 +5,8 @@ skipping, with the reason, those that cannot apply (a method that needs a morpha
 instance on a plain mesh, surface-point or soft handles for a method that does not declare them,
 a ``DeformError`` from ``prepare``). For each method it records::
 
-    prepare_seconds, solve_seconds          wall-clock; solve is the fastest of up to 5 solves
+    prepare_seconds, solve_seconds          wall-clock, after a warm-up on a tiny mesh (so that JIT
+                                            compilation is not counted); solve: the fastest of up to 5
     handle_error, handle_error_relative     max_i |points_i(V) - target_i|, and / bbox diagonal
     arap_energy, dirichlet_energy           energies.arap_energy / dirichlet_energy of V0 -> V
     area_change, max_displacement           energies.area_change / max_displacement
@@ -25,6 +26,7 @@ bust of Max, group 1 moved by (0, -50, 0) and the other handle groups by (0, 0, 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -154,6 +156,7 @@ def compare(
             deformer = registry.create("deformer", name, **dict(params.get(name, {})))
         except PluginError as exc:
             raise PluginError(f"compare: {exc}") from None
+        _warm_up(deformer, "needs_model" in cls.capabilities)
         try:
             t0 = time.perf_counter()
             prepared = deformer.prepare(mesh, handles)
@@ -208,6 +211,29 @@ def _cannot_apply(caps: frozenset[str], mesh: Mesh, handles: Handles) -> str:
     return ""
 
 
+def _warm_up(deformer: Any, needs_model: bool) -> None:
+    """Prepare and solve a tiny case first, so that one-time costs (JIT compilation, loading
+    caches) do not count against the first method timed."""
+    from igl_face.model import MorphableModel
+
+    u, v = np.meshgrid(np.linspace(0, 1, 5), np.linspace(0, 1, 5), indexing="ij")
+    V = np.c_[u.ravel(), v.ravel(), 0.1 * np.sin(3 * u.ravel())]
+    idx = np.arange(25).reshape(5, 5)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel()
+    F = np.r_[np.c_[a, b, d], np.c_[a, d, c]]
+    mesh = Mesh(V, F)
+    if needs_model:
+        z = np.zeros(25)
+        waves = np.stack([np.c_[z, z, np.cos(k * u.ravel())].ravel() for k in (1, 2, 3)], axis=1)
+        model = MorphableModel(mean=V, identity_basis=waves[:, :2], identity_std=np.ones(2),
+                               expression_basis=waves[:, 2:], faces=F, landmark_vertices=np.full(68, -1),
+                               contour_right=np.zeros(0, np.int64), contour_left=np.zeros(0, np.int64))
+        mesh = model.mesh()
+    handles = Handles.at_rest(mesh.V, [0, 24])
+    with contextlib.suppress(Exception):  # the real case reports what goes wrong
+        deformer.prepare(mesh, handles).solve(handles.targets + np.array([[0, 0, 0], [0, 0, 0.1]]))
+
+
 def _timed_solve(prepared: Any, targets: np.ndarray) -> tuple[np.ndarray, float]:
     t0 = time.perf_counter()
     V = np.asarray(prepared.solve(targets), dtype=np.float64)
@@ -244,7 +270,8 @@ def report_markdown(report: ComparisonReport) -> str:
     if report.skipped:
         lines += ["", "Skipped:", ""]
         lines += [f"- `{n}`: {why}" for n, why in report.skipped.items()]
-    lines += ["", "Solve time is the fastest of up to five solves; energies are of the deformation from "
+    lines += ["", "Times follow a warm-up on a tiny mesh (JIT compilation excluded); solve time is the "
+              "fastest of up to five solves; energies are of the deformation from "
               "the rest mesh (ARAP: spokes and rims; Dirichlet: of the displacement); area change is "
               "the relative change of the total area.", ""]
     return "\n".join(lines)
