@@ -107,9 +107,9 @@ class ComparisonReport:
         return report_markdown(self)
 
     def write(self, out_dir: str | os.PathLike[str], *, inputs: Sequence[str | os.PathLike[str]] = (),
-              max_faces: int = 8000) -> dict[str, Path]:
+              max_faces: int = 8000, view: str | None = None) -> dict[str, Path]:
         """``write_report(self, out_dir, ...)``."""
-        return write_report(self, out_dir, inputs=inputs, max_faces=max_faces)
+        return write_report(self, out_dir, inputs=inputs, max_faces=max_faces, view=view)
 
 
 def compare(
@@ -289,11 +289,14 @@ def write_report(
     *,
     inputs: Sequence[str | os.PathLike[str]] = (),
     max_faces: int = 8000,
+    view: str | None = None,
 ) -> dict[str, Path]:
     """Write ``report.json``, ``report.md`` and ``report.png`` into ``out_dir`` (created if missing).
 
     Refuses an ``out_dir`` that is an existing file (an input, typically) and any output that
-    would replace one of ``inputs``. Returns ``{file name: path}``.
+    would replace one of ``inputs``. The picture decimates meshes with more than ``max_faces``
+    faces and looks from world axis ``view`` (``"+z"``, ...; default: chosen from the mesh's
+    shape, ``figures.auto_camera``). Returns ``{file name: path}``.
     """
     out = Path(out_dir).expanduser()
     if out.exists() and not out.is_dir():
@@ -305,7 +308,9 @@ def write_report(
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise IglFaceError(f"cannot create output folder {os.fspath(out_dir)!r}: {exc}") from None
-    from igl_face.figures import draw_meshes
+    from igl_face.figures import axis_camera, draw_meshes
+
+    camera = axis_camera(view) if view else None
 
     h = report.handles
     panels = []
@@ -315,8 +320,7 @@ def write_report(
     panels += [(name, None, f"skipped: {why}") for name, why in report.skipped.items()]
     draw_meshes(paths["report.png"], report.mesh.V, report.mesh.F, panels,
                 rest_points=h.points(report.mesh.V), targets=report.targets, groups=h.groups,
-                max_faces=max_faces,
-                title=report.case)
+                max_faces=max_faces, camera=camera, title=report.case)
     write_text(paths["report.json"], json.dumps(report.to_json(), indent=2, allow_nan=False) + "\n")
     write_text(paths["report.md"], report.to_markdown())
     return paths

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from igl_face.atomic import atomic_path
+from igl_face.errors import IglFaceError
 
 PANEL_INCHES = (3.2, 3.6)
 COLORBAR_INCHES = 1.1
@@ -57,6 +58,23 @@ def auto_camera(V: np.ndarray, F: np.ndarray) -> Camera:
     if (N @ toward).clip(min=0).sum() < (-(N @ toward)).clip(min=0).sum():
         toward = -toward
     up = axes[up_axis].copy()
+    return Camera(toward, up)
+
+
+def axis_camera(view: str) -> Camera:
+    """The camera looking from world axis ``view`` (``"+z"``, ``"-x"``, ...) at the scene.
+
+    Screen-up is +y, or +z when looking along y.
+    """
+    axes = {"x": 0, "y": 1, "z": 2}
+    v = view.strip().lower()
+    sign = -1.0 if v.startswith("-") else 1.0
+    a = axes.get(v.lstrip("+-"))
+    if a is None or len(v.lstrip("+-")) != 1:
+        raise IglFaceError(f"view {view!r}: expected one of +x, -x, +y, -y, +z, -z")
+    toward = np.zeros(3)
+    toward[a] = sign
+    up = np.array([0.0, 0.0, 1.0]) if a == 1 else np.array([0.0, 1.0, 0.0])
     return Camera(toward, up)
 
 

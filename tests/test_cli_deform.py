@@ -123,7 +123,7 @@ def test_compare_writes_three_files(case, capsys):
     tmp, _, handles_path, _, npz = case
     out = tmp / "report"
     assert main(["compare", f"model:{npz}", "--handles", str(handles_path), "--out", str(out),
-                 "--methods", "face-ik,biharmonic", "--param", "face-ik.sigma=0.5"]) == 0
+                 "--methods", "face-ik,biharmonic", "--param", "face-ik.sigma=0.5", "--view", "-z"]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["report.json", "report.md", "report.png"]
     doc = json.loads((out / "report.json").read_text())
     assert set(doc["methods"]) == {"face-ik", "biharmonic"}
@@ -138,6 +138,9 @@ def test_compare_refuses_a_file_as_folder(case, capsys):
     rc = main(["compare", str(mesh_path), "--handles", str(handles_path), "--out", str(tmp / "r"),
                "--param", "sigma=1"])
     assert rc == 2 and "METHOD.KEY=VALUE" in capsys.readouterr().err
+    rc = main(["compare", str(mesh_path), "--handles", str(handles_path), "--out", str(tmp / "r"),
+               "--view", "sideways"])
+    assert rc == 2 and "+x, -x" in capsys.readouterr().err and not (tmp / "r").exists()
 
 
 def test_compare_libigl_knight(tmp_path):

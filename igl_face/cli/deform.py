@@ -64,6 +64,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--move", action="append", default=[], metavar="GROUP=DX,DY,DZ",
                    help="translate a handle group's targets")
     c.add_argument("--max-faces", type=int, default=8000, help="decimate larger meshes for the picture")
+    c.add_argument("--view", help="look at the meshes from this axis: +x, -x, +y, -y, +z or -z "
+                   "(default: chosen from the mesh's shape)")
     c.set_defaults(func=run_compare)
 
 
@@ -200,13 +202,17 @@ def run_compare(args: argparse.Namespace) -> int:
         params.setdefault(method, {})[name] = value
     if args.max_faces < 4:
         raise IglFaceError("--max-faces must be at least 4")
+    if args.view:
+        from igl_face.figures import axis_camera
+
+        axis_camera(args.view)
     out = os.path.expanduser(args.out)
     for i in (args.mesh, args.handles):
         if i and os.path.exists(i):
             refuse_overwrite(out, i)
     mesh, handles, inputs, case = load_case(args.mesh, args.handles, args.move)
     report = compare(mesh, handles, methods=methods, params=params, case=case)
-    paths = write_report(report, out, inputs=inputs, max_faces=args.max_faces)
+    paths = write_report(report, out, inputs=inputs, max_faces=args.max_faces, view=args.view)
     for name, r in report.results.items():
         print(f"{name}: solve {_fmt(r.metrics['solve_seconds'])} s, handle error "
               f"{_fmt(r.metrics['handle_error'])}, ARAP energy {_fmt(r.metrics['arap_energy'])}")
