@@ -123,7 +123,7 @@ def test_compare_writes_three_files(case, capsys):
     tmp, _, handles_path, _, npz = case
     out = tmp / "report"
     assert main(["compare", f"model:{npz}", "--handles", str(handles_path), "--out", str(out),
-                 "--methods", "face-ik,biharmonic", "--param", "face-ik.sigma=0.5", "--view", "-z"]) == 0
+                 "--methods", "face-ik,biharmonic", "--param", "face-ik.sigma=0.5", "--view=-z"]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["report.json", "report.md", "report.png"]
     doc = json.loads((out / "report.json").read_text())
     assert set(doc["methods"]) == {"face-ik", "biharmonic"}

@@ -64,7 +64,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--move", action="append", default=[], metavar="GROUP=DX,DY,DZ",
                    help="translate a handle group's targets")
     c.add_argument("--max-faces", type=int, default=8000, help="decimate larger meshes for the picture")
-    c.add_argument("--view", help="look at the meshes from this axis: +x, -x, +y, -y, +z or -z "
+    c.add_argument("--view", help="look at the meshes from this axis: +x, +y, +z, or (written --view=-z) "
+                   "-x, -y, -z "
                    "(default: chosen from the mesh's shape)")
     c.set_defaults(func=run_compare)
 
