@@ -67,9 +67,10 @@ class Laplacian(Deformer):
         with uniform weights, many rounds can drift on irregular meshes).
 
     Soft handles add ``sum_i w_i |p_i(x) - t_i|^2`` to ``1/2 |L x - δ|^2_W`` scaled so that the
-    system matrix has unit mean diagonal. ``info`` holds ``energies`` (``|L x - R δ|^2_W`` after
-    each solve, relative to ``|δ|^2_W``), ``iterations`` (rounds run) and ``path`` of the first solve
-    (``"groups"`` for the precomputed rigid-group responses, ``"factor"``, or ``"initial"``).
+    system matrix has unit mean diagonal. ``info`` holds ``path`` of the first solve (``"groups"``
+    for the precomputed rigid-group responses, ``"factor"``, or ``"initial"``), ``iterations``
+    (rounds run) and, in the rotated form, ``energies`` (``|L x - R δ|^2_W`` after each solve,
+    relative to ``|δ|^2_W``).
     """
 
     name: ClassVar[str] = "laplacian"
@@ -178,9 +179,9 @@ class PreparedLaplacian(PreparedDeformation):
         V = self.mesh.V
         if not self.rotate:
             X = V + self._quad.solve(T - self._rest_points)
-            path = self._quad.last_path
-            energies = [self._energy(X, self._delta)]
-        elif initial is None:
+            self._info = {"path": self._quad.last_path, "iterations": 0}
+            return X
+        if initial is None:
             R = self._group_rotations(T)
             if R is None:
                 X = V + self._quad.solve(T - self._rest_points)
@@ -195,15 +196,14 @@ class PreparedLaplacian(PreparedDeformation):
             path = "initial"
             energies = []
         rounds = self.iterations if initial is None else max(self.iterations, 1)
-        if self.rotate:
-            P = np.empty((self.mesh.n_vertices, 3, 3))
-            for _ in range(rounds):
-                P = fit_rotations(covariances(self._A, X), out=P)
-                # R_i = P_i^T maps rest spokes onto deformed ones
-                rdelta = np.einsum("nji,nj->ni", P, self._delta)
-                X = V + self._quad.solve(T - self._rest_points, self._LtW @ (rdelta - self._delta))
-                energies.append(self._energy(X, rdelta))
-        self._info = {"path": path, "energies": energies, "iterations": rounds if self.rotate else 0}
+        P = np.empty((self.mesh.n_vertices, 3, 3))
+        for _ in range(rounds):
+            P = fit_rotations(covariances(self._A, X), out=P)
+            # R_i = P_i^T maps rest spokes onto deformed ones
+            rdelta = np.einsum("nji,nj->ni", P, self._delta)
+            X = V + self._quad.solve(T - self._rest_points, self._LtW @ (rdelta - self._delta))
+            energies.append(self._energy(X, rdelta))
+        self._info = {"path": path, "energies": energies, "iterations": rounds}
         return X
 
 

@@ -98,8 +98,7 @@ def delta_length_change(mesh: Mesh, X: np.ndarray, weights: str) -> float:
 def test_rotated_form_keeps_details_under_a_large_twist(bar, weights, iterations):
     mesh, h = bar
     T = twist(h, 2.0, (0.5, 0.0, 0.0))  # ~115 degrees about the bar's axis, and a shift
-    plin = Laplacian(rotate=False, weights=weights).prepare(mesh, h)
-    lin = plin.solve(T)
+    lin = Laplacian(rotate=False, weights=weights).prepare(mesh, h).solve(T)
     p = Laplacian(rotate=True, weights=weights, iterations=iterations).prepare(mesh, h)
     rot = p.solve(T)
     assert np.abs(rot[h.indices] - T).max() <= 1e-9 * mesh.bbox_diagonal
@@ -107,7 +106,11 @@ def test_rotated_form_keeps_details_under_a_large_twist(bar, weights, iterations
     if weights == "cotangent":  # the ARAP energy measures distortion with the same cotangent weights
         assert arap_energy(mesh.V, rot, mesh.F) < 0.6 * arap_energy(mesh.V, lin, mesh.F)
     assert len(p.info["energies"]) == iterations + 1 and p.info["iterations"] == iterations
-    assert p.info["energies"][-1] < 0.1 * plin.info["energies"][0]
+    Lop, W = operators(mesh, weights)
+    d0 = Lop @ mesh.V
+    r = Lop @ lin - d0
+    e_lin = np.sum(W.diagonal()[:, None] * r * r) / np.sum(W.diagonal()[:, None] * d0 * d0)
+    assert p.info["energies"][-1] < 0.1 * e_lin
 
 
 def test_rotation_refits_lower_the_distortion(bar):
