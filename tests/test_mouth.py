@@ -9,7 +9,7 @@ from conftest import data_path
 
 import igl_face
 from igl_face.apps.mouth import mouth_cap, mouth_region, region_faces, swap_mouth
-from igl_face.errors import LandmarkError
+from igl_face.errors import IglFaceError, LandmarkError
 from igl_face.image import read_image
 from igl_face.landmarks import load_landmarks
 from igl_face.raster import rasterize
@@ -159,3 +159,8 @@ def test_landmarks_of_another_image_are_refused(photos):
         swap_mouth(s_img, s_lm, t_img, s_lm)
     with pytest.raises(LandmarkError, match="68"):
         swap_mouth(s_img, s_lm[:10], t_img, s_lm)
+
+
+def test_bad_blend_is_refused(photos):
+    with pytest.raises(IglFaceError, match="blend must be one of"):
+        _swap(photos, "takeo", "einstein", blend="smudge")

@@ -153,8 +153,8 @@ def edit_photo(
         fit = fit_photo(img, landmarks, model, "landmarks", **(fit_params or {}))
     model = fit_model(fit)
     cls = registry.get("deformer", method)
-    p = {**APP_DEFAULTS.get(method, {}), **(params or {})}
-    p = {k: v for k, v in p.items() if k in cls.param_names()}
+    defaults = {k: v for k, v in APP_DEFAULTS.get(method, {}).items() if k in cls.param_names()}
+    p = {**defaults, **(params or {})}
     deformer = registry.create("deformer", method, **p)
     cam = fit.camera
     mesh = fit.mesh

@@ -26,7 +26,7 @@ import scipy.sparse as sp
 from matplotlib.path import Path as PolygonPath
 from scipy.sparse.csgraph import dijkstra
 
-from igl_face.errors import FitError, ImageError, LandmarkError
+from igl_face.errors import FitError, IglFaceError, ImageError, LandmarkError
 from igl_face.model import MorphableModel
 from igl_face.raster import Raster, interpolate, rasterize
 
@@ -305,7 +305,7 @@ def swap_mouth(
     which are rasterisation noise at folds; the Poisson blend then fills the seam.
     """
     if blend not in BLENDS:
-        raise ValueError(f"blend must be one of {', '.join(BLENDS)}, got {blend!r}")
+        raise IglFaceError(f"blend must be one of {', '.join(BLENDS)}, got {blend!r}")
     fp = fit_params or {}
     if source_fit is None:
         source_fit = fit_photo(source_img, source_lm, model, "source landmarks", **fp)

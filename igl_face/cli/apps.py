@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -90,6 +91,9 @@ def run_swap_mouth(args: argparse.Namespace) -> int:
     write_text(side_file(args.out), json.dumps(info, indent=1) + "\n")
     if args.preview:
         write_image(args.preview, _crop_preview(tgt, res.image, res.mask))
+    if res.info["pixels"] == 0:
+        print(f"igl-face: warning: the target's mouth region is not visible; {args.out} equals the target",
+              file=sys.stderr)
     print(f"{args.out}: replaced {res.info['pixels']} pixels (bbox {res.info['bbox']}); "
           f"region described in {side_file(args.out)}")
     return 0
@@ -178,7 +182,7 @@ def run_edit(args: argparse.Namespace) -> int:
         except IglFaceError as exc:
             if args.method != "all":
                 raise
-            print(f"igl-face: warning: {m}: {exc}")
+            print(f"igl-face: warning: {m}: {exc}", file=sys.stderr)
             continue
         write_image(outs[m], res.image)
         results[m] = res
