@@ -511,6 +511,29 @@ def _read_ply(data: bytes, path: str) -> tuple[np.ndarray, np.ndarray]:
     return V, F
 
 
+def _ply_record(data: bytes, pos: int, el: _Element, bo: str, path: str) -> tuple[np.dtype, dict[int, int]]:
+    """The record dtype of ``el``, each list property's length read from the first record."""
+    fields: list[tuple[str, str] | tuple[str, str, tuple[int]]] = []
+    lengths: dict[int, int] = {}
+    off = pos
+    for j, (_, typ, cnt) in enumerate(el.props):
+        if cnt is None:
+            fields.append((f"p{j}", bo + typ))
+            off += np.dtype(typ).itemsize
+            continue
+        size = np.dtype(cnt).itemsize
+        if el.count == 0:
+            k = 3
+        elif off + size > len(data):
+            raise MeshError(f"{path}: truncated: the file ends inside the first {el.name} record")
+        else:
+            k = int(np.frombuffer(data, bo + cnt, 1, off)[0])
+        lengths[j] = k
+        fields += [(f"p{j}n", bo + cnt), (f"p{j}", bo + typ, (k,))]
+        off += size + k * np.dtype(typ).itemsize
+    return np.dtype(fields), lengths
+
+
 def _read_ply_binary(
     data: bytes, start: int, elements: list[_Element], bo: str, path: str
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -518,49 +541,46 @@ def _read_ply_binary(
     V = F = None
     for ei, el in enumerate(elements):
         is_face = el.name == "face"
-        if el.has_lists and not is_face and ei != len(elements) - 1:
-            raise MeshError(f"{path}: PLY element {el.name!r} has list properties; only 'face' may have them")
-        if el.has_lists and not is_face:
-            break  # a trailing element of lists we do not need
-        fields: list[tuple[str, str] | tuple[str, str, tuple[int]]] = []
-        for j, (name, typ, cnt) in enumerate(el.props):
-            key = f"p{j}"
-            if cnt is None:
-                fields.append((key, bo + typ))
-            elif name == _face_prop(el):
-                fields += [(key + "n", bo + cnt), (key, bo + typ, (3,))]
-            else:
-                raise MeshError(f"{path}: PLY face element has a second list property {name!r}; unsupported")
-        dt = np.dtype(fields)
+        dt, lengths = _ply_record(data, pos, el, bo, path)
+        if is_face and lengths[[n for n, _, _ in el.props].index(_face_prop(el))] != 3:
+            k = lengths[[n for n, _, _ in el.props].index(_face_prop(el))]
+            raise MeshError(f"{path}: face 0 has {k} vertices: faces must be triangles")
         need = dt.itemsize * el.count
         have = len(data) - pos
-        if need > have:
+        if need > have and not lengths:
             raise MeshError(
                 f"{path}: truncated: the header promises {el.count} {el.name} records "
                 f"({need} bytes), {max(have, 0)} bytes are left"
             )
-        rec = np.frombuffer(data, dtype=dt, count=el.count, offset=pos)
+        count = min(el.count, have // dt.itemsize) if dt.itemsize else el.count
+        rec = np.frombuffer(data, dtype=dt, count=count, offset=pos)
+        for j, k in lengths.items():
+            odd = np.flatnonzero(rec[f"p{j}n"] != k)
+            if odd.size or count < el.count:
+                i = int(odd[0]) if odd.size else count
+                if is_face and el.props[j][0] == _face_prop(el):
+                    if not odd.size:
+                        raise MeshError(f"{path}: truncated: the file ends after {count} of {el.count} faces")
+                    raise MeshError(
+                        f"{path}: face {i} has {int(rec[f'p{j}n'][i])} vertices: faces must be triangles "
+                        "(or the data does not match the header)"
+                    )
+                if ei == len(elements) - 1 and not is_face:
+                    return V, F  # a trailing element of varying lists that we do not need
+                raise MeshError(
+                    f"{path}: PLY {el.name} record {i}: list property {el.props[j][0]!r} changes length "
+                    "or the file is truncated; only constant-length lists are supported"
+                )
         pos += need
         if el.name == "vertex":
             keys = {n: f"p{j}" for j, (n, _, c) in enumerate(el.props) if c is None}
             V = np.stack([rec[keys[a]].astype(np.float64) for a in "xyz"], axis=1)
         elif is_face:
             j = [n for n, _, _ in el.props].index(_face_prop(el))
-            n = rec[f"p{j}n"]
-            odd = np.flatnonzero(n != 3)
-            if odd.size:
-                i = int(odd[0])
-                raise MeshError(
-                    f"{path}: face {i} has {int(n[i])} vertices: faces must be triangles "
-                    "(or the data does not match the header)"
-                )
             F = rec[f"p{j}"].astype(np.int64)
-    else:
-        rest = data[pos:]
-        if rest.strip(b" \t\r\n\x00"):
-            raise MeshError(
-                f"{path}: {len(rest)} bytes follow the last element: the counts in the header are wrong"
-            )
+    rest = data[pos:]
+    if rest.strip(b" \t\r\n\x00"):
+        raise MeshError(f"{path}: {len(rest)} bytes follow the last element: the header's counts are wrong")
     return V, F
 
 

@@ -191,3 +191,21 @@ def test_sample_drags_are_what_they_say():
         assert set(hh.groups.tolist()) == {0, 1}
         loaded = load_mesh(sample_path(name))
         assert np.array_equal(loaded.V, m.V) and np.array_equal(loaded.F, m.F)
+
+
+def test_binary_ply_with_constant_length_lists(tmp_path):
+    """Per-face texture coordinates (a second list, six floats a face, as MeshLab writes) are skipped."""
+    head = (b"ply\nformat binary_big_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+            b"property float z\nelement face 2\nproperty list uchar int vertex_indices\n"
+            b"property list uchar float texcoord\nend_header\n")
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], ">f4")
+    frec = np.zeros(2, [("n", "u1"), ("i", ">i4", (3,)), ("m", "u1"), ("t", ">f4", (6,))])
+    frec["n"], frec["m"], frec["i"] = 3, 6, [[0, 1, 2], [2, 1, 0]]
+    p = tmp_path / "tex.ply"
+    p.write_bytes(head + V.tobytes() + frec.tobytes())
+    V2, F2 = meshio.read(p)
+    assert np.array_equal(V2, V) and np.array_equal(F2, [[0, 1, 2], [2, 1, 0]])
+    frec["m"][1] = 4
+    p.write_bytes(head + V.tobytes() + frec.tobytes())
+    with pytest.raises(MeshError, match=r"texcoord.*changes length"):
+        meshio.read(p)
