@@ -24,6 +24,7 @@ import igl
 import numpy as np
 import scipy.sparse as sp
 from matplotlib.path import Path as PolygonPath
+from scipy.ndimage import binary_fill_holes
 from scipy.sparse.csgraph import dijkstra
 
 from igl_face.errors import FitError, IglFaceError, ImageError, LandmarkError
@@ -301,8 +302,12 @@ def swap_mouth(
     fit_params : keyword arguments for ``igl_face.fit``
 
     Target pixels whose source point is hidden in the source photo (depth test) or falls outside it
-    are left out of the mask and keep the target's colours, except one-pixel gaps (a 3x3 closing),
-    which are rasterisation noise at folds; the Poisson blend then fills the seam.
+    are left out of the mask and keep the target's colours, except where they are enclosed by
+    visible ones (and one-pixel gaps, rasterisation noise at folds): those take what the source
+    photo shows at that position, the occluding surface. That happens when an open target mouth
+    meets a closed source mouth without ``carry_expression``: the target's mouth opening becomes
+    the source's closed lips rather than a hole of the target's own teeth. The Poisson blend then
+    removes the seam.
     """
     if blend not in BLENDS:
         raise IglFaceError(f"blend must be one of {', '.join(BLENDS)}, got {blend!r}")
@@ -337,7 +342,9 @@ def swap_mouth(
     visible = inside.copy()
     visible[inside] = _visible(rs, pos[inside], depth_tolerance * source_fit.camera.depth_scale)
     k3 = np.ones((3, 3), np.uint8)
-    mask = visible | ((cv2.morphologyEx(visible.astype(np.uint8), cv2.MORPH_CLOSE, k3) > 0) & inside)
+    closed = visible | ((cv2.morphologyEx(visible.astype(np.uint8), cv2.MORPH_CLOSE, k3) > 0) & inside)
+    mask = binary_fill_holes(closed) & inside
+    filled = mask & ~visible
     if erode > 0:
         k = np.ones((2 * erode + 1, 2 * erode + 1), np.uint8)
         mask = cv2.erode(mask.astype(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
@@ -363,9 +370,10 @@ def swap_mouth(
         "outline": _outline(mask),
         "excluded_pixels": {
             "outside_source_image": int((in_region & ~inside).sum()),
-            "hidden_in_source": int((inside & ~visible).sum()),
-            "eroded_rim": int((in_region & ~mask).sum()) - int((in_region & ~visible).sum()),
+            "hidden_in_source": int((inside & ~visible & ~filled).sum()),
+            "eroded_rim": int((in_region & ~mask).sum()) - int((in_region & ~visible & ~filled).sum()),
         },
+        "hidden_in_source_filled": int(filled.sum()),
         "carry_expression": bool(carry_expression),
         "blend": blend,
         "source_expression": dict(zip(model.expression_names, np.asarray(source_fit.expression).tolist(),
