@@ -30,6 +30,7 @@ from typing import Any, ClassVar
 import numba
 import numpy as np
 import scipy.linalg as sla
+from threadpoolctl import threadpool_limits
 
 from igl_face.deform import Deformer, PreparedDeformation
 from igl_face.errors import DeformError, HandleError, MeshError
@@ -130,46 +131,46 @@ class PreparedFaceIK(PreparedDeformation):
         free[p:] = bool(params.expression)
         self._free = np.flatnonzero(free).astype(np.int64)
         fixed = np.where(free, 0.0, c0)
-        B = np.ascontiguousarray(Bfull[:, self._free])
+        B = Bfull if free.all() else np.ascontiguousarray(Bfull[:, self._free])
         d = B.shape[1]
         if d == 0:
             raise DeformError(f"face-ik: model '{model.name}' has no coefficients to solve")
-        base = model.mean.ravel() + Bfull @ fixed  # (3N,)
+        base = model.mean.ravel() + (Bfull @ fixed if fixed.any() else 0.0)  # (3N,)
 
         k = handles.k
         H = _handle_rows(B, handles)  # (3k, d)
         self._h0 = _handle_rows(base[:, None], handles)[:, 0]  # (3k,)
         w = np.ones(k) if handles.weights is None else np.asarray(handles.weights, np.float64)
         wrow = np.repeat(w, 3) / sigma**2
-        A = H.T @ (H * wrow[:, None]) + np.eye(d)
-        try:
-            P = sla.cho_solve(sla.cho_factor(A), np.eye(d))
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            raise DeformError(f"face-ik: the normal matrix cannot be factored: {exc}") from None
-        P = 0.5 * (P + P.T)
         center = c0[self._free] if params.relative else np.zeros(d)
-        self._M = np.ascontiguousarray(P @ (H.T * wrow[None, :]))  # (d, 3k)
-        self._c_off = P @ center
-        self._c0, self._fixed, self._p = c0, fixed, p
-
         bounds = np.vstack([np.tile([-np.inf, np.inf], (p, 1)), model.expression_bounds])[self._free]
         J = np.flatnonzero(np.isfinite(bounds).any(axis=1)).astype(np.int64)
         self._J, self._lo, self._hi = J, bounds[J, 0].copy(), bounds[J, 1].copy()
-        self._PJ = np.ascontiguousarray(P[:, J])
-        self._Q = np.eye(0)
-        if J.size:
-            self._Q = np.linalg.inv(P[np.ix_(J, J)])
-            self._Q = np.ascontiguousarray(0.5 * (self._Q + self._Q.T))
+        with threadpool_limits(1):  # small dense algebra: one BLAS thread is far faster
+            A = H.T @ (H * wrow[:, None]) + np.eye(d)
+            try:
+                P = sla.cho_solve(sla.cho_factor(A), np.eye(d))
+            except (np.linalg.LinAlgError, ValueError) as exc:
+                raise DeformError(f"face-ik: the normal matrix cannot be factored: {exc}") from None
+            P = 0.5 * (P + P.T)
+            self._M = np.ascontiguousarray(P @ (H.T * wrow[None, :]))  # (d, 3k)
+            self._c_off = P @ center
+            self._PJ = np.ascontiguousarray(P[:, J])
+            self._Q = np.eye(0)
+            if J.size:
+                self._Q = np.linalg.inv(P[np.ix_(J, J)])
+                self._Q = np.ascontiguousarray(0.5 * (self._Q + self._Q.T))
+        self._c0, self._fixed, self._p = c0, fixed, p
         # Few handles: map targets (and bound multipliers) straight to vertices, with 3k + |J|
         # columns instead of d: the solve is bound by reading this matrix.
         self._G = None
         self._nv = 0
         if 3 * k + J.size < d:
-            self._G = np.ascontiguousarray(np.hstack([B @ self._M, B @ self._PJ]))
+            self._G = np.ascontiguousarray(B @ np.hstack([self._M, self._PJ]))
             self._nv = 3 * k + J.size
         self._B = B
         self._base = base
-        self._Vbase = base + B @ self._c_off
+        self._Vbase = base + B @ self._c_off if self._c_off.any() else base
         self._H = np.ascontiguousarray(H)
         self._info: dict[str, Any] = {}
         # compile, or load from numba's cache, now rather than on the first drag
