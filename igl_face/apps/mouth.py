@@ -23,11 +23,10 @@ import cv2
 import igl
 import numpy as np
 import scipy.sparse as sp
-from matplotlib.path import Path as PolygonPath
 from scipy.ndimage import binary_fill_holes
 from scipy.sparse.csgraph import dijkstra
 
-from igl_face.errors import FitError, IglFaceError, ImageError, LandmarkError
+from igl_face.errors import FitError, IglFaceError, ImageError, ModelError
 from igl_face.model import MorphableModel
 from igl_face.raster import Raster, interpolate, rasterize
 
@@ -94,18 +93,17 @@ def mouth_region(model: MorphableModel, margin: float = 0.2) -> MouthRegion:
 
     ``margin`` is a fraction of the mean shape's mouth width (ibug 49 to ibug 55); distances are
     shortest paths along mesh edges of the mean shape (Dijkstra), a close stand-in for geodesic
-    distance on a mesh this regular. Raises ``LandmarkError`` if the model has no vertices for
-    the outer lip landmarks.
+    distance on a mesh this regular. Raises ``ModelError`` if the model has no vertices for the
+    outer lip landmarks.
     """
     lmv = model.landmark_vertices
     outer = lmv[OUTER_LIP]
     if (outer < 0).any():
-        raise LandmarkError(f"model '{model.name}': the outer lip landmarks (ibug 49-60) need vertices")
+        raise ModelError(f"model '{model.name}': the outer lip landmarks (ibug 49-60) need vertices")
     V, F = np.asarray(model.mean), np.asarray(model.faces)
     width = float(np.linalg.norm(V[lmv[48]] - V[lmv[54]]))
-    poly = PolygonPath(V[outer, :2])
     near = V[:, 2] >= V[outer, 2].min() - 0.5 * width
-    inside = np.flatnonzero(poly.contains_points(V[:, :2]) & near)
+    inside = np.flatnonzero(_in_polygon(V[:, :2], V[outer, :2]) & near)
     mouth = lmv[MOUTH]
     loop = _mouth_loop(model)
     seed = np.unique(np.concatenate([mouth[mouth >= 0], loop, inside]))
@@ -124,6 +122,16 @@ def mouth_region(model: MorphableModel, margin: float = 0.2) -> MouthRegion:
     for a in (out.faces, out.vertices, out.seed, out.weights, out.loop):
         a.setflags(write=False)
     return out
+
+
+def _in_polygon(P: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """``(k,) bool``: points ``P (k,2)`` inside the closed polygon ``poly (l,2)`` (even-odd rule)."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    x, y = P[:, 0:1], P[:, 1:2]
+    crosses = (a[:, 1] > y) != (b[:, 1] > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xi = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+    return (crosses & (x < xi)).sum(axis=1) % 2 == 1
 
 
 def mouth_cap(V: np.ndarray, F: np.ndarray, region: MouthRegion) -> tuple[np.ndarray, np.ndarray]:
