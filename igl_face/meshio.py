@@ -171,18 +171,32 @@ def _rows(fmt: str, A: np.ndarray) -> str:
 
 def _uniform(block: bytes, ncols: int) -> list[bytes] | None:
     """The tokens of ``block`` if each of its lines has exactly ``ncols`` tokens, else ``None``."""
+    return block.split() if _has_columns(block, ncols) else None
+
+
+def _int_table(block: bytes, ncols: int) -> np.ndarray | None:
+    """``(lines, ncols) int64`` if each line of ``block`` holds exactly ``ncols`` integers, else ``None``."""
+    if not _has_columns(block, ncols):
+        return None
+    try:
+        x = np.fromstring(block, dtype=np.int64, sep=" ")  # C parsing; raises on anything not an integer
+    except ValueError:
+        return None
+    lines = block.count(b"\n") + (not block.endswith(b"\n"))
+    return x.reshape(-1, ncols) if x.size == ncols * lines else None
+
+
+def _has_columns(block: bytes, ncols: int) -> bool:
     b = np.frombuffer(block, np.uint8)
     if len(b) == 0:
-        return None
+        return False
     nl = b == 10
     tok = ~(nl | (b == 32) | (b == 9) | (b == 13))
     start = tok & ~np.concatenate([[False], tok[:-1]])
     nlpos = np.flatnonzero(nl)
     n_lines = len(nlpos) + (0 if nl[-1] else 1)
     line = np.searchsorted(nlpos, np.flatnonzero(start))
-    if not (np.bincount(line, minlength=n_lines) == ncols).all():
-        return None
-    return block.split()
+    return bool((np.bincount(line, minlength=n_lines) == ncols).all())
 
 
 # ---- OBJ ----------------------------------------------------------------------------------
@@ -195,13 +209,6 @@ def _fast_floats(t: list[bytes]) -> np.ndarray | None:
     try:
         return np.fromiter(map(float, t), np.float64, len(t))
     except ValueError:
-        return None
-
-
-def _fast_ints(t: list[bytes]) -> np.ndarray | None:
-    try:
-        return np.fromiter(map(int, t), np.int64, len(t))
-    except (ValueError, OverflowError):
         return None
 
 
@@ -235,17 +242,16 @@ def _read_obj(data: bytes, path: str) -> tuple[np.ndarray, np.ndarray]:
         isf = (c0 == 102) & (c1 == 32)
         nv, nf = int(isv.sum()), int(isf.sum())
         vt = _block(data, starts, isv).split()
-        ft = _block(data, starts, isf)
-        if b"/" in ft:
-            ft = _SLASH_B.sub(b"", ft)
-        ft = ft.split()
-        if nv and nf and len(vt) == 4 * nv and len(ft) == 4 * nf and vt[0::4].count(b"v") == nv \
-                and ft[0::4].count(b"f") == nf:
+        fb = _block(data, starts, isf)
+        if b"/" in fb:
+            fb = _SLASH_B.sub(b"", fb)
+        fb = (b"\n" + fb).replace(b"\nf ", b"\n  ")[1:]  # every line of the block starts with "f "
+        idx = _int_table(fb, 3) if nf else None
+        if nv and idx is not None and len(idx) == nf and len(vt) == 4 * nv and vt[0::4].count(b"v") == nv:
             del vt[0::4]
-            del ft[0::4]
-            V, idx = _fast_floats(vt), _fast_ints(ft)
-            if V is not None and idx is not None:
-                V, idx = V.reshape(-1, 3), idx.reshape(-1, 3)
+            V = _fast_floats(vt)
+            if V is not None:
+                V = V.reshape(-1, 3)
                 F = idx - 1
                 if (idx < 0).any():
                     before = np.cumsum(isv)[isf][:, None]
@@ -342,12 +348,11 @@ def _read_off(data: bytes, path: str) -> tuple[np.ndarray, np.ndarray]:
             nv, nf = int(head[1]), int(head[2])
             if nv > 0 and nf > 0 and len(starts) == h + nv + nf:
                 vt = _uniform(body[starts[h]:starts[h + nv]], 3)
-                ft = _uniform(body[starts[h + nv]:], 4)
-                if vt is not None and ft is not None and ft[0::4].count(b"3") == nf:
-                    del ft[0::4]
-                    V, F = _fast_floats(vt), _fast_ints(ft)
-                    if V is not None and F is not None:
-                        V, F = V.reshape(-1, 3), F.reshape(-1, 3)
+                ft = _int_table(body[starts[h + nv]:], 4)
+                if vt is not None and ft is not None and len(ft) == nf and (ft[:, 0] == 3).all():
+                    V, F = _fast_floats(vt), ft[:, 1:]
+                    if V is not None:
+                        V = V.reshape(-1, 3)
                         if np.isfinite(V).all() and F.min() >= 0 and F.max() < nv:
                             return V, F
     return _read_off_lines(text, path)
@@ -599,11 +604,9 @@ def _read_ply_ascii(body: bytes, elements: list[_Element], path: str) -> tuple[n
                 x = None if t is None else _fast_floats(t)
                 V = None if x is None else x.reshape(el.count, -1)[:, cols]
             elif el.name == "face" and len(el.props) == 1 and el.count:
-                t = _uniform(block, 4)
-                if t is not None and t[0::4].count(b"3") == el.count:
-                    del t[0::4]
-                    x = _fast_ints(t)
-                    F = None if x is None else x.reshape(-1, 3)
+                x = _int_table(block, 4)
+                if x is not None and len(x) == el.count and (x[:, 0] == 3).all():
+                    F = x[:, 1:]
         if V is not None and F is not None:
             return V, F
     return _read_ply_ascii_lines(text, elements, path)
