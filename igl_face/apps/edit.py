@@ -9,7 +9,8 @@ point (triangle and barycentric coordinates) on the rest projection, a piecewise
 the face the rim's backward displacement is extended smoothly (multi-scale normalised convolution)
 and faded to zero
 with the distance to the face, so nothing tears at the outline and pixels far from the face are
-copied unchanged.
+copied unchanged. For the warp the model's mouth hole is closed (``igl_face.apps.mouth.mouth_cap``),
+so the inside of the mouth moves with the lips.
 
 Anchors keep parts still: ``anchors`` are pixels whose surface points keep their rest positions.
 Methods that do not need the model (ARAP, Laplacian, biharmonic, ...) also fix, by default, every
@@ -31,7 +32,7 @@ import cv2
 import numpy as np
 
 from igl_face.apps.mouth import colour_layout, fit_model, fit_photo, mouth_cap, mouth_region
-from igl_face.errors import DeformError, HandleError
+from igl_face.errors import DeformError, HandleError, ModelError
 from igl_face.handles import Handles
 from igl_face.model import MorphableModel
 from igl_face.raster import interpolate, lookup, rasterize
@@ -165,7 +166,8 @@ def edit_photo(
 
     starts, ends = D[:, :2], D[:, 2:]
     fid, bary = lookup(rest, starts)
-    for i in np.flatnonzero(fid < 0):
+    if (fid < 0).any():
+        i = int(np.flatnonzero(fid < 0)[0])
         raise DeformError(f"drag {i + 1} starts off the face at ({starts[i, 0]:g}, {starts[i, 1]:g}): "
                           "start it on a pixel the fitted face covers")
     depth = np.einsum("kj,kj->k", bary, V0_img[F[fid], 2])
@@ -176,7 +178,8 @@ def edit_photo(
     if anchors is not None and len(np.atleast_1d(anchors)):
         A = np.asarray(anchors, np.float64).reshape(-1, 2)
         afid, abary = lookup(rest, A)
-        for i in np.flatnonzero(afid < 0):
+        if (afid < 0).any():
+            i = int(np.flatnonzero(afid < 0)[0])
             raise DeformError(f"anchor {i + 1} at ({A[i, 0]:g}, {A[i, 1]:g}) is off the face")
         h_faces.append(afid)
         h_bary.append(abary)
@@ -194,9 +197,13 @@ def edit_photo(
     V1 = np.asarray(prepared.solve(handles.targets), np.float64)
     achieved = cam.project(handles.points(V1)[: len(D)])
 
-    region = mouth_region(model)
-    V0c, Fc = mouth_cap(V0, F, region)
-    V1c, _ = mouth_cap(V1, F, region)
+    try:
+        region = mouth_region(model)
+    except ModelError:  # a model without lip landmarks: no mouth hole to close
+        V0c, V1c, Fc = V0, V1, F
+    else:
+        V0c, Fc = mouth_cap(V0, F, region)
+        V1c, _ = mouth_cap(V1, F, region)
     disp = warp_field(cam.to_image(V1c), cam.project(V0c), Fc, (w, h), fade)
     out = warp_image(img, disp)
     return EditResult(out, fit, V1, handles, starts, ends, achieved, disp, method, deformer.get_params())
