@@ -83,6 +83,8 @@ def corpus() -> dict[str, bytes]:
         "short_vertex.obj": OBJ.replace("v 0 0 1", "v 0 0").encode(),
         "relative_too_far.obj": (OBJ + "f -1 -2 -9\n").encode(),
         "float_index.obj": OBJ.replace("f 1 4 3", "f 1.5 4 3").encode(),
+        "huge_index.obj": OBJ.replace("f 2 3 4", "f 2 3 99999999999999999999").encode(),
+        "glued_index.obj": OBJ.replace("f 2 3 4", "f 2 3-4 1").encode(),
         "garbage_line.obj": OBJ.replace("f 2 3 4", "@@ 2 3 4").encode(),
         "binary_garbage.obj": garbage,
         "non_utf8.obj": OBJ.encode() + b"# caf\xe9 \xff\xfe\n",
@@ -98,6 +100,7 @@ def corpus() -> dict[str, bytes]:
         "nan.off": OFF.replace("1 0 0\n", "1 NaN 0\n").encode(),
         "out_of_range.off": OFF.replace("3 1 2 3", "3 1 2 4").encode(),
         "negative_index.off": OFF.replace("3 1 2 3", "3 1 -2 3").encode(),
+        "hex_index.off": OFF.replace("3 1 2 3", "3 1 2 0x3").encode(),
         "binary_garbage.off": b"OFF\n" + garbage,
         # PLY
         "empty.ply": b"",
