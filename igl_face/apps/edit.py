@@ -6,11 +6,10 @@ its target is the point at the same depth whose projection is the drag's end. Th
 deformed with a registered deformer plugin, and the photo follows the motion of the projected mesh:
 every pixel covered by the deformed, projected, visible mesh takes its colour from the same surface
 point (triangle and barycentric coordinates) on the rest projection, a piecewise affine warp. Off
-the face the rim's backward displacement is extended smoothly (multi-scale normalised convolution)
-and faded to zero
-with the distance to the face, so nothing tears at the outline and pixels far from the face are
-copied unchanged. For the warp the model's mouth hole is closed (``igl_face.apps.mouth.mouth_cap``),
-so the inside of the mouth moves with the lips.
+the face the backward displacement of the face's edge is extended smoothly (multi-scale normalised
+convolution) and faded to zero with the distance to the face, so nothing tears at the outline and
+pixels far from the face are copied unchanged. For the warp the model's mouth hole is closed
+(``igl_face.apps.mouth.mouth_cap``), so the inside of the mouth moves with the lips.
 
 Anchors keep parts still: ``anchors`` are pixels whose surface points keep their rest positions.
 Methods that do not need the model (ARAP, Laplacian, biharmonic, ...) also fix, by default, every
