@@ -51,7 +51,8 @@ class CleanResult:
 
     ``vertex_map : (n_old,) int64``: new index of each input vertex, ``-1`` where it was removed;
     merged vertices map to the same new vertex; a vertex split to repair non-manifoldness maps to
-    the first of its copies.
+    the first of its copies. ``origin : (n_new,) int64``: the input vertex each new vertex comes from
+    (the lowest index of those merged into it), to carry per-vertex data the other way.
     """
 
     mesh: Mesh
@@ -59,6 +60,7 @@ class CleanResult:
     steps: tuple[CleanStep, ...]
     before: dict[str, Any]
     after: dict[str, Any]
+    origin: np.ndarray
 
     def report(self) -> dict[str, Any]:
         """A JSON-ready report: each step's counts and the mesh summary before and after."""
@@ -190,8 +192,11 @@ def clean_mesh(
     new_of_mid[origin[order]] = order
     vertex_map = new_of_mid[compact[rep]]
     vertex_map.setflags(write=False)
+    old_of_new = keep[origin]
+    old_of_new.setflags(write=False)
     clean = Mesh(V2, F2)
-    return CleanResult(clean, vertex_map, tuple(steps), before, mesh_info(clean) if summarize else {})
+    after = mesh_info(clean) if summarize else {}
+    return CleanResult(clean, vertex_map, tuple(steps), before, after, old_of_new)
 
 
 def carry_handles(handles: Handles, vertex_map: np.ndarray, *, merge: str = "error") -> Handles:

@@ -138,3 +138,22 @@ def test_input_unchanged():
     V0, F0 = mesh.V.copy(), mesh.F.copy()
     clean_mesh(mesh, close_holes=10)
     assert np.array_equal(mesh.V, V0) and np.array_equal(mesh.F, F0)
+
+
+def test_non_manifold_vertex_is_split_and_origin_tracks_copies():
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]], float)
+    F = np.array([[0, 1, 2], [0, 3, 4]])  # a bow tie: vertex 0 joins two fans
+    assert mesh_info(Mesh(V, F))["non_manifold_vertices"] == 1
+    r = clean_mesh(Mesh(V, F))
+    assert step(r, "repair_non_manifold_vertices").vertices_after == 6
+    assert r.after["non_manifold_vertices"] == 0 and r.after["manifold"]
+    assert np.array_equal(r.vertex_map, np.arange(5))
+    assert sorted(r.origin.tolist()) == [0, 0, 1, 2, 3, 4]
+    assert np.array_equal(r.mesh.V, V[r.origin])
+
+
+def test_origin_inverts_vertex_map():
+    V, F, _ = damaged_sphere()
+    r = clean_mesh(Mesh(V, F), close_holes=10, min_component_faces=5)
+    assert np.array_equal(r.mesh.V, V[r.origin])
+    assert np.array_equal(r.vertex_map[r.origin], np.arange(r.mesh.n_vertices))
