@@ -212,15 +212,11 @@ def colour_layout(img: np.ndarray, what: str = "image") -> tuple[np.ndarray, np.
 
 def recombine(colour: np.ndarray, alpha: np.ndarray | None, like: np.ndarray) -> np.ndarray:
     """Put colour planes and alpha back into the layout of ``like``."""
-    if like.ndim == 2:
+    if like.ndim == 2 or like.shape[2] == 3:
         return colour
     if like.shape[2] == 1:
         return colour[:, :, None]
-    if like.shape[2] == 2:
-        return np.dstack([colour, alpha])
-    if like.shape[2] == 4:
-        return np.dstack([colour, alpha])
-    return colour
+    return np.dstack([colour, alpha])
 
 
 def _convert_like(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
