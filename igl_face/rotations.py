@@ -39,6 +39,9 @@ ADJUGATE_MIN = 1e-6
 """Below this squared adjugate column norm (scale 1), the top eigenvalue is close to multiple and
 its root is inexact (Newton converges linearly on a multiple root): fit by Jacobi instead."""
 
+FIRST_COLUMN_MIN = 1e-3
+"""The adjugate's first column (``w`` first) is used alone when its squared norm exceeds this."""
+
 
 def fit_rotations(S: np.ndarray, method: str = "horn", out: np.ndarray | None = None) -> np.ndarray:
     """Best-fit rotations ``P (r,3,3) float64`` of the matrices ``S (r,3,3)``.
@@ -186,14 +189,14 @@ def _horn_fit(s00: float, s01: float, s02: float, s10: float, s11: float, s12: f
     k0 = n02 * n13 - n03 * n12
     c0 = s0 * k5 - s1 * k4 + s2 * k3 + s3 * k2 - s4 * k1 + s5 * k0
     lam = np.sqrt(3.0)  # >= σ1 + σ2 + σ3 >= the largest eigenvalue
-    for _ in range(100):
+    for _ in range(60):
         lam2 = lam * lam
         p = (lam2 + c2) * lam2 + c1 * lam + c0
         dp = (4.0 * lam2 + 2.0 * c2) * lam + c1
         if not dp > 0.0:
             break
         step = p / dp
-        if not step > 1e-16:
+        if not step > 1e-15:  # a few ulp: rounding in p would otherwise keep it stepping
             if step > 0.0:
                 lam -= step
             break
@@ -209,11 +212,6 @@ def _horn_fit(s00: float, s01: float, s02: float, s10: float, s11: float, s12: f
     a13 = n13
     a23 = n23
     # adjugate of the symmetric A = N - λI through its 2x2 minors; its columns span the eigenvector
-    m0 = a00 * a11 - a01 * a01
-    m1 = a00 * a12 - a01 * a02
-    m2 = a00 * a13 - a01 * a03
-    m3 = a01 * a12 - a11 * a02
-    m4 = a01 * a13 - a11 * a03
     q5 = a22 * a33 - a23 * a23
     q4 = a12 * a33 - a13 * a23
     q3 = a12 * a23 - a13 * a22
@@ -224,26 +222,32 @@ def _horn_fit(s00: float, s01: float, s02: float, s10: float, s11: float, s12: f
     b10 = -a01 * q5 + a12 * q2 - a13 * q1
     b20 = a01 * q4 - a11 * q2 + a13 * q0
     b30 = -a01 * q3 + a11 * q1 - a12 * q0
-    b11 = a00 * q5 - a02 * q2 + a03 * q1
-    b21 = -a00 * q4 + a01 * q2 - a03 * q0
-    b31 = a00 * q3 - a01 * q1 + a02 * q0
-    b22 = a03 * m4 - a13 * m2 + a33 * m0
-    b32 = -a03 * m3 + a13 * m1 - a23 * m0
-    b33 = a02 * m3 - a12 * m1 + a22 * m0
     w, x, y, z = b00, b10, b20, b30
     best = b00 * b00 + b10 * b10 + b20 * b20 + b30 * b30
-    cn = b10 * b10 + b11 * b11 + b21 * b21 + b31 * b31
-    if cn > best:
-        best = cn
-        w, x, y, z = b10, b11, b21, b31
-    cn = b20 * b20 + b21 * b21 + b22 * b22 + b32 * b32
-    if cn > best:
-        best = cn
-        w, x, y, z = b20, b21, b22, b32
-    cn = b30 * b30 + b31 * b31 + b32 * b32 + b33 * b33
-    if cn > best:
-        best = cn
-        w, x, y, z = b30, b31, b32, b33
+    if not best > FIRST_COLUMN_MIN:  # w is small (a half-turn) or the problem is near degenerate
+        m0 = a00 * a11 - a01 * a01
+        m1 = a00 * a12 - a01 * a02
+        m2 = a00 * a13 - a01 * a03
+        m3 = a01 * a12 - a11 * a02
+        m4 = a01 * a13 - a11 * a03
+        b11 = a00 * q5 - a02 * q2 + a03 * q1
+        b21 = -a00 * q4 + a01 * q2 - a03 * q0
+        b31 = a00 * q3 - a01 * q1 + a02 * q0
+        b22 = a03 * m4 - a13 * m2 + a33 * m0
+        b32 = -a03 * m3 + a13 * m1 - a23 * m0
+        b33 = a02 * m3 - a12 * m1 + a22 * m0
+        cn = b10 * b10 + b11 * b11 + b21 * b21 + b31 * b31
+        if cn > best:
+            best = cn
+            w, x, y, z = b10, b11, b21, b31
+        cn = b20 * b20 + b21 * b21 + b22 * b22 + b32 * b32
+        if cn > best:
+            best = cn
+            w, x, y, z = b20, b21, b22, b32
+        cn = b30 * b30 + b31 * b31 + b32 * b32 + b33 * b33
+        if cn > best:
+            best = cn
+            w, x, y, z = b30, b31, b32, b33
     if best > ADJUGATE_MIN and np.isfinite(best):
         f = 1.0 / np.sqrt(best)
         w *= f

@@ -165,11 +165,12 @@ class PreparedArap(PreparedDeformation):
                 break
             scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0)
             U_new = self._quad.solve(T, B)
-            change = float(np.sqrt(np.max(np.sum((U_new - U) ** 2, axis=1)))) / self._diag
-            U = U_new
             it += 1
-            if tol is not None and change < tol:
-                converged = True
+            if tol is not None or it == n_iter:
+                D = U_new - U
+                change = float(np.sqrt(np.max(np.einsum("ij,ij->i", D, D)))) / self._diag
+                converged = tol is not None and change < tol
+            U = U_new
         self._info = {
             "energies": energies,
             "initial_energy": initial_energy,
