@@ -157,3 +157,31 @@ def test_origin_inverts_vertex_map():
     r = clean_mesh(Mesh(V, F), close_holes=10, min_component_faces=5)
     assert np.array_equal(r.mesh.V, V[r.origin])
     assert np.array_equal(r.vertex_map[r.origin], np.arange(r.mesh.n_vertices))
+
+
+@pytest.mark.parametrize("name", ["bar", "plane", "bumpy", "sphere-with-holes", "knight"])
+def test_mesh_info_agrees_with_libigl(name):
+    """On manifold meshes, loops, components and edge-manifoldness match libigl's own functions."""
+    import igl
+
+    from igl_face.samples import sample
+
+    if name == "knight":
+        mesh = load_mesh(data_path("meshes/decimated-knight.off"))
+    elif name == "sphere-with-holes":
+        V, F = icosphere(3)
+        keep = np.ones(len(F), bool)
+        keep[[0, 1, 500, 900, 901, 902]] = False
+        F = F[keep]
+        mesh = Mesh(V, F)
+    else:
+        mesh = sample(name)[0]
+    info = mesh_info(mesh)
+    F = np.asarray(mesh.F)
+    assert info["edge_manifold"] == bool(igl.is_edge_manifold(F)[0])
+    loops = igl.boundary_loop_all(F)
+    assert info["boundary_loops"] == len(loops)
+    assert info["boundary_loop_sizes"] == sorted((len(lp) for lp in loops), reverse=True)
+    assert info["components"] == int(igl.facet_components(F)[0])
+    assert info["vertex_manifold"] == bool(np.asarray(igl.is_vertex_manifold(F)).all())
+    assert info["euler_characteristic"] == mesh.n_vertices - info["n_edges"] + mesh.n_faces
