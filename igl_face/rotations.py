@@ -25,10 +25,17 @@ it matches the SVD result to about ``1e-15 / gap`` where ``gap = Ïƒ2 + det-signÂ
 
 from __future__ import annotations
 
+import os
+
 import numba
 import numpy as np
 
 from igl_face.errors import IglFaceError
+
+if not {"NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"} & set(os.environ):
+    # numba tries TBB first and warns on every run where the installed TBB is too old; OpenMP is
+    # thread-safe too. The user's own choice (the environment variables) is kept.
+    numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
 
 PARALLEL_THRESHOLD = 20_000
 """Fit in parallel threads from this many matrices on (below it, thread start-up costs more)."""
