@@ -82,6 +82,18 @@ def cotmatrix(V: np.ndarray, F: np.ndarray, C: np.ndarray | None = None) -> sp.c
     return sp.csr_matrix((data, indices, indptr), shape=(n, n))
 
 
+def laplacian_form(L: sp.csr_matrix, U: np.ndarray) -> float:
+    """``tr(U^T (-L) U) = sum_{i<j} L[i,j] |U[i] - U[j]|^2`` for a Laplacian ``L (n,n)``, ``U (n,3)``.
+
+    Summed over edges (no cancellation between large diagonal and off-diagonal terms), compiled.
+    """
+    L = sp.csr_matrix(L)
+    U = np.ascontiguousarray(U, dtype=np.float64)
+    if len(L.indptr) - 1 >= 20_000:
+        return float(_laplacian_form_parallel(L.indptr, L.indices, L.data, U))
+    return float(_laplacian_form_serial(L.indptr, L.indices, L.data, U))
+
+
 def vertex_adjacency(n: int, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(indptr (n+1,), indices)`` int64: each vertex's neighbours and itself, sorted."""
     indptr, indices, _, _ = _adjacency(n, np.ascontiguousarray(F, dtype=np.int64))
@@ -227,9 +239,7 @@ def arap_energy(V0: np.ndarray, V: np.ndarray, F: np.ndarray, energy: str = "spo
 def dirichlet_energy(V0: np.ndarray, V: np.ndarray, F: np.ndarray) -> float:
     """``1/2 tr(D^T (-L) D)`` of the displacement ``D = V - V0``, cotangent Laplacian ``L`` of ``V0``."""
     V0, V, F = _check_pair(V0, V, F)
-    D = V - V0
-    L = cotmatrix(V0, F)
-    return float(-0.5 * np.einsum("ij,ij->", D, L @ D))
+    return 0.5 * laplacian_form(cotmatrix(V0, F), V - V0)
 
 
 def face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -449,3 +459,35 @@ def _fill_scatter(V: np.ndarray, F: np.ndarray, C: np.ndarray, kind: int, indptr
             else:  # elements: the face, weight c
                 _add3(indptr, indices, data, transpose, f, s, c, e0, e1, e2)
                 _add3(indptr, indices, data, transpose, f, d, -c, e0, e1, e2)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _laplacian_row(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, U: np.ndarray,
+                   i: int) -> float:  # pragma: no cover - compiled
+    t = 0.0
+    for j in range(indptr[i], indptr[i + 1]):
+        k = indices[j]
+        if k != i:
+            d0 = U[i, 0] - U[k, 0]
+            d1 = U[i, 1] - U[k, 1]
+            d2 = U[i, 2] - U[k, 2]
+            t += data[j] * (d0 * d0 + d1 * d1 + d2 * d2)
+    return 0.5 * t
+
+
+@numba.njit(cache=True, nogil=True)
+def _laplacian_form_serial(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
+                           U: np.ndarray) -> float:  # pragma: no cover - compiled
+    total = 0.0
+    for i in range(len(indptr) - 1):
+        total += _laplacian_row(indptr, indices, data, U, i)
+    return total
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _laplacian_form_parallel(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
+                             U: np.ndarray) -> float:  # pragma: no cover - compiled
+    total = 0.0
+    for i in numba.prange(len(indptr) - 1):
+        total += _laplacian_row(indptr, indices, data, U, i)
+    return total

@@ -16,7 +16,14 @@ from typing import Any
 import numpy as np
 
 from igl_face.deform import Deformer, PreparedDeformation
-from igl_face.energies import ARAP_ENERGIES, arap_scatter, cotangent_weights, cotmatrix, covariances
+from igl_face.energies import (
+    ARAP_ENERGIES,
+    arap_scatter,
+    cotangent_weights,
+    cotmatrix,
+    covariances,
+    laplacian_form,
+)
 from igl_face.errors import DeformError, HandleError, PluginError
 from igl_face.handles import Handles
 from igl_face.mesh import Mesh
@@ -98,7 +105,7 @@ class PreparedArap(PreparedDeformation):
         self._L = cotmatrix(V0, mesh.F, C)
         self._scatter = arap_scatter(V0, mesh.F, params.energy, C)
         self._A = self._scatter.matrix() if params.rotation_fit == "svd" else None
-        self._rest = float(-np.einsum("ij,ij->", V0, self._L @ V0))
+        self._rest = laplacian_form(self._L, V0)
         self._diag = max(mesh.bbox_diagonal, np.finfo(float).tiny)
         # E = tr(U^T (-L) U) - 2 tr(U^T rhs) + const  <=>  1/2 tr(U^T Q U) - tr(U^T B), Q = -2L, B = 2 rhs
         self._quad = ConstrainedQuadratic(-2.0 * self._L, handles, mesh.n_vertices)
@@ -135,7 +142,7 @@ class PreparedArap(PreparedDeformation):
         return float(np.einsum("rij,rij->", P, S))
 
     def _energy(self, U: np.ndarray, fit: float, targets: np.ndarray) -> float:
-        e = float(-np.einsum("ij,ij->", U, self._L @ U)) + self._rest - 2.0 * fit
+        e = laplacian_form(self._L, U) + self._rest - 2.0 * fit
         if self._C is not None:
             res = self._C @ U - targets
             e += float(np.einsum("k,ki,ki->", self.handles.weights, res, res))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import igl
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from igl_face import energies as en
 from igl_face.errors import IglFaceError, MeshError
@@ -149,3 +150,13 @@ def test_compiled_scatter_is_the_term_scatter(energy):
     out = np.empty_like(U)
     scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, out, 2.0)
     assert np.abs(out - 2.0 * en.rotation_rhs(sp_t(A), P)).max() < 1e-13
+
+
+def test_laplacian_form():
+    V, F = grid()
+    L = en.cotmatrix(V, F)
+    U = np.random.default_rng(8).normal(size=V.shape)
+    assert en.laplacian_form(L, U) == pytest.approx(-np.sum(U * (L @ U)), rel=1e-12)
+    big = sp.block_diag([L] * 200, format="csr")  # above the parallel threshold
+    UU = np.tile(U, (200, 1))
+    assert en.laplacian_form(big, UU) == pytest.approx(200 * en.laplacian_form(L, U), rel=1e-12)
