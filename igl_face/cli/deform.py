@@ -12,7 +12,7 @@ ten landmark handles and a smile), or ``libigl:knight`` / ``libigl:bust`` for th
 tutorial set-ups from the shared data (their selection files and tutorial motions; no
 ``--handles`` needed).
 ``H`` is a handle file (``.json``, or a libigl selection ``.dmat`` whose targets are the rest
-positions); ``--move GROUP=dx,dy,dz`` translates one handle group's targets (``-1``: every
+positions); ``--move GROUP=dx,dy,dz`` translates one handle group's targets (``--move=-1=dx,dy,dz``: every
 group not moved otherwise). Parameter values are Python literals (``10``, ``1e-3``, ``True``,
 ``'spokes'``), or else strings. Outputs are written atomically and never replace an input.
 """
