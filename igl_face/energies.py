@@ -152,11 +152,14 @@ class ArapScatter(NamedTuple):
 
 
 def arap_scatter(V0: np.ndarray, F: np.ndarray, energy: str = "spokes-and-rims",
-                 C: np.ndarray | None = None) -> ArapScatter:
+                 C: np.ndarray | None = None,
+                 adjacency: tuple[np.ndarray, np.ndarray] | None = None) -> ArapScatter:
     """The covariance scatter of ``energy`` on rest mesh ``V0 (n,3)``, ``F (m,3)``, compiled.
 
     The same operator as ``covariance_scatter(V0, arap_terms(V0, F, energy))``, built straight
-    from the faces (no term list), for the deformer's per-mesh preparation.
+    from the faces (no term list), for the deformer's per-mesh preparation. ``C`` (the
+    cotangent weights) and ``adjacency`` (``vertex_adjacency``, e.g. a cotmatrix's
+    ``indptr, indices``) may be passed when already computed.
     """
     V0 = np.ascontiguousarray(V0, dtype=np.float64)
     F = np.ascontiguousarray(F, dtype=np.int64)
@@ -167,12 +170,15 @@ def arap_scatter(V0: np.ndarray, F: np.ndarray, energy: str = "spokes-and-rims",
     C = np.ascontiguousarray(C, dtype=np.float64)
     n, m = len(V0), len(F)
     kind = ARAP_ENERGIES.index(energy)
-    adj_ptr, adj, vf_ptr, vf = _adjacency(n, F)
     if energy == "elements":
+        _, _, vf_ptr, vf = _adjacency(n, F)
         ptr, idx = np.arange(0, 3 * m + 1, 3, dtype=np.int64), np.sort(F, axis=1).ravel()
         t_ptr, t_idx = vf_ptr, vf
     else:
-        ptr, idx, t_ptr, t_idx = adj_ptr, adj, adj_ptr, adj
+        if adjacency is None:
+            adjacency = vertex_adjacency(n, F)
+        ptr = t_ptr = np.ascontiguousarray(adjacency[0], dtype=np.int64)
+        idx = t_idx = np.ascontiguousarray(adjacency[1], dtype=np.int64)
     data = np.zeros((len(idx), 3))
     t_data = np.zeros((len(t_idx), 3))
     _fill_scatter(V0, F, C, kind, ptr, idx, data, False)

@@ -103,7 +103,7 @@ class PreparedArap(PreparedDeformation):
         self._V0 = V0
         C = cotangent_weights(V0, mesh.F)
         self._L = cotmatrix(V0, mesh.F, C)
-        self._scatter = arap_scatter(V0, mesh.F, params.energy, C)
+        self._scatter = arap_scatter(V0, mesh.F, params.energy, C, (self._L.indptr, self._L.indices))
         self._A = self._scatter.matrix() if params.rotation_fit == "svd" else None
         self._rest = laplacian_form(self._L, V0)
         self._diag = max(mesh.bbox_diagonal, np.finfo(float).tiny)
