@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 from igl_face.errors import HandleError, MeshError
 from igl_face.handles import Handles
 from igl_face.mesh import Mesh
-from igl_face.meshinfo import mesh_info
+from igl_face.meshinfo import edge_topology, mesh_info, non_manifold_vertices
 
 
 @dataclass(frozen=True)
@@ -163,12 +163,27 @@ def clean_mesh(
         detail = {k: v for k, v in (out or {}).items() if isinstance(v, (int, float))}
         steps.append(CleanStep(name, nv, cm.vertex_number(), nf, cm.face_number(), detail))
 
+    def skip(name: str) -> None:
+        cm = ms.current_mesh()
+        nv, nf = cm.vertex_number(), cm.face_number()
+        steps.append(CleanStep(name, nv, nv, nf, nf, {"found": 0}))
+
     try:
         run("remove_duplicate_faces", "meshing_remove_duplicate_faces")
         run("remove_null_faces", "meshing_remove_null_faces")
-        if repair_non_manifold:
-            run("repair_non_manifold_edges", "meshing_repair_non_manifold_edges", method="Remove Faces")
-            run("repair_non_manifold_vertices", "meshing_repair_non_manifold_vertices", vertdispratio=0.0)
+        if repair_non_manifold:  # MeshLab's repairs cost a topology pass each: run them only when needed
+            Fn = _faces(ms)
+            topo = edge_topology(Fn)
+            if (topo[1] > 2).any():
+                run("repair_non_manifold_edges", "meshing_repair_non_manifold_edges", method="Remove Faces")
+                Fn = _faces(ms)
+                topo = edge_topology(Fn)
+            else:
+                skip("repair_non_manifold_edges")
+            if len(non_manifold_vertices(Fn, ms.current_mesh().vertex_number(), topo)):
+                run("repair_non_manifold_vertices", "meshing_repair_non_manifold_vertices", vertdispratio=0.0)
+            else:
+                skip("repair_non_manifold_vertices")
         if close_holes is not None:
             run("close_holes", "meshing_close_holes", maxholesize=int(close_holes), refinehole=False,
                 selfintersection=False)
@@ -197,6 +212,10 @@ def clean_mesh(
     clean = Mesh(V2, F2)
     after = mesh_info(clean) if summarize else {}
     return CleanResult(clean, vertex_map, tuple(steps), before, after, old_of_new)
+
+
+def _faces(ms: Any) -> np.ndarray:
+    return np.asarray(ms.current_mesh().face_matrix(), dtype=np.int64)
 
 
 def carry_handles(handles: Handles, vertex_map: np.ndarray, *, merge: str = "error") -> Handles:
