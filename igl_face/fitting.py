@@ -265,14 +265,16 @@ def _coefficients(states: Sequence[FitState]) -> np.ndarray:
 def _diagnostics(states: Sequence[FitState], it: int, change: float, seconds: float) -> dict:
     views = []
     for s in states:
+        cache = fit_cache(s.model)
         idx = s.active
-        r = _residuals(s)[idx]
-        corr = np.where(s.weights > 0, s.correspondences, -1)
+        P = cache.points(cache.row_of[s.correspondences[idx]], s.identity, s.expression)
+        d = s.camera.project(P) - s.landmarks[idx]
+        r2 = (d * d).sum(1)
         views.append({
-            "rms_residual_px": float(np.sqrt(r @ r / r.size)),
-            "mean_residual_px": float(r.sum() / r.size),
+            "rms_residual_px": float(np.sqrt(r2.mean())),
+            "mean_residual_px": float(np.sqrt(r2).mean()),
             "n_correspondences": int(idx.size),
-            "correspondences": corr.tolist(),
+            "correspondences": np.where(s.weights > 0, s.correspondences, -1).tolist(),
             **{k: v for k, v in s.diagnostics.items() if isinstance(v, (int, float, str))},
         })
     d: dict[str, Any] = {"iteration": it, "change": change, "seconds": seconds}
@@ -333,13 +335,38 @@ def make_fitter(
     noise: float | None = None,
     noise_px: float | None = None,
 ) -> Fitter:
-    """The ``Fitter`` for these stage choices; ``expression=None`` follows the model's kind."""
+    """The ``Fitter`` for these stage choices; ``expression=None`` follows the model's kind.
+
+    Stages hold only their parameters, so fitters built from names are reused between calls.
+    """
     if not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
         raise PluginError(f"fit: max_iterations must be an integer >= 1, got {max_iterations!r}")
     if not (isinstance(tolerance, (int, float)) and tolerance > 0):
         raise PluginError(f"fit: tolerance must be a positive number, got {tolerance!r}")
     if expression is None:
         expression = model.expression_kind
+    key = (camera, contour, expression, identity, refine, max_iterations, tolerance, noise, noise_px)
+    try:
+        hash(key)
+    except TypeError:  # parameters given as dicts: build afresh
+        key = None
+    if key is not None and key in _FITTERS and all(s is None or isinstance(s, str) for s in key[:5]):
+        return _FITTERS[key]
+    fitter = _build_fitter(camera, contour, expression, identity, refine, max_iterations, tolerance,
+                           noise, noise_px)
+    if key is not None and all(s is None or isinstance(s, str) for s in key[:5]):
+        if len(_FITTERS) > 64:
+            _FITTERS.clear()
+        _FITTERS[key] = fitter
+    return fitter
+
+
+_FITTERS: dict[tuple, Fitter] = {}
+
+
+def _build_fitter(camera: StageSpec, contour: StageSpec, expression: StageSpec, identity: StageSpec,
+                  refine: StageSpec, max_iterations: int, tolerance: float, noise: float | None,
+                  noise_px: float | None) -> Fitter:
     ov = {"noise": noise, "noise_px": noise_px}
     return Fitter(
         camera=make_stage("camera", camera, **ov),

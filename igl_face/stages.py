@@ -171,9 +171,10 @@ class FitCache:
 
     def points(self, rows: np.ndarray, identity: np.ndarray, expression: np.ndarray) -> np.ndarray:
         """``(k,3)`` model points of compact ``rows`` for these coefficients."""
-        P = self.mean[rows] + self.identity[rows] @ identity
+        k = rows.size
+        P = self.mean[rows] + (self.identity[rows].reshape(3 * k, -1) @ identity).reshape(k, 3)
         if expression.size:
-            P = P + self.expression[rows] @ expression
+            P += (self.expression[rows].reshape(3 * k, -1) @ expression).reshape(k, 3)
         return P
 
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from igl_face.stages import _active_set
+
 
 @nb.njit(cache=True)
 def _rodrigues(w0: float, w1: float, w2: float) -> np.ndarray:
@@ -19,6 +21,49 @@ def _rodrigues(w0: float, w1: float, w2: float) -> np.ndarray:
     if th < 1e-12:
         return np.eye(3) + K
     return np.eye(3) + (np.sin(th) / th) * K + ((1.0 - np.cos(th)) / (th * th)) * (K @ K)
+
+
+@nb.njit(cache=True)
+def _chol_solve(L, B):
+    """``X`` with ``L L' X = B`` for lower-triangular ``L (n,n)`` and ``B (n,m)``."""
+    n, m = B.shape
+    X = B.copy()
+    for c in range(m):
+        for i in range(n):
+            v = X[i, c]
+            for k in range(i):
+                v -= L[i, k] * X[k, c]
+            X[i, c] = v / L[i, i]
+        for i in range(n - 1, -1, -1):
+            v = X[i, c]
+            for k in range(i + 1, n):
+                v -= L[k, i] * X[k, c]
+            X[i, c] = v / L[i, i]
+    return X
+
+
+@nb.njit(cache=True)
+def _bounded_step(H, g, nu, lo, hi, bounded):
+    """Minimise ``d.H.d / 2 + g.d`` with bounds on the entries from ``nu`` on, by eliminating the
+    first ``nu`` (unbounded) entries with a Cholesky factorisation (Schur complement)."""
+    n = g.size
+    q = n - nu
+    A = np.ascontiguousarray(H[:nu, :nu])
+    rhs = np.empty((nu, q + 1))
+    rhs[:, 0] = g[:nu]
+    rhs[:, 1:] = H[:nu, nu:]
+    X = _chol_solve(np.linalg.cholesky(A), rhs)
+    d = np.empty(n)
+    if q == 0:
+        d[:] = -X[:, 0]
+        return d
+    C = H[:nu, nu:]
+    S = H[nu:, nu:] - C.T @ X[:, 1:]
+    r = g[nu:] - C.T @ X[:, 0]
+    db = _active_set(S, -r, lo, hi, np.zeros(q)) if bounded else -np.linalg.solve(S, r)
+    d[nu:] = db
+    d[:nu] = -X[:, 0] - X[:, 1:] @ db
+    return d
 
 
 @nb.njit(cache=True)
@@ -128,17 +173,7 @@ def gauss_newton_single(mean, B, E, L, ww, G, inv_s2, outline, R, s, t, a, e, lo
         Hd = H.copy()
         for j in range(n):
             Hd[j, j] += mu * (H[j, j] + 1e-9)
-        free = np.ones(n, np.bool_)
-        if bounded:
-            for j in range(q):
-                gb = g[p + 6 + j]
-                if (e[j] <= lo[j] and gb > 0) or (e[j] >= hi[j] and gb < 0):
-                    free[p + 6 + j] = False
-        fi = np.flatnonzero(free)
-        d = np.zeros(n)
-        sol = np.linalg.solve(Hd[fi][:, fi], g[fi])
-        for jj in range(fi.size):
-            d[fi[jj]] = -sol[jj]
+        d = _bounded_step(Hd, g, p + 6, lo - e, hi - e, bounded)
         a1 = a + d[:p]
         R1 = _rodrigues(d[p], d[p + 1], d[p + 2]) @ R
         s1 = s * np.exp(d[p + 3])

@@ -17,7 +17,14 @@ import numpy as np
 from igl_face_plugins.camera_scaled_orthographic import nearest_scaled_rotation
 
 from igl_face.camera import Camera
-from igl_face.stages import DEFAULT_NOISE, FitState, RefineStage, fit_cache, noise_pixels
+from igl_face.stages import (
+    DEFAULT_NOISE,
+    FitState,
+    RefineStage,
+    bounded_least_squares,
+    fit_cache,
+    noise_pixels,
+)
 
 
 def rotation_vector_matrix(w: np.ndarray) -> np.ndarray:
@@ -182,17 +189,14 @@ class GaussNewton(RefineStage):
             steps += 1
             Hd = H.copy()
             Hd[np.diag_indices(n)] += mu * (np.diag(H) + 1e-9)
-            free = np.ones(n, bool)
             if bounded and q:
+                dlo, dhi = np.full(n, -np.inf), np.full(n, np.inf)
                 for o, v in zip(offsets[:-1], views, strict=False):
-                    gb = g[o + v.npose : o + v.npose + q]
-                    stuck = ((v.e <= lo) & (gb > 0)) | ((v.e >= hi) & (gb < 0))
-                    free[o + v.npose : o + v.npose + q] = ~stuck
-            d = np.zeros(n)
-            if free.all():
-                d = -np.linalg.solve(Hd, g)
+                    dlo[o + v.npose : o + v.npose + q] = lo - v.e
+                    dhi[o + v.npose : o + v.npose + q] = hi - v.e
+                d = bounded_least_squares(Hd, -g, dlo, dhi, np.zeros(n))
             else:
-                d[free] = -np.linalg.solve(Hd[np.ix_(free, free)], g[free])
+                d = -np.linalg.solve(Hd, g)
             saved = (a, [(v.R, v.s, v.t, v.cam, v.e) for v in views])
             a = a + d[:p]
             for o, v in zip(offsets[:-1], views, strict=False):

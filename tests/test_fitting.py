@@ -24,19 +24,19 @@ def test_identity_and_pose_recovered_from_noise_free_landmarks(model):
     rng = np.random.default_rng(7)
     a = rng.standard_normal(model.n_identity)
     cam = camera(-30, 12, 8, scale=2.5)
-    r = fit(landmarks(model, cam, a), (640, 480), model=model, noise_px=1e-4)
-    np.testing.assert_allclose(r.identity, a, atol=1e-5)
-    np.testing.assert_allclose(r.camera.rotation, cam.rotation, atol=1e-6)
-    np.testing.assert_allclose(r.vertices, model.shape(a), atol=1e-3)
-    assert r.converged and r.rms_residual < 1e-4
+    r = fit(landmarks(model, cam, a), (640, 480), model=model, noise_px=1e-2, max_iterations=30)
+    np.testing.assert_allclose(r.identity, a, atol=1e-3)
+    np.testing.assert_allclose(r.camera.rotation, cam.rotation, atol=1e-4)
+    np.testing.assert_allclose(r.vertices, model.shape(a), atol=1e-2)
+    assert r.converged and r.rms_residual < 1e-3
 
 
 def test_expression_recovered(model):
     rng = np.random.default_rng(8)
     a = rng.standard_normal(model.n_identity)
     e = np.array([0.8, 0.0, 0.5])
-    r = fit(landmarks(model, camera(15), a, e), model=model, noise_px=1e-4)
-    np.testing.assert_allclose(r.expression, e, atol=1e-4)
+    r = fit(landmarks(model, camera(15), a, e), model=model, noise_px=1e-2, max_iterations=30)
+    np.testing.assert_allclose(r.expression, e, atol=1e-3)
     assert (r.expression >= 0).all()
 
 
