@@ -45,7 +45,8 @@ def auto_camera(V: np.ndarray, F: np.ndarray) -> Camera:
     """A camera looking along the world axis closest to the mesh's thinnest principal direction.
 
     Screen-up is the positive world axis closest to the longest principal direction; the viewer
-    sits on the side that sees more front-facing area (for a face model looking down +z: from +z).
+    sits on the positive side (as libigl's viewer does for +z) unless clearly more front-facing
+    area faces the negative side (an open surface such as a face scan seen from behind).
     """
     X = V - V.mean(axis=0)
     _, vecs = np.linalg.eigh(X.T @ X)
@@ -55,7 +56,8 @@ def auto_camera(V: np.ndarray, F: np.ndarray) -> Camera:
     up_axis = max(rest, key=lambda a: abs(vecs[a, 2]))
     toward = axes[view_axis].copy()
     N = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])  # area-weighted normals
-    if (N @ toward).clip(min=0).sum() < (-(N @ toward)).clip(min=0).sum():
+    front, back = (N @ toward).clip(min=0).sum(), (-(N @ toward)).clip(min=0).sum()
+    if back > 1.05 * front:  # a closed mesh shows as much area from both sides: keep +axis
         toward = -toward
     up = axes[up_axis].copy()
     return Camera(toward, up)
