@@ -271,3 +271,17 @@ def test_bad_parameters_are_named(toy, params):
     mesh = toy.mesh()
     with pytest.raises(DeformError, match=next(iter(params))):
         FaceIK(**params).prepare(mesh, Handles.at_rest(mesh.V, [0]))
+
+
+@pytest.mark.parametrize("k", [2, 6])  # 3k < d maps targets straight to vertices; 3k >= d does not
+def test_relative_prior_matches_brute_force(toy, k):
+    rng = np.random.default_rng(9)
+    mesh = toy.mesh(rng.normal(size=8), np.array([0.05, 0.3, 0.0, 0.02]))
+    handles = Handles.at_rest(mesh.V, rng.choice(toy.n_vertices, k, replace=False))
+    c0 = np.r_[mesh.instance.identity, mesh.instance.expression]
+    for _ in range(4):
+        targets = handles.targets + rng.normal(scale=4.0, size=(k, 3))
+        V, info = solve(mesh, handles, targets, relative=True, sigma=0.5)
+        ref = brute_force(toy, handles, targets, 0.5, center=c0)
+        np.testing.assert_allclose(np.r_[info["identity"], info["expression"]], ref, atol=1e-8)
+        np.testing.assert_allclose(V, toy.shape(ref[:8], ref[8:]), atol=1e-8 * mesh.bbox_diagonal)
