@@ -69,13 +69,16 @@ def simplify_mesh(
     V = np.array(mesh.V, dtype=np.float64)
     F = np.array(mesh.F, dtype=np.int64)
     with contextlib.redirect_stdout(io.StringIO()):
-        _, _, collapses = fast_simplification.simplify(
+        Vs, Fs, collapses = fast_simplification.simplify(
             V, F, target_count=target, agg=float(aggressiveness), return_collapses=True,
             preserve_border=preserve_border,
         )
         Vc, Fc, mapping = fast_simplification.replay_simplification(V, F, collapses)
-    Vc = np.asarray(Vc, dtype=np.float64)
     Fc = np.asarray(Fc, dtype=np.int64).reshape(-1, 3)
+    Fs = np.asarray(Fs, dtype=np.int64).reshape(-1, 3)
+    if Fs.shape == Fc.shape and len(Vs) == len(Vc) and np.array_equal(Fs, Fc):
+        Vc = Vs  # the same mesh; the replay computes positions in float32, the simplification in float64
+    Vc = np.asarray(Vc, dtype=np.float64)
     mapping = np.asarray(mapping, dtype=np.int64)
     if len(Fc) == 0:
         raise MeshError(f"simplification to {target} faces left no faces")

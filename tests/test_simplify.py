@@ -61,3 +61,14 @@ def test_arguments():
         simplify_mesh(mesh, ratio=1.5)
     same = simplify_mesh(mesh, target_faces=10**6)
     assert same.mesh is mesh and np.array_equal(same.vertex_map, np.arange(mesh.n_vertices))
+
+
+def test_preserve_border_keeps_the_border():
+    from igl_face.meshinfo import boundary_loops
+
+    mesh, _ = sample("plane")
+    border = set(np.concatenate(boundary_loops(mesh.F, mesh.n_vertices)).tolist())
+    r = simplify_mesh(mesh, ratio=0.3, preserve_border=True)
+    coarse_border = np.concatenate(boundary_loops(r.mesh.F, r.mesh.n_vertices))
+    assert len(coarse_border) == len(border)
+    assert np.array_equal(np.sort(r.mesh.V[coarse_border], axis=0), np.sort(mesh.V[sorted(border)], axis=0))

@@ -36,6 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--ratio", type=float, metavar="R", help="fraction of the faces to keep, in (0, 1]")
     p.add_argument("--aggressiveness", type=float, default=7.0,
                    help="higher is faster, lower keeps the shape better (default 7)")
+    p.add_argument("--preserve-border", action="store_true", help="never collapse edges on an open border")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run_simplify)
 
@@ -112,7 +113,7 @@ def run_simplify(args: argparse.Namespace) -> int:
     refuse_overwrite(args.output, args.input)
     mesh = load_mesh(args.input)
     result = simplify_mesh(mesh, target_faces=args.faces, ratio=args.ratio,
-                           aggressiveness=args.aggressiveness)
+                           aggressiveness=args.aggressiveness, preserve_border=args.preserve_border)
     save_mesh(result.mesh, args.output)
     report = {"input": {"vertices": mesh.n_vertices, "faces": mesh.n_faces}, "output": args.output,
               **result.report()}
