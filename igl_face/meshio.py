@@ -273,6 +273,8 @@ def _read_obj_lines(text: str, path: str) -> tuple[np.ndarray, np.ndarray]:
         s = line.lstrip()
         if not s or s[0] == "#":
             continue
+        if "#" in s:
+            s = s.split("#", 1)[0]
         if s[0] == "v" and s[1:2] in (" ", "\t"):
             v_lines.append(s)
             v_no.append(no)

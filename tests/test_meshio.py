@@ -59,7 +59,7 @@ def test_obj_forms(tmp_path):
     text = (
         "# comment\nmtllib x.mtl\no thing\nv 0 0 0\nv 1 0 0 1.0\nvt 0 0\nvn 0 0 1\n"
         "  v 0 1 0 0.5 0.5 0.5\ng grp\nusemtl m\ns off\n"
-        "f 1/1/1 2/1/1 3/1/1\nv 1 1 0\nf -3//1 -1//1 -2//1\n\tf 2 4 3\nl 1 2\n"
+        "f 1/1/1 2/1/1 3/1/1\nv 1 1 0 # a comment\nf -3//1 -1//1 -2//1\n\tf 2 4 3 # another\nl 1 2\n"
     )
     p = tmp_path / "forms.obj"
     p.write_text(text)
