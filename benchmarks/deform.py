@@ -8,7 +8,8 @@ groups as in the libigl tutorials, the lowest 5% (fixed) and the highest 5% (rot
 degrees and moved by 10% of the bounding-box diagonal); a second set of targets adds a per-vertex
 perturbation, so that no group moves rigidly ("arbitrary targets").
 
-Columns: prepare and solve seconds (medians of ``--repeat`` runs after a warm-up), per-iteration
+Columns: prepare and solve seconds (medians of ``--repeat`` runs after a warm-up, or minima
+with ``--stat min``), per-iteration
 seconds for iterative methods, and the first call in this process (prepare + solve, which
 includes numba's compile or cache load); ratios are libigl's time over ours (above 1: faster),
 except ``prepare / libigl`` (ours over libigl's: below 1 is faster). Baselines:
@@ -36,15 +37,17 @@ import scipy.sparse as sp
 import igl_face as ig
 from igl_face.registry import registry
 
+STAT: Callable[[list[float]], float] = statistics.median
+
 
 def timed(fn: Callable[[], object], repeat: int) -> float:
-    """Median wall time of ``repeat`` calls (after the caller's warm-up)."""
+    """Median (or, with ``--stat min``, fastest) wall time of ``repeat`` calls, after a warm-up."""
     ts = []
     for _ in range(repeat):
         t = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
+    return STAT(ts)
 
 
 def bunny() -> tuple[np.ndarray, np.ndarray]:
@@ -202,7 +205,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=5, help="timed runs per measurement (median)")
     ap.add_argument("--iterations", type=int, default=10, help="ARAP iterations (ours and libigl's)")
     ap.add_argument("--deformers", default="", help="only these deformers (comma-separated)")
+    ap.add_argument("--stat", choices=("median", "min"), default="median",
+                    help="summary of the timed runs (min is steadier on a busy machine)")
     args = ap.parse_args(argv)
+    global STAT
+    STAT = statistics.median if args.stat == "median" else min
     sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
     names = registry.names("deformer")
     if args.deformers:
@@ -212,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     import platform
 
     print(f"# Deformation benchmark ({platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"libigl {getattr(igl, '__version__', '2.6')}, repeat {args.repeat}, "
+          f"libigl {getattr(igl, '__version__', '2.6')}, {args.stat} of {args.repeat}, "
           f"ARAP iterations {args.iterations})\n")
     V0, F0 = bunny()
     header = ("| vertices | method | prepare | solve, rigid groups | solve, arbitrary targets | "
