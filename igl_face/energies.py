@@ -22,8 +22,13 @@ rotations are equal, and the quadratic part is always ``tr(U^T (-L) U)`` with ``
 Laplacian (``cotmatrix``, libigl's sign: negative semi-definite). For fixed rotations the best
 positions solve ``(-L) U = rotation_rhs(A^T, P)``; for fixed positions the best rotations are
 those closest to the covariances ``covariances(A, U)``, with ``A = covariance_scatter(V0, terms)``
-(libigl's ``arap_rhs`` and ``covariance_scatter_matrix``). Note that with negative cotangent
+(libigl's ``arap_rhs`` and ``covariance_scatter_matrix``). ``arap_scatter`` builds the same
+operator straight from the faces, compiled, as row-compressed arrays for the deformer's kernels
+(``rotations.fit_rotations_sparse``, ``rotations.scatter_rotations``). With negative cotangent
 weights (obtuse triangles) the spokes energy can be negative.
+
+Distortion measures for comparing methods: ``arap_energy``, ``dirichlet_energy`` (of the
+displacement), ``area_change`` (total, signed), ``max_face_area_change``, ``max_displacement``.
 """
 
 from __future__ import annotations

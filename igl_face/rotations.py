@@ -17,10 +17,14 @@ Two methods, both in double precision:
 - ``"svd"``: numpy's batched SVD, the reference.
 
 The quaternion result is a rotation for every finite input (it is built from a unit quaternion;
-non-finite or zero matrices give the identity);
-it matches the SVD result to about ``1e-15 / gap`` where ``gap = σ2 + det-sign·σ3`` relative to
-``|S|``, i.e. to ~1e-13 for well-conditioned matrices. Where the best rotation is not unique
-(rank <= 1, or a reflection with ``σ2 == σ3``) both methods return one of the optimal rotations.
+non-finite or zero matrices give the identity). It matches the SVD result to about
+``1e-15 / gap`` with ``gap = (σ2 + det-sign·σ3) / |S|``, i.e. to ~1e-13 for well-conditioned
+matrices. Where the best rotation is not unique (rank <= 1, or a reflection with ``σ2 == σ3``)
+both methods return one of the optimal rotations.
+
+For ARAP, ``fit_rotations_sparse`` forms the covariances from a row-compressed scatter and fits
+them in one pass, and ``scatter_rotations`` is the transposed product (the global step's
+right-hand side); both run in parallel threads from ``PARALLEL_THRESHOLD`` rows on.
 """
 
 from __future__ import annotations
