@@ -101,13 +101,15 @@ def photo_metrics(model, L, V, project):
 
 
 def median_time(f, repeats):
+    """Median (wall, CPU) seconds per call; CPU time (this thread) is robust to other load."""
     f()
-    ts = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         f()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
+        cpu.append(time.thread_time() - c)
+        wall.append(time.perf_counter() - t)
+    return float(np.median(wall)), float(np.median(cpu))
 
 
 # ---- synthetic ------------------------------------------------------------------------------
@@ -145,8 +147,9 @@ def main(argv=None):
                 ("igl-face seed (convex-hull, no refine)", {"contour": "convex-hull", "refine": None})]
 
     print("## Real photos\n")
-    print("| photo | method | median ms/fit | landmark error / eye dist | outline dist / eye dist |")
-    print("|---|---|---:|---:|---:|")
+    print("| photo | method | median ms/fit (wall) | (CPU) | landmark error / eye dist "
+          "| outline dist / eye dist |")
+    print("|---|---|---:|---:|---:|---:|")
     rows: dict[str, list] = {}
     for name in PHOTOS:
         L = load_landmarks(D / "faces" / f"{name}.pts")
@@ -157,21 +160,23 @@ def main(argv=None):
             t = median_time(lambda L=L, size=size, opts=opts: igl_face.fit(L, size, model=model, **opts),
                             args.repeats)
             e, c = photo_metrics(model, L, r.vertices, r.camera.project)
-            rows.setdefault(label, []).append((t, e, c))
-            print(f"| {name} | {label} | {1e3 * t:.2f} | {e:.4f} | {c:.4f} |")
+            rows.setdefault(label, []).append((*t, e, c))
+            print(f"| {name} | {label} | {1e3 * t[0]:.2f} | {1e3 * t[1]:.2f} | {e:.4f} | {c:.4f} |")
         if eos is not None:
             V, proj = eos.fit(L, size)
             t = median_time(lambda L=L, size=size: eos.fit(L, size), max(3, args.repeats // 4))
             e, c = photo_metrics(model, L, V, proj)
-            rows.setdefault("eos-py", []).append((t, e, c))
-            print(f"| {name} | eos-py fit_shape_and_pose | {1e3 * t:.2f} | {e:.4f} | {c:.4f} |")
-    print("\n| method | median ms/fit | mean landmark error | mean outline dist | landmark error vs eos |")
-    print("|---|---:|---:|---:|---:|")
-    ref = np.mean([x[1] for x in rows["eos-py"]]) if "eos-py" in rows else np.nan
+            rows.setdefault("eos-py", []).append((*t, e, c))
+            print(f"| {name} | eos-py fit_shape_and_pose | {1e3 * t[0]:.2f} | {1e3 * t[1]:.2f} | {e:.4f} "
+                  f"| {c:.4f} |")
+    print("\n| method | median ms/fit (wall) | (CPU) | mean landmark error | mean outline dist "
+          "| landmark error vs eos |")
+    print("|---|---:|---:|---:|---:|---:|")
+    ref = np.mean([x[2] for x in rows["eos-py"]]) if "eos-py" in rows else np.nan
     for label, v in rows.items():
         a = np.array(v)
-        print(f"| {label} | {1e3 * np.median(a[:, 0]):.2f} | {a[:, 1].mean():.4f} | {a[:, 2].mean():.4f} "
-              f"| {a[:, 1].mean() / ref:.2f}x |")
+        print(f"| {label} | {1e3 * np.median(a[:, 0]):.2f} | {1e3 * np.median(a[:, 1]):.2f} "
+              f"| {a[:, 2].mean():.4f} | {a[:, 3].mean():.4f} | {a[:, 2].mean() / ref:.2f}x |")
 
     print(f"\n## Synthetic recovery ({args.samples} faces, noise {args.noise} px, {args.scale} px/mm)\n")
     rng = np.random.default_rng(args.seed)
@@ -183,20 +188,18 @@ def main(argv=None):
         V = model.shape(a)
         L = synthetic_view(model, V, rng, size, args.scale, args.noise)
         for label, opts in (("igl-face", {}), ("igl-face seed (no refine)", {"refine": None})):
-            t = time.perf_counter()
+            t = time.thread_time()
             r = igl_face.fit(L, size, model=model, **opts)
-            times[label].append(time.perf_counter() - t)
+            times[label].append(time.thread_time() - t)
             errs[label].append(np.linalg.norm(r.vertices - V, axis=1).mean())
         if eos is not None:
-            t = time.perf_counter()
+            t = time.thread_time()
             Ve, _ = eos.fit(L, size, contour=False)
-            times["eos-py"].append(time.perf_counter() - t)
+            times["eos-py"].append(time.thread_time() - t)
             errs["eos-py"].append(np.linalg.norm(Ve - V, axis=1).mean())
-    print("| method | mean 3D error (mm) | median 3D error (mm) | median ms/fit | error vs eos |")
+    print("| method | mean 3D error (mm) | median 3D error (mm) | median CPU ms/fit | error vs eos |")
     print("|---|---:|---:|---:|---:|")
     ref = np.mean(errs["eos-py"]) if errs["eos-py"] else np.nan
-    mean_err = np.linalg.norm(model.mean - model.mean, axis=1)
-    del mean_err
     for label, e in errs.items():
         if e:
             print(f"| {label} | {np.mean(e):.3f} | {np.median(e):.3f} | {1e3 * np.median(times[label]):.2f} "

@@ -142,12 +142,14 @@ class FitCache:
     mean : (K,3), identity : (K,3,p), expression : (K,3,q) float64, the model restricted to the set
     contour_right, contour_left : (c,) int64 compact rows of the contour candidates
     outline : (h,) int64 compact rows of the vertices that can lie on the projected convex hull
+    outline_by_view : ``{(yaw, pitch): rows}`` the same per 10-degree viewing direction
     eye_distance : float, outer eye-corner distance of the mean (model units)
     """
 
     def __init__(self, model: MorphableModel) -> None:
         lm = model.landmark_vertices
-        outline = outline_candidates(model)
+        by_view = outline_candidates_by_view(model)
+        outline = np.unique(np.concatenate(list(by_view.values())))
         ids = np.unique(np.concatenate([lm[lm >= 0], model.contour_right, model.contour_left, outline]))
         row_of = np.full(model.n_vertices, -1, np.int64)
         row_of[ids] = np.arange(ids.size)
@@ -160,6 +162,7 @@ class FitCache:
         self.contour_right = row_of[model.contour_right]
         self.contour_left = row_of[model.contour_left]
         self.outline = row_of[outline]
+        self.outline_by_view = {k: row_of[v] for k, v in by_view.items()}
         self._grams: dict[bytes, np.ndarray] = {}
         self._contour_mask = np.zeros(N_LANDMARKS, bool)
         self._contour_mask[contour_landmarks()] = True
@@ -232,17 +235,24 @@ def fit_cache(model: MorphableModel) -> FitCache:
     return c
 
 
-def outline_candidates(model: MorphableModel, n_components: int = 10, spread: float = 3.0) -> np.ndarray:
-    """Vertices that can lie on the convex hull of an orthographic projection of the model.
+OUTLINE_YAWS = tuple(range(-70, 71, 10))
+OUTLINE_PITCHES = tuple(range(-40, 41, 10))
 
-    The projection of a convex hull is the convex hull of the projection, so only vertices of the
-    3D hull can be extreme in any view. The union is taken over the hulls of the mean and of the
-    mean moved ``spread`` standard deviations along each of the first identity components and
-    along each expression component, which covers the shapes a fit reaches.
 
-    Returns ``(h,) int64`` vertex ids, sorted.
+def outline_candidates_by_view(
+    model: MorphableModel, n_components: int = 5, spread: float = 2.5
+) -> dict[tuple[int, int], np.ndarray]:
+    """Vertices that can lie on the convex hull of the projected model, per viewing direction.
+
+    For each ``(yaw, pitch)`` on a 10-degree grid (``OUTLINE_YAWS`` x ``OUTLINE_PITCHES``), the
+    union of the hull vertices of the orthographic projections of the mean, of the mean moved
+    ``spread`` standard deviations along each of the first identity components and of each
+    expression, seen from that direction and its grid neighbours (roll does not change which
+    vertices are extreme). Returns ``{(yaw, pitch): (h,) int64}`` sorted vertex ids.
     """
-    from scipy.spatial import ConvexHull
+    import cv2
+
+    from igl_face.camera import rotation_from_euler
 
     n = model.n_vertices
     shapes = [model.mean]
@@ -250,18 +260,39 @@ def outline_candidates(model: MorphableModel, n_components: int = 10, spread: fl
         d = model.identity_basis[:, j].reshape(n, 3)
         shapes += [model.mean + spread * d, model.mean - spread * d]
     for j in range(model.n_expression):
-        d = model.expression_basis[:, j].reshape(n, 3)
-        shapes.append(model.mean + d)
-    ids: set[int] = set()
-    for S in shapes:
-        try:
-            ids.update(ConvexHull(S).vertices.tolist())
-        except Exception:  # a flat or degenerate model: every vertex may be extreme
-            return np.arange(n, dtype=np.int64)
-    return np.array(sorted(ids), dtype=np.int64)
+        shapes.append(model.mean + model.expression_basis[:, j].reshape(n, 3))
+    hulls: dict[tuple[int, int], set[int]] = {}
+    for y in OUTLINE_YAWS:
+        for p in OUTLINE_PITCHES:
+            Rt = rotation_from_euler(y, p, 0.0)[:2].T
+            ids: set[int] = set()
+            for S in shapes:
+                ids.update(cv2.convexHull((S @ Rt).astype(np.float32), returnPoints=False).ravel().tolist())
+            hulls[y, p] = ids
+    out = {}
+    for y, p in hulls:
+        ids = set()
+        for dy in (-10, 0, 10):
+            for dp in (-10, 0, 10):
+                ids |= hulls.get((y + dy, p + dp), set())
+        out[y, p] = np.array(sorted(ids), dtype=np.int64)
+    return out
+
+
+def outline_candidates(model: MorphableModel) -> np.ndarray:
+    """``(h,) int64``: every vertex of ``outline_candidates_by_view``, sorted."""
+    return np.unique(np.concatenate(list(outline_candidates_by_view(model).values())))
 
 
 # ---- helpers shared by the stages -----------------------------------------------------------
+def outline_rows(cache: FitCache, camera: Camera) -> np.ndarray:
+    """Compact rows of the outline candidates for this camera's viewing direction (all of them
+    outside the precomputed range)."""
+    yaw, pitch, _ = camera.euler_angles
+    key = (round(yaw / 10.0) * 10, round(pitch / 10.0) * 10)
+    return cache.outline_by_view.get(key, cache.outline)
+
+
 def noise_pixels(state: FitState, noise: float, noise_px: float | None = None) -> float:
     """The landmark noise standard deviation in pixels: ``noise_px`` if given, else ``noise``
     (a fraction of the model's eye-corner distance) times the camera's pixels per model unit."""

@@ -193,3 +193,22 @@ def test_stage_conformance(kind, name):
     from igl_face.testing import check_plugin
 
     check_plugin(kind, name)
+
+
+def test_compiled_refine_matches_numpy_path(model):
+    from igl_face.fitting import initial_state, make_fitter
+
+    rng = np.random.default_rng(11)
+    a = rng.standard_normal(model.n_identity)
+    L = landmarks(model, camera(20, -5, 3), a, np.array([0.3, 0.0, 0.2]), noise=0.5, rng=rng)
+    f = make_fitter(model, noise_px=0.5)
+    s = initial_state(L, None, model)
+    s = f.identity.run([f.expression.run(f.contour.run(f.camera.run(s)))])
+    fast, = f.refine.run(s)
+    slow, = f.refine._run_numpy(s)
+    np.testing.assert_allclose(fast.identity, slow.identity, atol=1e-8)
+    np.testing.assert_allclose(fast.expression, slow.expression, atol=1e-8)
+    np.testing.assert_allclose(fast.camera.rotation, slow.camera.rotation, atol=1e-10)
+    assert fast.diagnostics["energy"] == pytest.approx(slow.diagnostics["energy"], rel=1e-10)
+    start, = f.refine.set_params(max_steps=0).run(s)
+    assert fast.diagnostics["energy"] < start.diagnostics["energy"]
