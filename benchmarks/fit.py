@@ -142,6 +142,7 @@ def main(argv=None):
     model = igl_face.load_model("sfm")
     eos = None if args.no_eos else Eos(D)
     variants = [("igl-face model-contour", {"contour": "model-contour"}),
+                ("igl-face model-contour, noise 0.02", {"contour": "model-contour", "noise": 0.02}),
                 ("igl-face convex-hull", {"contour": "convex-hull"}),
                 ("igl-face no contour", {"contour": "none"}),
                 ("igl-face seed (convex-hull, no refine)", {"contour": "convex-hull", "refine": None})]
@@ -181,13 +182,16 @@ def main(argv=None):
     print(f"\n## Synthetic recovery ({args.samples} faces, noise {args.noise} px, {args.scale} px/mm)\n")
     rng = np.random.default_rng(args.seed)
     size = (800, 800)
-    errs: dict[str, list] = {"igl-face": [], "igl-face seed (no refine)": [], "eos-py": []}
+    synth = (("igl-face", {}), ("igl-face noise 0.02", {"noise": 0.02}),
+             ("igl-face seed (no refine)", {"refine": None}))
+    errs: dict[str, list] = {label: [] for label, _ in synth}
+    errs["eos-py"] = []
     times: dict[str, list] = {k: [] for k in errs}
     for _ in range(args.samples):
         a = rng.standard_normal(model.n_identity)
         V = model.shape(a)
         L = synthetic_view(model, V, rng, size, args.scale, args.noise)
-        for label, opts in (("igl-face", {}), ("igl-face seed (no refine)", {"refine": None})):
+        for label, opts in synth:
             t = time.thread_time()
             r = igl_face.fit(L, size, model=model, **opts)
             times[label].append(time.thread_time() - t)
