@@ -212,3 +212,21 @@ def test_compiled_refine_matches_numpy_path(model):
     assert fast.diagnostics["energy"] == pytest.approx(slow.diagnostics["energy"], rel=1e-10)
     start, = f.refine.set_params(max_steps=0).run(s)
     assert fast.diagnostics["energy"] < start.diagnostics["energy"]
+
+
+def test_fitted_mesh_goes_into_face_ik(model):
+    from igl_face.handles import Handles
+
+    rng = np.random.default_rng(12)
+    a = rng.standard_normal(model.n_identity)
+    r = fit(landmarks(model, camera(10), a, noise=0.5, rng=rng), model=model)
+    mesh = r.mesh
+    idx = np.flatnonzero(model.landmark_vertices >= 0)[:6]
+    verts = model.landmark_vertices[idx]
+    handles = Handles.at_rest(mesh.V, verts)
+    targets = mesh.V[verts] + np.array([0.0, 2.0, 0.0])
+    prepared = igl_face.registry.create("deformer", "face-ik").prepare(mesh, handles)
+    V = prepared.solve(targets)
+    assert V.shape == mesh.V.shape
+    before = np.linalg.norm(mesh.V[verts] - targets)
+    assert np.linalg.norm(V[verts] - targets) < before
