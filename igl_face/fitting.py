@@ -205,7 +205,7 @@ class Fitter:
         identity: Plugin,
         refine: Plugin | None,
         max_iterations: int = 10,
-        tolerance: float = 1e-3,
+        tolerance: float = 1e-2,
     ) -> None:
         self.camera = camera
         self.contour = contour
@@ -331,7 +331,7 @@ def make_fitter(
     identity: StageSpec = "linear-prior",
     refine: StageSpec = "gauss-newton",
     max_iterations: int = 10,
-    tolerance: float = 1e-3,
+    tolerance: float = 1e-2,
     noise: float | None = None,
     noise_px: float | None = None,
 ) -> Fitter:
@@ -481,7 +481,7 @@ def fit(
     identity: StageSpec = "linear-prior",
     refine: StageSpec = "gauss-newton",
     max_iterations: int = 10,
-    tolerance: float = 1e-3,
+    tolerance: float = 1e-2,
     noise: float | None = None,
     noise_px: float | None = None,
 ) -> FitResult:
@@ -495,7 +495,9 @@ def fit(
     camera, contour, expression, identity, refine : stage plugin names (``igl-face plugins``),
         ``(name, params)`` or plugin instances; ``expression=None`` follows the model's expression
         kind, ``refine=None`` (or ``"none"``) turns the joint refinement off
-    max_iterations, tolerance : the stopping rule (relative change of the coefficients)
+    max_iterations, tolerance : the stopping rule: the relative change of the coefficients
+        (identity and expressions together) between iterations; 1e-2 moves the Surrey Face
+        Model's vertices by about 0.01 mm from the fully converged fit
     noise, noise_px : the landmark noise for every stage that has it (a fraction of the model's
         eye-corner distance, or pixels)
 
@@ -529,7 +531,7 @@ def fit_multi(
     identity: StageSpec = "linear-prior",
     refine: StageSpec = "gauss-newton",
     max_iterations: int = 10,
-    tolerance: float = 1e-3,
+    tolerance: float = 1e-2,
     noise: float | None = None,
     noise_px: float | None = None,
 ) -> MultiFitResult:

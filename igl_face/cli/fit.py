@@ -42,7 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--identity", default="linear-prior", help="identity stage")
         p.add_argument("--refine", default="gauss-newton", help="refine stage, or 'none'")
         p.add_argument("--max-iterations", type=int, default=10)
-        p.add_argument("--tolerance", type=float, default=1e-3)
+        p.add_argument("--tolerance", type=float, default=1e-2,
+                       help="stop when the coefficients change by less than this (relative)")
         p.add_argument("--noise", type=float, default=None,
                        help="landmark noise as a fraction of the model's eye-corner distance")
         p.set_defaults(func=run_multi if multi else run_fit)
