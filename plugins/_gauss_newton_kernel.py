@@ -54,15 +54,17 @@ def _bounded_step(H, g, nu, lo, hi, bounded):
     rhs[:, 1:] = H[:nu, nu:]
     X = _chol_solve(np.linalg.cholesky(A), rhs)
     d = np.empty(n)
+    x0 = np.ascontiguousarray(X[:, 0])
     if q == 0:
-        d[:] = -X[:, 0]
+        d[:] = -x0
         return d
-    C = H[:nu, nu:]
-    S = H[nu:, nu:] - C.T @ X[:, 1:]
-    r = g[nu:] - C.T @ X[:, 0]
+    C = np.ascontiguousarray(H[:nu, nu:])
+    XC = np.ascontiguousarray(X[:, 1:])
+    S = np.ascontiguousarray(H[nu:, nu:]) - C.T @ XC
+    r = g[nu:] - C.T @ x0
     db = _active_set(S, -r, lo, hi, np.zeros(q)) if bounded else -np.linalg.solve(S, r)
     d[nu:] = db
-    d[:nu] = -X[:, 0] - X[:, 1:] @ db
+    d[:nu] = -x0 - XC @ db
     return d
 
 
