@@ -3,7 +3,7 @@
 The demo is a list of steps, ``STEPS``; each is a function of a ``DemoContext`` that writes files into
 ``ctx.out``, returns their paths and reports one line through ``ctx.log``. A step that lacks what it
 needs (the shared data, an optional mesh) raises ``SkipStep`` with the reason, which is printed, and
-the demo goes on. Later parts of the toolkit add their steps with ``demo_step``::
+the demo goes on. A step is added with ``demo_step``::
 
     @demo_step("deform", after="simplify")
     def _deform(ctx: DemoContext) -> list[Path]: ...
@@ -61,7 +61,6 @@ def run_demo(
     log: Callable[[str], None] = print,
 ) -> list[Path]:
     """Run the demo steps (all, or those named in ``steps``) and return every path written."""
-    _load_more_steps()
     known = [n for n, _ in STEPS]
     if steps is not None:
         unknown = [s for s in steps if s not in known]
@@ -84,18 +83,6 @@ def run_demo(
             continue
         written += paths
     return written
-
-
-def _load_more_steps() -> None:
-    # Parts of the toolkit that add demo steps register them on import.
-    import importlib
-
-    for mod in ("igl_face.demo_deform", "igl_face.demo_fit"):
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as exc:
-            if exc.name != mod:
-                raise
 
 
 def _rel(ctx: DemoContext, p: Path) -> str:
@@ -224,3 +211,73 @@ def _face_scan(ctx: DemoContext) -> list[Path]:
     ctx.log(f"[face-scan] the shared face scan, cleaned ({result.report()['removed_vertices']} vertices "
             f"removed) and decimated {mesh.n_faces} -> {coarse.n_faces} faces: {_rel(ctx, out)}")
     return [out]
+
+
+@demo_step("compare")
+def _compare(ctx: DemoContext) -> list[Path]:
+    """Every registered deformer on the bar's bend-and-twist drag, side by side."""
+    from igl_face.compare import compare
+    from igl_face.samples import sample
+
+    mesh, handles = sample("bar")
+    report = compare(mesh, handles, case="bar: one end fixed, the other twisted 45 and bent 20 degrees")
+    paths = list(report.write(ctx.out / "compare-bar").values())
+    rows = ", ".join(
+        f"{n} {r.metrics['solve_seconds'] * 1e3:.1f} ms" for n, r in report.results.items()
+    )
+    ctx.log(f"[compare] bar ({mesh.n_vertices} vertices): solve {rows}; "
+            f"skipped {', '.join(report.skipped) or 'none'} -> {_rel(ctx, paths[0].parent)}/")
+    return paths
+
+
+@demo_step("fit")
+def _fit(ctx: DemoContext) -> list[Path]:
+    """The face model fitted to a photo's landmarks: mesh, parameters and an overlay picture."""
+    import json
+
+    from igl_face.atomic import write_text
+    from igl_face.data import find
+    from igl_face.fitting import fit
+    from igl_face.image import image_size, read_image, write_image
+    from igl_face.landmarks import load_landmarks
+    from igl_face.mesh import save_mesh
+    from igl_face.models import load_model
+    from igl_face.overlay import draw_fit
+
+    photo, pts = find("faces/image_0010.png"), find("faces/image_0010.pts")
+    try:
+        model = load_model("sfm")
+    except IglFaceError as exc:
+        raise SkipStep(str(exc)) from None
+    if photo is None or pts is None:
+        raise SkipStep("faces/image_0010.png and .pts are not in the data folder (set IGL_FACE_DATA)")
+    img = read_image(photo)
+    result = fit(load_landmarks(pts), image_size(img), model=model)
+    out = ctx.out / "fit-image_0010"
+    out.mkdir(exist_ok=True)
+    paths = [out / "mesh.obj", out / "fit.json", out / "overlay.png"]
+    save_mesh(result.mesh, paths[0])
+    write_text(paths[1], json.dumps(result.to_dict(), indent=1))
+    write_image(paths[2], draw_fit(img, result))
+    ctx.state["fit"] = result
+    ctx.log(f"[fit] image_0010: {result.iterations} iterations, rms residual {result.rms_residual:.2f} px, "
+            f"{result.timings['total'] * 1e3:.1f} ms -> {_rel(ctx, out)}/")
+    return paths
+
+
+@demo_step("face-ik")
+def _face_ik(ctx: DemoContext) -> list[Path]:
+    """Every deformer, Face IK included, on a smile dragged on the model's mean face."""
+    from igl_face.compare import compare, model_face_setup
+
+    try:
+        mesh, handles = model_face_setup("sfm")
+    except IglFaceError as exc:
+        raise SkipStep(str(exc)) from None
+    report = compare(mesh, handles, case="model face: ten landmark handles, a smile")
+    paths = list(report.write(ctx.out / "compare-face").values())
+    ik = report.results.get("face-ik")
+    extra = f"; face-ik solve {ik.metrics['solve_seconds'] * 1e3:.2f} ms" if ik else ""
+    ctx.log(f"[face-ik] model face ({mesh.n_vertices} vertices), {len(report.results)} methods{extra} "
+            f"-> {_rel(ctx, paths[0].parent)}/")
+    return paths

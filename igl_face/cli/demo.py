@@ -18,7 +18,6 @@ def run(args: argparse.Namespace) -> int:
     from igl_face import demo
 
     if args.list:
-        demo._load_more_steps()
         for name, fn in demo.STEPS:
             doc = (fn.__doc__ or "").strip().splitlines()
             print(name + (f"  {doc[0]}" if doc else ""))
