@@ -6,7 +6,9 @@ positions for those rotations: one back-substitution with the constrained cotang
 factorised once in ``prepare``, ``igl_face.quadratic``). The energies are those of libigl
 (``igl_face.energies``): ``"spokes"`` (Sorkine & Alexa 2007), ``"spokes-and-rims"`` (Chao et al.
 2010) and ``"elements"`` (one rotation per triangle). With the same energy, handles and number of
-iterations the result is libigl's ``arap_solve``, in double precision throughout.
+iterations the result is that of libigl's ``arap_solve`` computed in double precision throughout
+(libigl fits its rotations in single precision, which moves its result by 1e-5 to 1e-4 of the
+bounding-box diagonal after 10 iterations).
 """
 
 from __future__ import annotations
