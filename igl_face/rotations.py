@@ -9,8 +9,8 @@ Two methods, both in double precision:
 - ``"horn"`` (default): Horn's closed form with unit quaternions (B. K. P. Horn, "Closed-form
   solution of absolute orientation using unit quaternions", JOSA A 4(4), 1987). The best rotation
   is the eigenvector of the largest eigenvalue of a symmetric traceless 4x4 matrix ``N(S)``; that
-  eigenvalue is found by Newton's method on the characteristic quartic, started above it (it
-  converges monotonically there), and the eigenvector is a column of the adjugate of
+  eigenvalue is found by Halley's method on the characteristic quartic, started above it
+  (about five steps), and the eigenvector is a column of the adjugate of
   ``N - λI`` (as in Theobald's QCP method, Acta Cryst. A61, 2005). Nearly degenerate inputs,
   whose top eigenvalue is close to a multiple one, go to a cyclic Jacobi eigen-solver instead.
   Compiled with numba, cached on disk.
@@ -48,7 +48,7 @@ METHODS = ("horn", "svd")
 
 ADJUGATE_MIN = 1e-6
 """Below this squared adjugate column norm (scale 1), the top eigenvalue is close to multiple and
-its root is inexact (Newton converges linearly on a multiple root): fit by Jacobi instead."""
+its root is inexact (the root iteration converges linearly on a multiple root): fit by Jacobi instead."""
 
 FIRST_COLUMN_MIN = 1e-3
 """The adjugate's first column (``w`` first) is used alone when its squared norm exceeds this."""
@@ -206,7 +206,8 @@ def _horn_fit(s00: float, s01: float, s02: float, s10: float, s11: float, s12: f
         dp = (4.0 * lam2 + 2.0 * c2) * lam + c1
         if not dp > 0.0:
             break
-        step = p / dp
+        den = 2.0 * dp * dp - p * (12.0 * lam2 + 2.0 * c2)
+        step = 2.0 * p * dp / den if den > 0.0 else p / dp  # Halley's step, else Newton's
         if not step > 1e-15:  # a few ulp: rounding in p would otherwise keep it stepping
             if step > 0.0:
                 lam -= step
