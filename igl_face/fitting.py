@@ -235,8 +235,15 @@ class Fitter:
             if linear:
                 states = tuple(self.camera.run(s) for s in states)
             t1 = clock()
+            before = states
             states = tuple(self.contour.run(s) for s in states)
             t2 = clock()
+            if it > 0 and not linear and all(_settled(a, b) for a, b in zip(before, states, strict=True)):
+                # the refine stage has converged for exactly these correspondences: a fixed point
+                times["contour"] += t2 - t0
+                history.append(_diagnostics(states, it, 0.0, t2 - t0))
+                converged = True
+                break
             if linear:
                 states = tuple(self.expression.run(s) for s in states)
             t3 = clock()
@@ -256,6 +263,13 @@ class Fitter:
                 converged = True
                 break
         return states, history, converged, times
+
+
+def _settled(before: FitState, after: FitState) -> bool:
+    """The contour stage kept the correspondences the refine stage reports to have converged for."""
+    return bool(before.diagnostics.get("refine_converged", False)
+                and np.array_equal(before.correspondences, after.correspondences)
+                and np.array_equal(before.weights, after.weights))
 
 
 def _coefficients(states: Sequence[FitState]) -> np.ndarray:

@@ -21,14 +21,16 @@ in correspondence, the vertices that can lie on the projected outline), computed
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 import weakref
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-import numba
 import numpy as np
+from scipy.linalg.lapack import dposv as _posv
 
 from igl_face.camera import Camera
 from igl_face.model import CONTOUR_LEFT, CONTOUR_RIGHT, N_LANDMARKS, MorphableModel
@@ -128,41 +130,44 @@ class RefineStage(Plugin, ABC):
 
     @abstractmethod
     def run(self, states: Sequence[FitState]) -> tuple[FitState, ...]:
-        """The states with new cameras, expressions and one shared identity."""
+        """The states with new cameras, expressions and one shared identity.
+
+        A stage that sets ``diagnostics["refine_converged"] = True`` lets the driver stop when the
+        next contour stage keeps the correspondences (the fit is then a fixed point).
+        """
 
 
 # ---- per-model precomputation ---------------------------------------------------------------
 class FitCache:
-    """Per-model data for fitting, over the compact set of vertices that can be in correspondence.
+    """Per-model data for fitting: the bases as per-vertex rows, memoised Gram tensors, outline
+    candidates.
 
     Attributes
     ----------
-    vertices : (K,) int64 model vertex ids of the compact set
-    row_of : (N,) int64, each vertex's row in the compact set, -1 if absent
-    mean : (K,3), identity : (K,3,p), expression : (K,3,q) float64, the model restricted to the set
-    contour_right, contour_left : (c,) int64 compact rows of the contour candidates
-    outline : (h,) int64 compact rows of the vertices that can lie on the projected convex hull
+    vertices : (N,) int64 model vertex ids of the rows (every vertex, in order)
+    row_of : (N,) int64, each vertex's row
+    mean : (N,3), identity : (N,3,p), expression : (N,3,q) float64, the model's arrays as rows;
+    coefficients : (N,3,p+q) the identity and expression bases side by side
+    contour_right, contour_left : (c,) int64 rows of the contour candidates
+    outline : (h,) int64 rows of the vertices that can lie on the projected convex hull
     outline_by_view : ``{(yaw, pitch): rows}`` the same per 10-degree viewing direction
     eye_distance : float, outer eye-corner distance of the mean (model units)
     """
 
     def __init__(self, model: MorphableModel) -> None:
         lm = model.landmark_vertices
-        by_view = outline_candidates_by_view(model)
-        outline = np.unique(np.concatenate(list(by_view.values())))
-        ids = np.unique(np.concatenate([lm[lm >= 0], model.contour_right, model.contour_left, outline]))
-        row_of = np.full(model.n_vertices, -1, np.int64)
-        row_of[ids] = np.arange(ids.size)
+        ids = np.arange(model.n_vertices)
+        row_of = ids
+        self.model = weakref.ref(model)
         self.vertices = ids
         self.row_of = row_of
         n3 = model.n_vertices
         self.mean = np.ascontiguousarray(model.mean[ids])
         self.identity = np.ascontiguousarray(model.identity_basis.reshape(n3, 3, -1)[ids])
         self.expression = np.ascontiguousarray(model.expression_basis.reshape(n3, 3, -1)[ids])
+        self.coefficients = np.ascontiguousarray(np.concatenate([self.identity, self.expression], axis=2))
         self.contour_right = row_of[model.contour_right]
         self.contour_left = row_of[model.contour_left]
-        self.outline = row_of[outline]
-        self.outline_by_view = {k: row_of[v] for k, v in by_view.items()}
         self._grams: dict[bytes, np.ndarray] = {}
         self._contour_mask = np.zeros(N_LANDMARKS, bool)
         self._contour_mask[contour_landmarks()] = True
@@ -172,8 +177,20 @@ class FitCache:
         else:
             self.eye_distance = 0.4 * float(np.ptp(model.mean[:, 0]))
 
+    @functools.cached_property
+    def outline_by_view(self) -> dict[tuple[int, int], np.ndarray]:
+        """``outline_candidates_by_view`` of the model as rows (built on first use: it costs about
+        a second and only the convex-hull contour needs it)."""
+        model = self.model()
+        return {k: self.row_of[v] for k, v in outline_candidates_by_view(model).items()}
+
+    @functools.cached_property
+    def outline(self) -> np.ndarray:
+        """``(h,) int64`` rows of every outline candidate."""
+        return np.unique(np.concatenate(list(self.outline_by_view.values())))
+
     def points(self, rows: np.ndarray, identity: np.ndarray, expression: np.ndarray) -> np.ndarray:
-        """``(k,3)`` model points of compact ``rows`` for these coefficients."""
+        """``(k,3)`` model points of ``rows`` for these coefficients."""
         k = rows.size
         P = self.mean[rows] + (self.identity[rows].reshape(3 * k, -1) @ identity).reshape(k, 3)
         if expression.size:
@@ -182,7 +199,7 @@ class FitCache:
 
 
     def gram(self, rows: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """``(3,3,p,p)``: ``G[a,b] = sum_i w_i B_i[a]' B_i[b]`` over compact ``rows``, memoised.
+        """``(3,3,p,p)``: ``G[a,b] = sum_i w_i B_i[a]' B_i[b]`` over ``rows``, memoised.
 
         With it the identity block of the normal equations for any camera matrix ``M (2,3)`` is
         ``sum_ab (M'M)_ab G[a,b]``, a few thousand operations instead of a product of ``(2k,p)``
@@ -199,8 +216,22 @@ class FitCache:
             self._grams[key] = G
         return G
 
+    def coefficient_gram(self, rows: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """``(9, c*c)``, ``c = p + q``: ``gram`` of the identity and expression bases together,
+        flattened so that ``(M'M).ravel() @ G`` is the coefficient block of the normal equations."""
+        key = b"c" + rows.tobytes() + w.tobytes()
+        G = self._grams.get(key)
+        if G is None:
+            X = (self.coefficients[rows] * np.sqrt(w)[:, None, None]).reshape(rows.size, -1)
+            c = X.shape[1] // 3
+            G = np.ascontiguousarray((X.T @ X).reshape(3, c, 3, c).transpose(0, 2, 1, 3).reshape(9, c * c))
+            if len(self._grams) > 256:
+                self._grams.clear()
+            self._grams[key] = G
+        return G
+
     def split_rows(self, state: FitState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(idx, rows, outline)`` of the active landmarks: landmark indices, compact rows, and a
+        """``(idx, rows, outline)`` of the active landmarks: landmark indices, rows, and a
         mask of the outline landmarks (whose vertices change between iterations)."""
         idx = state.active
         return idx, self.row_of[state.correspondences[idx]], self._contour_mask[idx]
@@ -327,23 +358,61 @@ def bounded_least_squares(
     if g.size == 0:
         return np.zeros(0)
     x = np.clip(np.zeros(g.size) if x0 is None else np.asarray(x0, np.float64), lo, hi)
+    if g.size <= 16:
+        f = [np.asarray(v, np.float64).tolist() for v in (H, g, lo, hi)]
+        return np.array(_active_set_small(*f, x.tolist()))
     return _active_set(np.ascontiguousarray(H, np.float64), np.ascontiguousarray(g, np.float64),
                        np.ascontiguousarray(lo, np.float64), np.ascontiguousarray(hi, np.float64), x)
 
 
-@numba.njit(cache=True)
-def _active_set(H, g, lo, hi, x):  # noqa: ANN001, ANN202
+def _active_set(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x: np.ndarray) -> np.ndarray:
     q = g.size
     fixed = (x <= lo) | (x >= hi)
     for _ in range(4 * q + 4):
-        fi = np.flatnonzero(~fixed)
-        xi = np.flatnonzero(fixed)
+        free = ~fixed
         y = x.copy()
-        if fi.size:
-            rhs = g[fi] - H[fi][:, xi] @ x[xi]
-            y[fi] = np.linalg.solve(H[fi][:, fi], rhs)
-        t = np.inf
-        j = -1
+        if free.any():
+            Hf = H[free]
+            y[free] = spd_solve(Hf[:, free], g[free] - Hf[:, fixed] @ x[fixed])
+        out = free & ((y < lo) | (y > hi))
+        if not out.any():
+            x = y
+            grad = H @ x - g
+            release = fixed & (((x <= lo) & (grad < 0)) | ((x >= hi) & (grad > 0)))
+            if not release.any():
+                return x
+            fixed[int(np.argmax(np.where(release, np.abs(grad), -1.0)))] = False
+        else:
+            d = y - x
+            st = np.full(q, np.inf)
+            st[out] = np.where(y[out] < lo[out], lo[out] - x[out], hi[out] - x[out]) / d[out]
+            j = int(np.argmin(st))
+            x = np.minimum(np.maximum(x + st[j] * d, lo), hi)
+            x[j] = lo[j] if y[j] < x[j] else hi[j]
+            fixed[j] = True
+    return x
+
+
+def _active_set_small(H: list, g: list, lo: list, hi: list, x: list) -> list:
+    """``_active_set`` on Python floats: for a few variables each numpy call would cost more than
+    the arithmetic."""
+    q = len(g)
+    rq = range(q)
+    fixed = [x[i] <= lo[i] or x[i] >= hi[i] for i in rq]
+    for _ in range(4 * q + 4):
+        fi = [i for i in rq if not fixed[i]]
+        xi = [j for j in rq if fixed[j]]
+        y = list(x)
+        if fi:
+            b = []
+            for i in fi:
+                Hi, v = H[i], g[i]
+                for j in xi:
+                    v -= Hi[j] * x[j]
+                b.append(v)
+            for i, v in zip(fi, _solve_small([[H[i][j] for j in fi] for i in fi], b), strict=True):
+                y[i] = v
+        t, j = math.inf, -1
         for i in fi:
             d = y[i] - x[i]
             if d < 0:
@@ -351,24 +420,66 @@ def _active_set(H, g, lo, hi, x):  # noqa: ANN001, ANN202
             elif d > 0:
                 st = (hi[i] - x[i]) / d
             else:
-                st = np.inf
+                continue
             if st < t:
                 t, j = st, i
         if t >= 1.0:
             x = y
-            grad = H @ x - g
             best, jr = -1.0, -1
             for i in xi:
-                out = (x[i] <= lo[i] and grad[i] < 0) or (x[i] >= hi[i] and grad[i] > 0)
-            if out and abs(grad[i]) > best:
-                    best, jr = abs(grad[i]), i
+                Hi, gi = H[i], -g[i]
+                for m in rq:
+                    gi += Hi[m] * x[m]
+                if ((x[i] <= lo[i] and gi < 0) or (x[i] >= hi[i] and gi > 0)) and abs(gi) > best:
+                    best, jr = abs(gi), i
             if jr < 0:
                 return x
             fixed[jr] = False
         else:
-            x = np.minimum(np.maximum(x + t * (y - x), lo), hi)
+            x = [min(max(x[i] + t * (y[i] - x[i]), lo[i]), hi[i]) for i in rq]
             x[j] = lo[j] if y[j] < x[j] else hi[j]
             fixed[j] = True
+    return x
+
+
+def _solve_small(A: list, b: list) -> list:
+    """Solve ``A x = b`` (small, symmetric positive definite) by Cholesky on Python floats; LU by
+    numpy if the factorisation breaks down."""
+    n = len(b)
+    Lf = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        Li, Ai = Lf[i], A[i]
+        for j in range(i + 1):
+            Lj = Lf[j]
+            v = Ai[j]
+            for k in range(j):
+                v -= Li[k] * Lj[k]
+            if i == j:
+                if v <= 0.0:
+                    return np.linalg.solve(np.array(A), np.array(b)).tolist()
+                Li[i] = math.sqrt(v)
+            else:
+                Li[j] = v / Lj[j]
+    z = list(b)
+    for i in range(n):
+        Li, v = Lf[i], z[i]
+        for k in range(i):
+            v -= Li[k] * z[k]
+        z[i] = v / Li[i]
+    for i in range(n - 1, -1, -1):
+        v = z[i]
+        for k in range(i + 1, n):
+            v -= Lf[k][i] * z[k]
+        z[i] = v / Lf[i][i]
+    return z
+
+
+def spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``A^-1 b`` for a small symmetric positive definite ``A (n,n)``, ``b (n,)`` or ``(n,m)``
+    (LAPACK ``posv``, with little call overhead; LU when ``A`` is not positive definite)."""
+    _, x, info = _posv(A, b)
+    if info != 0:
+        return np.linalg.solve(A, b)
     return x
 
 

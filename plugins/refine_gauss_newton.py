@@ -11,6 +11,7 @@ a projected step over the free variables.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -24,6 +25,7 @@ from igl_face.stages import (
     bounded_least_squares,
     fit_cache,
     noise_pixels,
+    spd_solve,
 )
 
 
@@ -34,6 +36,45 @@ def rotation_vector_matrix(w: np.ndarray) -> np.ndarray:
     if th < 1e-12:
         return np.eye(3) + K
     return np.eye(3) + (np.sin(th) / th) * K + ((1.0 - np.cos(th)) / th**2) * (K @ K)
+
+
+_FLIP_ROW = np.array([1.0, -1.0])
+_FLIP_COL = _FLIP_ROW[:, None]
+_ROT_JAC = np.array([[0, 0, 0, 0, 0, -1], [0, 0, -1, 0, 0, 0], [0, 1, 0, 1, 0, 0]], dtype=np.float64)
+"""``(3,6)``: the image Jacobian of ``s R p`` under a left rotation vector, per point, from
+``s R p`` (rows x and y, with the image y flip)."""
+
+
+def _bounded_step(H: np.ndarray, g: np.ndarray, nu: int, lo: np.ndarray, hi: np.ndarray,
+                  bounded: bool) -> np.ndarray:
+    """Minimise ``d.H.d / 2 + g.d`` with ``lo <= d[nu:] <= hi``: the first ``nu`` (unbounded)
+    entries are eliminated by one Cholesky solve and the rest solved by the active set on their
+    Schur complement."""
+    if not bounded:
+        return -spd_solve(H, g)
+    Huu = H[:nu, :nu]
+    Hue = H[:nu, nu:]
+    X = spd_solve(Huu, np.column_stack([g[:nu], Hue]))
+    x0, XC = X[:, 0], X[:, 1:]
+    S = H[nu:, nu:] - Hue.T @ XC
+    r = g[nu:] - Hue.T @ x0
+    db = bounded_least_squares(S, -r, lo, hi, np.zeros(r.size))
+    return np.concatenate([-x0 - XC @ db, db])
+
+
+def _rotation(w0: float, w1: float, w2: float) -> np.ndarray:
+    """``rotation_vector_matrix`` on Python floats (a 3x3 in numpy calls costs more)."""
+    th2 = w0 * w0 + w1 * w1 + w2 * w2
+    th = math.sqrt(th2)
+    if th < 1e-12:
+        a, b = 1.0, 0.0
+    else:
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    return np.array([
+        [1.0 - b * (w1 * w1 + w2 * w2), -a * w2 + b * w0 * w1, a * w1 + b * w0 * w2],
+        [a * w2 + b * w0 * w1, 1.0 - b * (w0 * w0 + w2 * w2), -a * w0 + b * w1 * w2],
+        [-a * w1 + b * w0 * w2, a * w0 + b * w1 * w2, 1.0 - b * (w0 * w0 + w1 * w1)],
+    ])
 
 
 class _View:
@@ -89,37 +130,118 @@ class GaussNewton(RefineStage):
         self.blendshape_regularisation = blendshape_regularisation
 
     def run(self, states: Sequence[FitState]) -> tuple[FitState, ...]:
-        if len(states) == 1 and states[0].camera.affine is None and self.max_steps > 0:
-            fast = self._run_compiled(states[0])
-            if fast is not None:
-                return (fast,)
+        if len(states) == 1 and states[0].camera.affine is None:
+            return (self._run_single(states[0]),)
         return self._run_numpy(states)
 
-    def _run_compiled(self, st: FitState) -> FitState | None:
-        try:
-            from igl_face_plugins._gauss_newton_kernel import gauss_newton_single
-        except ImportError:  # numba unavailable: the numpy path does the same
-            return None
+    def _run_single(self, st: FitState) -> FitState:
+        """One scaled-orthographic view: the same iteration as ``_run_numpy`` with the coefficient
+        block of the normal equations from the memoised Gram tensor and the bounded expression
+        step by a Schur complement, in few numpy calls (a fit's algebra is small, so the number of
+        calls sets its time)."""
         model = st.model
         cache = fit_cache(model)
         sigma = noise_pixels(st, self.noise, self.noise_px)
+        p, q = model.n_identity, model.n_expression
+        c = p + q
         idx, rows, outline = cache.split_rows(st)
+        k = rows.size
         w = st.weights[idx]
+        ww = w / sigma**2
         fixed = ~outline
-        G = cache.gram(rows[fixed], w[fixed])
-        p = model.n_identity
+        C = cache.coefficients[rows]
+        Cf = C.reshape(3 * k, c)
+        mean = cache.mean[rows].ravel()
+        L = st.landmarks[idx]
+        Gv = cache.coefficient_gram(rows[fixed], w[fixed]) / sigma**2
+        Co = C[outline]
+        so = np.sqrt(ww[outline])[:, None, None]
         lam = 1.0 if model.expression_kind == "pca" else float(self.blendshape_regularisation)
+        prior = np.concatenate([np.ones(p), np.full(q, lam)])
         lo, hi = model.expression_bounds[:, 0], model.expression_bounds[:, 1]
+        bounded = bool(q and np.isfinite(model.expression_bounds).any())
         cam = st.camera
-        R, s, t, a, e, steps, energy = gauss_newton_single(
-            cache.mean[rows], cache.identity[rows], cache.expression[rows], st.landmarks[idx],
-            w / sigma**2, G.reshape(9, p * p), 1.0 / sigma**2, np.flatnonzero(outline),
-            cam.rotation, cam.scale, cam.translation, st.identity.astype(np.float64),
-            st.expression.astype(np.float64), lo, hi, lam, bool(np.isfinite(model.expression_bounds).any()),
-            int(self.max_steps), float(self.tolerance),
-        )
-        diag = {**st.diagnostics, "refine_steps": int(steps), "energy": float(energy)}
-        return st.replace(camera=Camera(s, R, t), identity=a, expression=e, diagnostics=diag)
+        R, s, t = cam.rotation, cam.scale, cam.translation
+        x = np.concatenate([st.identity, st.expression]).astype(np.float64)
+        Jp = np.zeros((k, 2, 6))
+        Jp[:, 0, 4] = 1.0
+        Jp[:, 1, 5] = 1.0
+        n = c + 6
+        p6 = p + 6
+
+        def residual(x: np.ndarray, R: np.ndarray, s: float, t: np.ndarray) -> tuple:
+            P = (mean + Cf @ x).reshape(k, 3)
+            sq = s * (P @ R.T)
+            proj = sq[:, :2] * _FLIP_ROW + t
+            return sq, proj, proj - L
+
+        def energy_of(r: np.ndarray, x: np.ndarray) -> float:
+            return float(ww @ (r * r).sum(1) + (prior * x) @ x)
+
+        sq, proj, r = residual(x, R, s, t)
+        energy = energy_of(r, x)
+        mu = 0.0
+        steps = 0
+        done = False
+        need = True
+        H = np.empty((n, n))
+        g = np.empty(n)
+        for _ in range(self.max_steps):
+            steps += 1
+            if need:
+                M = s * (R[:2] * _FLIP_COL)
+                Hcc = ((M.T @ M).ravel() @ Gv).reshape(c, c)
+                if Co.size:
+                    Jo = (np.matmul(M, Co) * so).reshape(-1, c)
+                    Hcc += Jo.T @ Jo
+                Jp[:, :, :3] = (sq @ _ROT_JAC).reshape(k, 2, 3)
+                Jp[:, :, 3] = proj - t
+                Jw = Jp * ww[:, None, None]
+                rw = r * ww[:, None]
+                Jf = Jp.reshape(2 * k, 6)
+                Hcc.flat[:: c + 1] += prior
+                Hcp = Cf.T @ np.matmul(M.T, Jw).reshape(3 * k, 6)
+                # unknowns ordered [identity, pose, expression]: the unbounded ones first
+                H[:p, :p] = Hcc[:p, :p]
+                H[:p, p6:] = Hcc[:p, p:]
+                H[p6:, p6:] = Hcc[p:, p:]
+                H[:p, p:p6] = Hcp[:p]
+                H[p6:, p:p6] = Hcp[p:]
+                H[p:p6, p:p6] = Jw.reshape(2 * k, 6).T @ Jf
+                H[p:, :p] = H[:p, p:].T
+                H[p:p6, p6:] = H[p6:, p:p6].T
+                gc = Cf.T @ (rw @ M).ravel() + prior * x
+                g[:p] = gc[:p]
+                g[p6:] = gc[p:]
+                g[p:p6] = Jf.T @ rw.ravel()
+                need = False
+            Hd = H
+            if mu > 0.0:
+                Hd = H.copy()
+                Hd.flat[:: n + 1] += mu * (H.diagonal() + 1e-9)
+            d = _bounded_step(Hd, g, p6, lo - x[p:], hi - x[p:], bounded)
+            x1 = np.concatenate([x[:p] + d[:p], np.clip(x[p:] + d[p6:], lo, hi)])
+            dw = d[p:p6].tolist()
+            R1 = _rotation(*dw[:3]) @ R
+            s1 = s * math.exp(dw[3])
+            t1 = t + d[p + 4 : p6]
+            sq1, proj1, r1 = residual(x1, R1, s1, t1)
+            new_energy = energy_of(r1, x1)
+            if new_energy <= energy:
+                done = energy - new_energy <= self.tolerance * energy
+                x, R, s, t, sq, proj, r = x1, R1, s1, t1, sq1, proj1, r1
+                energy = new_energy
+                mu = mu / 10.0 if mu > 1e-6 else 0.0
+                need = True
+                if done:
+                    break
+            else:
+                mu = 1e-3 if mu == 0.0 else mu * 10.0
+                if mu > 1e6:
+                    break
+        diag = {**st.diagnostics, "refine_steps": steps, "energy": energy,
+                "refine_converged": bool(done)}
+        return st.replace(camera=Camera(s, R, t), identity=x[:p], expression=x[p:], diagnostics=diag)
 
     def _run_numpy(self, states: Sequence[FitState]) -> tuple[FitState, ...]:
         model = states[0].model
@@ -184,6 +306,7 @@ class GaussNewton(RefineStage):
         energy = energy_of(a)
         mu = 0.0
         steps = 0
+        done = False
         H, g = normal_equations(a)
         for _ in range(self.max_steps):
             steps += 1
@@ -232,6 +355,7 @@ class GaussNewton(RefineStage):
                 cam = Camera(s, R, v.t, affine=v.cam)
             else:
                 cam = Camera(v.s, v.R, v.t)
-            diag = {**st.diagnostics, "refine_steps": steps, "energy": energy}
+            diag = {**st.diagnostics, "refine_steps": steps, "energy": energy,
+                "refine_converged": bool(done)}
             out.append(st.replace(camera=cam, identity=a, expression=v.e, diagnostics=diag))
         return tuple(out)

@@ -86,7 +86,10 @@ def test_each_contour_plugin_in_a_fit(model, contour):
     side = hull[xy[hull, 0] < np.median(xy[:, 0])][:8]
     cv = dict(zip(CONTOUR_RIGHT.tolist(), side.tolist(), strict=False))
     L = landmarks(model, cam, a, contour_vertices=cv)
-    r = fit(L, model=model, contour=contour)
+    # the outline landmarks are on one side only; with one side chosen by the yaw the fit may
+    # settle on the other side (a fixed point that ignores them), so model-contour uses both
+    spec = ("model-contour", {"sides": "both"}) if contour == "model-contour" else contour
+    r = fit(L, model=model, contour=spec)
     assert r.stages["contour"].name == contour
     c = contour_landmarks()
     used = r.correspondences[c] >= 0

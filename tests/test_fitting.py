@@ -205,6 +205,7 @@ def test_compiled_refine_matches_numpy_path(model):
     s = initial_state(L, None, model)
     s = f.identity.run([f.expression.run(f.contour.run(f.camera.run(s)))])
     fast, = f.refine.run(s)
+    assert fast.diagnostics["refine_steps"] < f.refine.max_steps
     slow, = f.refine._run_numpy(s)
     np.testing.assert_allclose(fast.identity, slow.identity, atol=1e-8)
     np.testing.assert_allclose(fast.expression, slow.expression, atol=1e-8)
