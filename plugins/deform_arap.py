@@ -29,7 +29,7 @@ from igl_face.energies import (
 from igl_face.errors import DeformError, HandleError, PluginError
 from igl_face.handles import Handles
 from igl_face.mesh import Mesh
-from igl_face.quadratic import ConstrainedQuadratic
+from igl_face.quadratic import ConstrainedQuadratic, single_blas_thread
 from igl_face.rotations import METHODS, fit_rotations_sparse, fit_rotations_svd, scatter_rotations
 
 
@@ -154,6 +154,12 @@ class PreparedArap(PreparedDeformation):
         """Deformed vertices ``(n,3) float64``; ``initial (n,3)`` starts from a previous result."""
         T = self.handles.check_targets(targets)
         U = self._start(T) if initial is None else _check_initial(initial, self._V0.shape)
+        # The back-substitutions gain nothing from BLAS threads, whose spinning would stall the
+        # compiled kernels' threads on a machine with few cores.
+        with single_blas_thread():
+            return self._iterate(T, U)
+
+    def _iterate(self, T: np.ndarray, U: np.ndarray) -> np.ndarray:
         tol = self.params["tolerance"]
         n_iter = int(self.params["iterations"])
         sc = self._scatter
