@@ -12,13 +12,17 @@ Prints markdown tables:
    degrees, pitch 20, roll 15), the 50 mapped landmarks projected with Gaussian pixel noise; the
    mean per-vertex 3D error (mm) against the true shape, and the median time.
 3. Joint fitting: 1 to 5 views of one face; the mean per-vertex error of the identity shape.
+4. Start-up: a fresh process's first fit (model loaded), with an empty numba cache and again
+   with it filled, against the second fit.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -128,6 +132,31 @@ def synthetic_view(model, V, rng, size, scale, noise):
     return L
 
 
+FIRST_FIT = """
+import time, igl_face
+from igl_face.landmarks import load_landmarks
+m = igl_face.load_model("sfm")
+L = load_landmarks({pts!r})
+t = time.perf_counter(); igl_face.fit(L, (1280, 1024), model=m); t1 = time.perf_counter()
+igl_face.fit(L, (1280, 1024), model=m); t2 = time.perf_counter()
+print(t1 - t, t2 - t1)
+"""
+
+
+def first_fit_times(D: Path) -> list[tuple[str, float, float]]:
+    """``(cache state, first fit s, second fit s)`` in fresh processes sharing one empty cache."""
+    code = FIRST_FIT.format(pts=str(D / "faces" / "image_0010.pts"))
+    out = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for label in ("empty numba cache", "warm numba cache"):
+            r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                               check=True)
+            first, second = (float(v) for v in r.stdout.split())
+            out.append((label, first, second))
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=200, help="synthetic faces")
@@ -226,6 +255,12 @@ def main(argv=None):
             res[nv].append(np.linalg.norm(model.shape(r.identity) - V, axis=1).mean())
     for nv, e in res.items():
         print(f"| {nv} | {np.mean(e):.3f} |")
+
+    print("\n## Start-up (fresh process, model loaded, image_0010)\n")
+    print("| cache | first fit (s) | second fit (ms) |")
+    print("|---|---:|---:|")
+    for label, first, second in first_fit_times(D):
+        print(f"| {label} | {first:.3f} | {1e3 * second:.2f} |")
 
 
 if __name__ == "__main__":
