@@ -73,13 +73,23 @@ class FitState:
     diagnostics: Mapping[str, Any] = field(default_factory=dict)
 
     def replace(self, **changes: Any) -> FitState:
-        """A copy with some fields changed."""
-        return dataclasses.replace(self, **changes)
+        """A copy with some fields changed (``dataclasses.replace`` without re-running the
+        constructor, which costs more than a stage's arithmetic)."""
+        unknown = changes.keys() - _FIT_STATE_FIELDS
+        if unknown:
+            raise TypeError(f"FitState has no field(s) {sorted(unknown)}")
+        new = object.__new__(FitState)
+        new.__dict__.update(self.__dict__)
+        new.__dict__.update(changes)
+        return new
 
     @property
     def active(self) -> np.ndarray:
         """``(k,) int64``: landmarks that take part in the energy (a vertex, a weight, a position)."""
         return np.flatnonzero((self.correspondences >= 0) & (self.weights > 0))
+
+
+_FIT_STATE_FIELDS = frozenset(f.name for f in dataclasses.fields(FitState))
 
 
 # ---- stage kinds ----------------------------------------------------------------------------
