@@ -41,7 +41,7 @@ import scipy.sparse as sp
 
 from igl_face.errors import IglFaceError, MeshError
 from igl_face.mesh import validate_arrays
-from igl_face.rotations import PARALLEL_THRESHOLD, fit_rotations
+from igl_face.rotations import fit_rotations, use_parallel
 
 ARAP_ENERGIES = ("spokes", "spokes-and-rims", "elements")
 
@@ -94,7 +94,7 @@ def laplacian_form(L: sp.csr_matrix, U: np.ndarray) -> float:
     """
     L = sp.csr_matrix(L)
     U = np.ascontiguousarray(U, dtype=np.float64)
-    if len(L.indptr) - 1 >= PARALLEL_THRESHOLD:
+    if use_parallel(len(L.indptr) - 1):
         return float(_laplacian_form_parallel(L.indptr, L.indices, L.data, U))
     return float(_laplacian_form_serial(L.indptr, L.indices, L.data, U))
 

@@ -24,7 +24,8 @@ both methods return one of the optimal rotations.
 
 For ARAP, ``fit_rotations_sparse`` forms the covariances from a row-compressed scatter and fits
 them in one pass, and ``scatter_rotations`` is the transposed product (the global step's
-right-hand side); both run in parallel threads from ``PARALLEL_THRESHOLD`` rows on.
+right-hand side); they run in parallel threads on large inputs with enough cores
+(``use_parallel``).
 """
 
 from __future__ import annotations
@@ -42,7 +43,17 @@ if not {"NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"} & set(os.envi
     numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
 
 PARALLEL_THRESHOLD = 20_000
-"""Fit in parallel threads from this many matrices on (below it, thread start-up costs more)."""
+"""Run the kernels in parallel threads from this many rows on (below, thread start-up costs more)."""
+
+PARALLEL_MIN_THREADS = 4
+"""...and only with at least this many numba threads (``NUMBA_NUM_THREADS``, the cores). With two,
+the gain is small (47 instead of 59 ms an ARAP iteration at 112k vertices) and any other busy
+process stalls every parallel region at its barrier (100 ms and more an iteration)."""
+
+
+def use_parallel(rows: int) -> bool:
+    """Whether a kernel over ``rows`` rows runs in parallel threads (see ``PARALLEL_THRESHOLD``)."""
+    return rows >= PARALLEL_THRESHOLD and numba.get_num_threads() >= PARALLEL_MIN_THREADS
 
 METHODS = ("horn", "svd")
 
@@ -70,7 +81,7 @@ def fit_rotations(S: np.ndarray, method: str = "horn", out: np.ndarray | None = 
     S = np.ascontiguousarray(S)
     if out is None:
         out = np.empty_like(S)
-    if S.shape[0] >= PARALLEL_THRESHOLD:
+    if use_parallel(S.shape[0]):
         _horn_parallel(S, out)
     else:
         _horn_serial(S, out)
@@ -319,7 +330,7 @@ def fit_rotations_sparse(indptr: np.ndarray, indices: np.ndarray, data: np.ndarr
     rotation of each ``S[r]`` (as ``fit_rotations``) is written to ``out (r,3,3)``. Returns
     ``sum_r tr(out[r]^T S[r])``. This is ARAP's local step without forming ``S``.
     """
-    if len(indptr) - 1 >= PARALLEL_THRESHOLD:
+    if use_parallel(len(indptr) - 1):
         return float(_sparse_fit_parallel(indptr, indices, data, U, out))
     return float(_sparse_fit_serial(indptr, indices, data, U, out))
 
@@ -376,7 +387,7 @@ def scatter_rotations(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
     With the by-vertex arrays of ``energies.ArapScatter`` this is ARAP's global right-hand side
     ``sum w R e`` for rotations ``R = P^T``. ``out (n,3)`` is written and returned.
     """
-    if len(indptr) - 1 >= PARALLEL_THRESHOLD:
+    if use_parallel(len(indptr) - 1):
         _scatter_parallel(indptr, indices, data, P, out, scale)
     else:
         _scatter_serial(indptr, indices, data, P, out, scale)

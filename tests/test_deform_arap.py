@@ -379,8 +379,6 @@ def test_rotation_fit_matches_svd_on_well_conditioned_matrices():
     assert _is_rotation(P)
     assert np.abs(P - fit_rotations_svd(S)).max() < 1e-12
     assert np.abs(fit_rotations(S, method="svd") - fit_rotations_svd(S)).max() == 0
-    big = np.concatenate([S] * 6)  # above the parallel threshold
-    assert np.abs(fit_rotations(big) - np.concatenate([P] * 6)).max() == 0
 
 
 def test_rotation_fit_is_optimal_and_valid_on_degenerate_matrices():
@@ -413,6 +411,26 @@ def test_rotation_fit_is_optimal_and_valid_on_degenerate_matrices():
     gap = np.linalg.svd(rank2)[1][:, 1]
     keep = gap > 0.05
     assert np.abs(fit_rotations(rank2)[keep] - fit_rotations_svd(rank2)[keep]).max() < 1e-12
+
+
+def test_parallel_kernels_agree_with_serial(knight, monkeypatch):
+    """The threaded kernels (used on large meshes with enough cores) give the serial results."""
+    from igl_face import energies, rotations
+
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    h = ig.Handles.from_vertices(b, T)
+    serial = Arap(iterations=4).prepare(mesh, h).solve(T)
+    monkeypatch.setattr(rotations, "PARALLEL_THRESHOLD", 1)
+    monkeypatch.setattr(rotations, "PARALLEL_MIN_THREADS", 1)
+    assert rotations.use_parallel(2)
+    parallel = Arap(iterations=4).prepare(mesh, h).solve(T)
+    assert rel(parallel, serial, mesh) < 1e-12
+    rng = np.random.default_rng(4)
+    S = rng.normal(size=(50, 3, 3))
+    assert np.abs(fit_rotations(S) - fit_rotations_svd(S)).max() < 1e-10
+    L = energies.cotmatrix(mesh.V, mesh.F)
+    assert energies.laplacian_form(L, mesh.V) == pytest.approx(-np.sum(mesh.V * (L @ mesh.V)), rel=1e-12)
 
 
 def test_rotation_fit_rejects_bad_shapes():
