@@ -450,12 +450,13 @@ def initial_state(
             "at least 4 are needed to fit a camera"
         )
     X = L[usable] - L[usable].mean(axis=0)
-    sv = np.linalg.svd(X, compute_uv=False)
+    sv = np.sqrt(np.maximum(np.linalg.eigvalsh(X.T @ X), 0.0))[::-1]  # singular values of X
     if sv[0] == 0 or sv[1] <= 1e-6 * sv[0]:
         raise LandmarkError(f"{name}: the {k} usable landmarks are collinear; a camera cannot be fitted")
     P = model.mean[corr[usable]]
-    sv3 = np.linalg.svd(P - P.mean(axis=0), compute_uv=False)
-    if sv3[1] <= 1e-9 * sv3[0]:
+    P = P - P.mean(axis=0)
+    ev3 = np.linalg.eigvalsh(P.T @ P)  # squared singular values, ascending
+    if ev3[1] <= 1e-18 * ev3[2]:
         raise ModelError(
             f"model '{model.name}': the model vertices of the {k} usable landmarks are collinear"
         )

@@ -515,7 +515,7 @@ def coefficient_system(state: FitState, block: str, sigma: float) -> tuple[np.nd
     cam = state.camera
     M = cam.matrix
     y = (state.landmarks[idx] - base @ M.T - cam.translation) * (state.weights[idx] / sigma**2)[:, None]
-    g = np.tensordot(B, y @ M, ((0, 1), (0, 1)))
+    g = B.reshape(-1, B.shape[2]).T @ (y @ M).ravel()
     if block == "identity":
         return cache.identity_hessian(state, M, sigma), g
     J = np.matmul(M, B) * (np.sqrt(state.weights[idx]) / sigma)[:, None, None]
