@@ -195,7 +195,7 @@ def test_stage_conformance(kind, name):
     check_plugin(kind, name)
 
 
-def test_compiled_refine_matches_numpy_path(model):
+def test_single_view_refine_matches_general_path(model):
     from igl_face.fitting import initial_state, make_fitter
 
     rng = np.random.default_rng(11)
