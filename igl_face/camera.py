@@ -13,9 +13,12 @@ matrix ``A``; its depth axis is the unit normal of ``A``'s rows.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from igl_face.errors import FitError
 
 FLIP = np.diag([1.0, -1.0])
 
@@ -118,3 +121,52 @@ def euler_from_rotation(R: np.ndarray) -> tuple[float, float, float]:
     yaw = np.arctan2(-R[2, 0], R[2, 2])
     roll = np.arctan2(-R[0, 1], R[1, 1])
     return float(np.degrees(yaw)), float(np.degrees(pitch)), float(np.degrees(roll))
+
+
+def affine_camera(P: np.ndarray, L: np.ndarray, w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares affine camera: ``A (2,3)``, ``t (2,)`` minimising ``sum w ||A p + t - l||^2``.
+
+    ``P : (k,3)`` model points, ``L : (k,2)`` pixels, ``w : (k,)`` weights or None; ``k >= 4``.
+    The points are centred and scaled to unit RMS size first (Hartley's normalisation).
+    """
+    w = np.ones(len(P)) if w is None else w
+    sw = w / w.sum()
+    pc = sw @ P
+    lc = sw @ L
+    Pn = P - pc
+    Ln = L - lc
+    sp = np.sqrt(sw @ (Pn * Pn).sum(1)) or 1.0
+    sl = np.sqrt(sw @ (Ln * Ln).sum(1)) or 1.0
+    Q = Pn / sp
+    Qw = Q * w[:, None]
+    N = Qw.T @ Q
+    ev = np.linalg.eigvalsh(N)
+    if ev[0] > 1e-10 * ev[2]:  # normal equations of the normalised points: well conditioned
+        X = np.linalg.solve(N, Qw.T @ (Ln / sl))
+    else:  # (nearly) coplanar points: the minimum-norm least-squares camera
+        r = np.sqrt(w)[:, None]
+        X = np.linalg.lstsq(r * Q, r * (Ln / sl), rcond=None)[0]
+    A = (sl / sp) * X.T
+    if not np.isfinite(A).all():
+        raise FitError("camera: the correspondences do not determine a camera")
+    return A, lc - A @ pc
+
+
+def nearest_scaled_rotation(A: np.ndarray) -> tuple[float, np.ndarray]:
+    """``(s, R (3,3))`` with ``s * FLIP @ R[:2]`` nearest to ``A (2,3)`` (SVD of ``FLIP @ A``)."""
+    B = FLIP @ A
+    (p, q), (_, r) = (B @ B.T).tolist()
+    det = p * r - q * q
+    if det > 1e-12 * (p + r) ** 2:
+        # polar factor (B B')^(-1/2) B, with the 2x2 square root in closed form
+        sd = math.sqrt(det)
+        tau = math.sqrt(p + r + 2.0 * sd)  # = sigma_1 + sigma_2
+        k = 1.0 / (sd * tau)
+        a, b = k * ((r + sd) * B[0] - q * B[1]), k * ((p + sd) * B[1] - q * B[0])
+        S_mean = 0.5 * tau
+    else:
+        U, S, Vt = np.linalg.svd(B, full_matrices=False)
+        a, b = U @ Vt
+        S_mean = float(S.mean())
+    R = np.array([a, b, [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]])
+    return float(S_mean), R

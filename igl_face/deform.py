@@ -18,6 +18,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from igl_face.errors import DeformError, HandleError
 from igl_face.handles import Handles
 from igl_face.mesh import Mesh
 from igl_face.plugin import Plugin
@@ -64,3 +65,12 @@ class Deformer(Plugin, ABC):
     def deform(self, mesh: Mesh, handles: Handles) -> np.ndarray:
         """One-shot convenience: ``prepare(mesh, handles).solve(handles.targets)``."""
         return self.prepare(mesh, handles).solve(handles.targets)
+
+
+def check_inputs(name: str, mesh: object, handles: object) -> None:
+    """Raise unless ``mesh`` is a ``Mesh`` and ``handles`` valid ``Handles`` for it."""
+    if not isinstance(mesh, Mesh):
+        raise DeformError(f"{name}: mesh must be an igl_face.Mesh, got {type(mesh).__name__}")
+    if not isinstance(handles, Handles):
+        raise HandleError(f"{name}: handles must be igl_face.Handles, got {type(handles).__name__}")
+    handles.check(mesh.n_vertices)

@@ -360,3 +360,15 @@ def _check_B(B: np.ndarray, n: int) -> np.ndarray:
     if B.shape != (n, 3):
         raise DeformError(f"B must have shape ({n}, 3), got {B.shape}")
     return B
+
+
+def check_constrained(Q: sp.spmatrix, handles: Handles, n: int) -> None:
+    """Raise ``DeformError`` if a connected part of the mesh holds no handle (its shape is free)."""
+    constrained = np.zeros(n, bool)
+    constrained[handles.vertices[handles.bary > 0]] = True
+    free = unconstrained_components(Q, constrained)
+    if free.size:
+        raise DeformError(
+            f"{free.size} connected part(s) of the mesh have no handle (for example the part with "
+            f"vertex {int(free[0])}); add a handle to each part"
+        )

@@ -7,9 +7,7 @@ the affine matrix itself.
 
 from __future__ import annotations
 
-from igl_face_plugins.camera_scaled_orthographic import affine_camera, nearest_scaled_rotation
-
-from igl_face.camera import Camera
+from igl_face.camera import Camera, affine_camera, nearest_scaled_rotation
 from igl_face.stages import CameraStage, FitState, fit_cache
 
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from igl_face.deform import Deformer, PreparedDeformation
+from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.energies import (
     ARAP_ENERGIES,
     arap_scatter,
@@ -26,7 +26,7 @@ from igl_face.energies import (
     covariances,
     laplacian_form,
 )
-from igl_face.errors import DeformError, HandleError, PluginError
+from igl_face.errors import DeformError, PluginError
 from igl_face.handles import Handles
 from igl_face.mesh import Mesh
 from igl_face.quadratic import ConstrainedQuadratic, single_blas_thread
@@ -86,11 +86,7 @@ class Arap(Deformer):
     def prepare(self, mesh: Mesh, handles: Handles) -> PreparedArap:
         """Cotangent weights, the covariance scatter matrix and one factorisation of the system."""
         self._check_params()
-        if not isinstance(mesh, Mesh):
-            raise DeformError(f"arap: mesh must be an igl_face.Mesh, got {type(mesh).__name__}")
-        if not isinstance(handles, Handles):
-            raise HandleError(f"arap: handles must be igl_face.Handles, got {type(handles).__name__}")
-        handles.check(mesh.n_vertices)
+        check_inputs(self.name, mesh, handles)
         return PreparedArap(self, mesh, handles)
 
 

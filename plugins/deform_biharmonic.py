@@ -13,15 +13,14 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-import igl
 import numpy as np
-import scipy.sparse as sp
 
-from igl_face.deform import Deformer, PreparedDeformation
-from igl_face.errors import DeformError, HandleError, PluginError
+from igl_face.deform import Deformer, PreparedDeformation, check_inputs
+from igl_face.errors import PluginError
 from igl_face.handles import Handles
 from igl_face.mesh import Mesh
-from igl_face.quadratic import ConstrainedQuadratic, unconstrained_components
+from igl_face.operators import cotangent_operators, kharmonic_operator
+from igl_face.quadratic import ConstrainedQuadratic, check_constrained
 
 
 class Biharmonic(Deformer):
@@ -73,62 +72,3 @@ class PreparedBiharmonic(PreparedDeformation):
         D = self._quad.solve(T - self._rest_points)
         self._info = {"path": self._quad.last_path}
         return self.mesh.V + D
-
-
-def kharmonic_operator(L: sp.spmatrix, m: np.ndarray, k: int) -> sp.csr_matrix:
-    """``Q (n,n)`` sparse: ``-L (M^-1 (-L))^(k-1)`` for the cotangent ``L`` and masses ``m (n,)``.
-
-    As libigl's ``harmonic(L, M, k, Q)``; symmetric positive semi-definite (constants in its kernel).
-    """
-    K = -sp.csr_matrix(L)
-    Q = K
-    Mi = sp.diags(1.0 / m)
-    for _ in range(k - 1):
-        Q = Q @ Mi @ K
-    Q = sp.csr_matrix(Q)
-    return sp.csr_matrix((Q + Q.T) * 0.5)
-
-
-def cotangent_operators(mesh: Mesh) -> tuple[sp.csr_matrix, np.ndarray]:
-    """libigl's cotangent Laplacian ``L (n,n)`` and Voronoi vertex areas ``m (n,)`` of ``mesh``.
-
-    Raises ``DeformError`` for vertices with no area (unreferenced, or only in degenerate faces).
-    """
-    V, F = mesh.V, mesh.F
-    n = len(V)
-    L = sp.csr_matrix(igl.cotmatrix(V, F))
-    m = np.zeros(n)
-    d = np.asarray(igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI).diagonal(), dtype=np.float64)
-    m[: len(d)] = d  # libigl sizes the mass matrix by the largest face index
-    if L.shape != (n, n):
-        L.resize((n, n))
-    if not (np.isfinite(L.data).all() and np.isfinite(m).all()):
-        raise DeformError("the mesh has degenerate faces: its cotangent weights are not finite")
-    bad = np.flatnonzero(~(m > 0))
-    if bad.size:
-        raise DeformError(
-            f"{bad.size} vertices have zero area (unreferenced, or only in degenerate faces), "
-            f"first is vertex {int(bad[0])}; clean the mesh first"
-        )
-    return L, m
-
-
-def check_inputs(name: str, mesh: object, handles: object) -> None:
-    """Raise unless ``mesh`` is a ``Mesh`` and ``handles`` valid ``Handles`` for it."""
-    if not isinstance(mesh, Mesh):
-        raise DeformError(f"{name}: mesh must be an igl_face.Mesh, got {type(mesh).__name__}")
-    if not isinstance(handles, Handles):
-        raise HandleError(f"{name}: handles must be igl_face.Handles, got {type(handles).__name__}")
-    handles.check(mesh.n_vertices)
-
-
-def check_constrained(Q: sp.spmatrix, handles: Handles, n: int) -> None:
-    """Raise ``DeformError`` if a connected part of the mesh holds no handle (its shape is free)."""
-    constrained = np.zeros(n, bool)
-    constrained[handles.vertices[handles.bary > 0]] = True
-    free = unconstrained_components(Q, constrained)
-    if free.size:
-        raise DeformError(
-            f"{free.size} connected part(s) of the mesh have no handle (for example the part with "
-            f"vertex {int(free[0])}); add a handle to each part"
-        )

@@ -41,14 +41,14 @@ from typing import Any, ClassVar
 
 import numpy as np
 import scipy.sparse as sp
-from igl_face_plugins.deform_biharmonic import check_constrained, check_inputs, cotangent_operators
 
-from igl_face.deform import Deformer, PreparedDeformation
+from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.energies import arap_terms, cotangent_weights, covariance_scatter, covariances
 from igl_face.errors import DeformError, PluginError
 from igl_face.handles import Handles
 from igl_face.mesh import Mesh
-from igl_face.quadratic import ConstrainedQuadratic
+from igl_face.operators import cotangent_operators
+from igl_face.quadratic import ConstrainedQuadratic, check_constrained
 from igl_face.rotations import fit_rotations
 
 WEIGHTS = ("cotangent", "uniform")

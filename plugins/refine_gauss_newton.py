@@ -15,9 +15,8 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from igl_face_plugins.camera_scaled_orthographic import nearest_scaled_rotation
 
-from igl_face.camera import Camera
+from igl_face.camera import Camera, nearest_scaled_rotation
 from igl_face.stages import (
     DEFAULT_NOISE,
     FitState,
