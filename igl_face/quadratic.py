@@ -328,6 +328,13 @@ class ConstrainedQuadratic:
             zs.append(Z)
         return np.vstack(zs)
 
+    def moves_groups_affinely(self, T: np.ndarray) -> bool:
+        """Whether ``solve(T)`` (with the prepared ``B``) takes the precomputed rigid-group path."""
+        T = np.asarray(T, dtype=np.float64)
+        if self._resp is None or T.shape != (self.k, 3):
+            return False
+        return self._affine_params(T) is not None
+
     @property
     def has_fast_path(self) -> bool:
         """Whether the rigid-group responses were precomputed."""

@@ -48,11 +48,14 @@ from igl_face.errors import DeformError, PluginError
 from igl_face.handles import Handles
 from igl_face.mesh import Mesh
 from igl_face.operators import cotangent_operators
-from igl_face.quadratic import ConstrainedQuadratic, check_constrained
+from igl_face.quadratic import ConstrainedQuadratic, check_constrained, single_blas_thread
 from igl_face.rotations import fit_rotations
 
 WEIGHTS = ("cotangent", "uniform")
+ROTATIONS = ("project", "blend")
 MAX_GROUPS = 16
+RESPONSE_BUDGET = 256 * 2**20
+"""Bytes the precomputed rotation responses ``(n, 3g)`` may take; above it, no rigid-group fast path."""
 
 
 class Laplacian(Deformer):
@@ -65,6 +68,13 @@ class Laplacian(Deformer):
     weights : ``"cotangent"`` (with inverse-area weighting) or ``"uniform"``.
     iterations : rounds of per-vertex rotation refits when ``rotate`` is true (see the module doc;
         with uniform weights, many rounds can drift on irregular meshes).
+    rotations : how step 1 spreads the group rotations: ``"project"`` blends them with the groups'
+        weights and projects each blend onto the nearest rotation; ``"blend"`` keeps the linear
+        blend ``sum_g w_ig R_g`` (it shortens details where groups turned differently meet, by
+        ``1 - cos(θ/2)`` halfway between groups turned ``θ`` apart, which the refit rounds undo).
+        The blend is linear in the group rotations, so when every group moves rigidly the first
+        solve is one dense product with responses precomputed in ``prepare``; ``"project"`` has
+        that fast path only when all groups turn alike (then the two agree).
 
     Soft handles add ``sum_i w_i |p_i(x) - t_i|^2`` to ``1/2 |L x - δ|^2_W`` scaled so that the
     system matrix has unit mean diagonal. ``info`` holds ``path`` of the first solve (``"groups"``
@@ -78,10 +88,18 @@ class Laplacian(Deformer):
         {"soft_handles", "surface_handles", "rigid_invariant", "iterative"}
     )
 
-    def __init__(self, *, rotate: bool = True, weights: str = "cotangent", iterations: int = 1) -> None:
+    def __init__(
+        self,
+        *,
+        rotate: bool = True,
+        weights: str = "cotangent",
+        iterations: int = 1,
+        rotations: str = "project",
+    ) -> None:
         self.rotate = rotate
         self.weights = weights
         self.iterations = iterations
+        self.rotations = rotations
 
     def prepare(self, mesh: Mesh, handles: Handles) -> PreparedLaplacian:
         """Build the Laplacian and the differential coordinates; factorise the system once."""
@@ -92,18 +110,26 @@ class Laplacian(Deformer):
         it = self.iterations
         if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 0:
             raise PluginError(f"laplacian: iterations must be an integer >= 0, got {it!r}")
+        if self.rotations not in ROTATIONS:
+            raise PluginError(
+                f"laplacian: rotations must be one of {', '.join(ROTATIONS)}, got {self.rotations!r}"
+            )
         check_inputs(self.name, mesh, handles)
-        return PreparedLaplacian(mesh, handles, bool(self.rotate), self.weights, int(it))
+        return PreparedLaplacian(mesh, handles, bool(self.rotate), self.weights, int(it), self.rotations)
 
 
 class PreparedLaplacian(PreparedDeformation):
     """Laplacian editing bound to one mesh and handle set, its system factorised."""
 
-    def __init__(self, mesh: Mesh, handles: Handles, rotate: bool, weights: str, iterations: int) -> None:
+    def __init__(
+        self, mesh: Mesh, handles: Handles, rotate: bool, weights: str, iterations: int,
+        rotations: str = "project",
+    ) -> None:
         self.mesh = mesh
         self.handles = handles
         self.rotate = rotate
         self.iterations = iterations
+        self.blend = rotations == "blend"
         V, F, n = mesh.V, mesh.F, mesh.n_vertices
         if weights == "cotangent":
             L, m = cotangent_operators(mesh)
@@ -150,9 +176,21 @@ class PreparedLaplacian(PreparedDeformation):
             turns = len(s) >= 2 and s[1] > 1e-9 * s[0]
             self._groups.append((rows, Pc, turns))
         self._W = W
+        self._resp: np.ndarray | None = None
+        n, g = W.shape
+        if self._quad.has_fast_path and len(labels) <= MAX_GROUPS and n * 3 * g * 8 <= RESPONSE_BUDGET:
+            # x - V is linear in the blended rotations: the response to group g's field w_g R_g δ is
+            # r_g R_g^T, with r_g the response to w_g δ (the solve treats the 3 columns alike)
+            zero = np.zeros((h.k, 3))
+            resp = np.empty((n, 3 * g))
+            for gi in range(g):
+                B = self._LtW @ (W[:, gi:gi + 1] * self._delta)
+                resp[:, 3 * gi:3 * gi + 3] = self._quad.solve(zero, B)
+            self._resp = resp
+            self._resp_delta = self._quad.solve(zero, self._LtW @ self._delta)
 
-    def _group_rotations(self, T: np.ndarray) -> np.ndarray | None:
-        """``(n,3,3)`` rotations blended from each group's best-fit rotation; None if all are identity."""
+    def _group_fits(self, T: np.ndarray) -> np.ndarray | None:
+        """``(g,3,3)`` each group's best-fit rotation (identity if it cannot turn); None if all are."""
         S = np.zeros((len(self._groups), 3, 3))
         any_turn = False
         for gi, (rows, Pc, turns) in enumerate(self._groups):
@@ -167,7 +205,32 @@ class PreparedLaplacian(PreparedDeformation):
         Rg = fit_rotations(S)
         if np.abs(Rg - np.eye(3)).max() == 0.0:
             return None
-        return fit_rotations(np.einsum("ng,gab->nab", self._W, Rg))
+        return Rg
+
+    def _group_rotations(self, Rg: np.ndarray) -> np.ndarray:
+        """``(n,3,3)`` the field blended from the group rotations ``Rg (g,3,3)`` (projected or not)."""
+        R = np.einsum("ng,gab->nab", self._W, Rg)
+        return R if self.blend else fit_rotations(R)
+
+    def _first_solve(self, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
+        """Step 1: ``(X, target δ, path)``."""
+        V = self.mesh.V
+        Rg = self._group_fits(T)
+        if Rg is None:
+            X = V + self._quad.solve(T - self._rest_points)
+            return X, self._delta, self._quad.last_path
+        alike = np.abs(Rg - Rg[:1]).max() <= 1e-12
+        D = T - self._rest_points
+        if self._resp is not None and (self.blend or alike) and self._quad.moves_groups_affinely(D):
+            with single_blas_thread():
+                X = V + self._quad.solve(D)
+                X += self._resp @ Rg.transpose(0, 2, 1).reshape(-1, 3)
+                X -= self._resp_delta
+            return X, None, "groups"
+        R = self._group_rotations(Rg)
+        rdelta = np.einsum("nab,nb->na", R, self._delta)
+        X = V + self._quad.solve(T - self._rest_points, self._LtW @ (rdelta - self._delta))
+        return X, rdelta, self._quad.last_path
 
     def _energy(self, X: np.ndarray, target_delta: np.ndarray) -> float:
         r = self._Lop @ X - target_delta
@@ -182,15 +245,8 @@ class PreparedLaplacian(PreparedDeformation):
             self._info = {"path": self._quad.last_path, "iterations": 0}
             return X
         if initial is None:
-            R = self._group_rotations(T)
-            if R is None:
-                X = V + self._quad.solve(T - self._rest_points)
-                energies = [self._energy(X, self._delta)]
-            else:
-                rdelta = np.einsum("nab,nb->na", R, self._delta)
-                X = V + self._quad.solve(T - self._rest_points, self._LtW @ (rdelta - self._delta))
-                energies = [self._energy(X, rdelta)]
-            path = self._quad.last_path
+            X, rdelta, path = self._first_solve(T)
+            energies = [] if rdelta is None else [self._energy(X, rdelta)]
         else:
             X = _check_initial(initial, self.mesh.V.shape)
             path = "initial"
