@@ -13,8 +13,19 @@ the deformation and solves ``min_x |L x - R δ|^2_W`` with the same factorisatio
 
 1. each handle group's rotation is fitted to its targets (Kabsch/Horn; identity for groups of fewer
    than three non-collinear points), and spread over the surface by blending with the groups'
-   biharmonic weights, projected back onto rotations (the handle-driven propagation of Zayer et
-   al. 2005, "Harmonic guidance for surface deformation");
+   biharmonic weights (the handle-driven propagation of Zayer et al. 2005, "Harmonic guidance for
+   surface deformation"). With ``rotations="blend"`` the blend ``sum_g w_ig R_g`` is used
+   as is: it is linear in the group rotations, so when every group's targets are an affine image
+   of its rest points (rigid drags, as in the libigl tutorials) the solve is one dense product with
+   responses precomputed in ``prepare``. Where groups turned ``θ`` apart meet, the blend shortens
+   the details by up to ``1 - cos(θ/2)`` (8% at 45 degrees); ``rotations="project"`` projects each
+   blend back onto a rotation, which costs a back-substitution and a batched rotation fit, and
+   has the fast path only when all groups turn alike (then the two agree). One refit round (below)
+   removes most of the difference: on the bar sample (49-degree twist) the ARAP energy after
+   step 1 is 0.303 (blend) vs 0.269 (project), after one round 0.1739 vs 0.1738 (the linear form:
+   1.08); but at 115 degrees the blend alone shortens the details more than the linear form does.
+   The default, ``"auto"``, blends while no two groups turn more than 30 degrees apart (the
+   benchmark's 20-degree drag: energy 0.02275 vs 0.02258 projected) and projects beyond;
 2. ``iterations`` rounds then refit every vertex's rotation to its deformed one-ring spokes
    (weights ``|w_ij|``, closed form, ``igl_face.rotations``) and re-solve: the iterative rotation
    of differential coordinates of Lipman et al. 2004 ("Differential coordinates for interactive
@@ -22,14 +33,19 @@ the deformation and solves ``min_x |L x - R δ|^2_W`` with the same factorisatio
    skips step 1 and runs at least one round, so a drag that passes its last result refines as it
    goes.
 
-The rotations are exact rotations, not the linearised similarity transforms of Sorkine et al. 2004
-(whose coupled ``3n x 3n`` system costs far more to factorise), so large turns do not scale the
-details, and a rigid motion of all handles moves the mesh rigidly.
+The refitted (and projected) rotations are exact rotations, not the linearised similarity
+transforms of Sorkine et al. 2004 (whose coupled ``3n x 3n`` system costs far more to factorise),
+so large turns do not scale the details, and a rigid motion of all handles moves the mesh rigidly
+(the blend is then that rotation too: the group weights sum to one).
 
 Cost: the linear form is one back-substitution per solve, or, when every handle group moves
 affinely, one dense product with responses precomputed in ``prepare`` (``igl_face.quadratic``).
-The rotated form costs one back-substitution and one batched rotation fit, plus as much again per
-round (at 112k vertices about 0.1 s each).
+So is step 1 of the rotated form with blended rotations (6 ms at 112k vertices, two groups); a
+refit round costs a batched rotation fit and a back-substitution (about 0.09 s at 112k). The
+default ``iterations=1`` keeps quality (the ARAP energy after step 1 alone is 1.75x that after
+one round on the bar sample and the benchmark bunny); ``iterations=0`` is the interactive
+setting. The responses take ``24 n g`` bytes (``g <= 16`` groups, at most ``RESPONSE_BUDGET``;
+above it the normal path is used).
 
 Both forms are solved for the displacement ``x - V`` (exact at rest). With cotangent weights the
 linear form equals the biharmonic deformer (``k = 2``), as Botsch & Sorkine 2008 point out.
@@ -52,8 +68,10 @@ from igl_face.quadratic import ConstrainedQuadratic, check_constrained, single_b
 from igl_face.rotations import fit_rotations
 
 WEIGHTS = ("cotangent", "uniform")
-ROTATIONS = ("project", "blend")
+ROTATIONS = ("auto", "project", "blend")
 MAX_GROUPS = 16
+BLEND_ANGLE = 30.0
+"""``rotations="auto"`` blends without projecting while no two groups turn further apart (degrees)."""
 RESPONSE_BUDGET = 256 * 2**20
 """Bytes the precomputed rotation responses ``(n, 3g)`` may take; above it, no rigid-group fast path."""
 
@@ -71,16 +89,19 @@ class Laplacian(Deformer):
     rotations : how step 1 spreads the group rotations: ``"project"`` blends them with the groups'
         weights and projects each blend onto the nearest rotation; ``"blend"`` keeps the linear
         blend ``sum_g w_ig R_g`` (it shortens details where groups turned differently meet, by
-        ``1 - cos(θ/2)`` halfway between groups turned ``θ`` apart, which the refit rounds undo).
-        The blend is linear in the group rotations, so when every group moves rigidly the first
-        solve is one dense product with responses precomputed in ``prepare``; ``"project"`` has
-        that fast path only when all groups turn alike (then the two agree).
+        ``1 - cos(θ/2)`` halfway between groups turned ``θ`` apart, which the refit rounds undo);
+        ``"auto"`` blends while no two groups turn more than ``BLEND_ANGLE`` (30 degrees: at most
+        3.4% shorter) apart, and projects beyond. The blend is linear in the group rotations, so
+        when every group moves rigidly the first solve is one dense product with responses
+        precomputed in ``prepare``; projection has that fast path only when all groups turn alike
+        (then the two agree).
 
     Soft handles add ``sum_i w_i |p_i(x) - t_i|^2`` to ``1/2 |L x - δ|^2_W`` scaled so that the
     system matrix has unit mean diagonal. ``info`` holds ``path`` of the first solve (``"groups"``
     for the precomputed rigid-group responses, ``"factor"``, or ``"initial"``), ``iterations``
     (rounds run) and, in the rotated form, ``energies`` (``|L x - R δ|^2_W`` after each solve,
-    relative to ``|δ|^2_W``).
+    relative to ``|δ|^2_W``; a first solve on the ``"groups"`` path records none, as evaluating it
+    would cost more than the solve).
     """
 
     name: ClassVar[str] = "laplacian"
@@ -94,7 +115,7 @@ class Laplacian(Deformer):
         rotate: bool = True,
         weights: str = "cotangent",
         iterations: int = 1,
-        rotations: str = "project",
+        rotations: str = "auto",
     ) -> None:
         self.rotate = rotate
         self.weights = weights
@@ -123,13 +144,13 @@ class PreparedLaplacian(PreparedDeformation):
 
     def __init__(
         self, mesh: Mesh, handles: Handles, rotate: bool, weights: str, iterations: int,
-        rotations: str = "project",
+        rotations: str = "auto",
     ) -> None:
         self.mesh = mesh
         self.handles = handles
         self.rotate = rotate
         self.iterations = iterations
-        self.blend = rotations == "blend"
+        self.rotations = rotations
         V, F, n = mesh.V, mesh.F, mesh.n_vertices
         if weights == "cotangent":
             L, m = cotangent_operators(mesh)
@@ -207,10 +228,12 @@ class PreparedLaplacian(PreparedDeformation):
             return None
         return Rg
 
-    def _group_rotations(self, Rg: np.ndarray) -> np.ndarray:
-        """``(n,3,3)`` the field blended from the group rotations ``Rg (g,3,3)`` (projected or not)."""
-        R = np.einsum("ng,gab->nab", self._W, Rg)
-        return R if self.blend else fit_rotations(R)
+    def _blends(self, Rg: np.ndarray) -> bool:
+        """Whether step 1 keeps the linear blend of the group rotations ``Rg (g,3,3)``."""
+        if self.rotations != "auto":
+            return self.rotations == "blend"
+        cos = (np.einsum("gab,hab->gh", Rg, Rg) - 1.0) * 0.5
+        return bool(cos.min() >= np.cos(np.radians(BLEND_ANGLE)))
 
     def _first_solve(self, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
         """Step 1: ``(X, target δ, path)``."""
@@ -218,16 +241,20 @@ class PreparedLaplacian(PreparedDeformation):
         Rg = self._group_fits(T)
         if Rg is None:
             X = V + self._quad.solve(T - self._rest_points)
-            return X, self._delta, self._quad.last_path
+            path = self._quad.last_path
+            return X, None if path == "groups" else self._delta, path
         alike = np.abs(Rg - Rg[:1]).max() <= 1e-12
+        blend = self._blends(Rg)
         D = T - self._rest_points
-        if self._resp is not None and (self.blend or alike) and self._quad.moves_groups_affinely(D):
+        if self._resp is not None and (blend or alike) and self._quad.moves_groups_affinely(D):
             with single_blas_thread():
                 X = V + self._quad.solve(D)
                 X += self._resp @ Rg.transpose(0, 2, 1).reshape(-1, 3)
                 X -= self._resp_delta
             return X, None, "groups"
-        R = self._group_rotations(Rg)
+        R = np.einsum("ng,gab->nab", self._W, Rg)
+        if not blend:
+            R = fit_rotations(R)
         rdelta = np.einsum("nab,nb->na", R, self._delta)
         X = V + self._quad.solve(T - self._rest_points, self._LtW @ (rdelta - self._delta))
         return X, rdelta, self._quad.last_path

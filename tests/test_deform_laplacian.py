@@ -105,7 +105,8 @@ def test_rotated_form_keeps_details_under_a_large_twist(bar, weights, iterations
     assert delta_length_change(mesh, rot, weights) < 0.2 * delta_length_change(mesh, lin, weights)
     if weights == "cotangent":  # the ARAP energy measures distortion with the same cotangent weights
         assert arap_energy(mesh.V, rot, mesh.F) < 0.6 * arap_energy(mesh.V, lin, mesh.F)
-    assert len(p.info["energies"]) == iterations + 1 and p.info["iterations"] == iterations
+    first = p.info["path"] != "groups"  # a first solve on the rigid-group path records no energy
+    assert len(p.info["energies"]) == iterations + first and p.info["iterations"] == iterations
     Lop, W = operators(mesh, weights)
     d0 = Lop @ mesh.V
     r = Lop @ lin - d0
@@ -194,3 +195,104 @@ def test_bad_parameters(bar):
         Laplacian(iterations=-1).prepare(mesh, h)
     with pytest.raises(PluginError, match="rotate"):
         Laplacian(rotate="yes").prepare(mesh, h)
+    with pytest.raises(PluginError, match="rotations"):
+        Laplacian(rotations="slerp").prepare(mesh, h)
+
+
+def bend(h: Handles, angle: float) -> np.ndarray:
+    """The dragged ring turned about an axis across the bar and moved (a bend), the fixed ring kept."""
+    T = h.targets.copy()
+    top = h.groups == 1
+    c = T[top].mean(axis=0)
+    T[top] = (T[top] - c) @ rotation([1.0, 0.3, 0.0], angle).T + c + [0.8, 0.0, -0.5]
+    return T
+
+
+def general(p):
+    """The same prepared deformation with its rigid-group responses dropped (the factor path)."""
+    p._resp = None
+    return p
+
+
+@pytest.mark.parametrize("iterations", [0, 1])
+@pytest.mark.parametrize("weights", ["cotangent", "uniform"])
+@pytest.mark.parametrize("targets", ["twist", "bend"])
+def test_blend_fast_path_equals_the_general_path(bar, weights, iterations, targets):
+    mesh, h = bar
+    T = twist(h, 0.8, (0.3, 0.1, 0.0)) if targets == "twist" else bend(h, 0.7)
+    make = Laplacian(weights=weights, iterations=iterations, rotations="blend")
+    p = make.prepare(mesh, h)
+    X = p.solve(T)
+    assert p.info["path"] == "groups"
+    q = general(make.prepare(mesh, h))
+    ref = q.solve(T)
+    assert q.info["path"] == "factor"
+    assert np.abs(X - ref).max() <= 1e-9 * mesh.bbox_diagonal
+    assert np.abs(X[h.indices] - T).max() <= 1e-9 * mesh.bbox_diagonal
+    assert q.info["energies"][1:] == pytest.approx(p.info["energies"], rel=1e-6, abs=1e-12)
+
+
+def test_blend_falls_back_on_non_rigid_targets(bar):
+    mesh, h = bar
+    T = twist(h, 0.8) + 0.01 * np.random.default_rng(3).normal(size=(h.k, 3))
+    p = Laplacian(iterations=0, rotations="blend").prepare(mesh, h)
+    X = p.solve(T)
+    assert p.info["path"] == "factor"
+    ref = general(Laplacian(iterations=0, rotations="blend").prepare(mesh, h)).solve(T)
+    assert np.abs(X - ref).max() == 0.0
+    assert np.abs(X[h.indices] - T).max() <= 1e-9 * mesh.bbox_diagonal
+
+
+def test_projected_rotations_take_the_fast_path_only_when_groups_turn_alike(bar):
+    mesh, h = bar
+    make = Laplacian(iterations=0, rotations="project")
+    p = make.prepare(mesh, h)
+    R = rotation([0.2, 1.0, 0.4], 0.9)
+    T = (h.targets - 1.0) @ R.T + [0.5, 0.0, 2.0]  # both groups turn by R
+    X = p.solve(T)
+    assert p.info["path"] == "groups"
+    assert np.abs(X - general(make.prepare(mesh, h)).solve(T)).max() <= 1e-9 * mesh.bbox_diagonal
+    assert np.abs(X - ((mesh.V - 1.0) @ R.T + [0.5, 0.0, 2.0])).max() <= 1e-9 * mesh.bbox_diagonal
+    T = twist(h, 0.8)
+    X = p.solve(T)
+    assert p.info["path"] == "factor"
+    assert np.abs(X[h.indices] - T).max() <= 1e-9 * mesh.bbox_diagonal
+
+
+def test_blend_is_close_to_the_projection_for_moderate_turns(bar):
+    mesh, h = bar
+    T = twist(h, 0.5)  # 29 degrees
+    b = Laplacian(iterations=0, rotations="blend").prepare(mesh, h).solve(T)
+    pr = Laplacian(iterations=0, rotations="project").prepare(mesh, h).solve(T)
+    lin = Laplacian(rotate=False).prepare(mesh, h).solve(T)
+    gap = np.abs(b - pr).max()
+    assert 1e-6 * mesh.bbox_diagonal < gap < 0.15 * np.abs(lin - pr).max()
+    assert delta_length_change(mesh, b, "cotangent") < delta_length_change(mesh, lin, "cotangent")
+    # one refit round brings both to nearly the same result
+    b1 = Laplacian(iterations=1, rotations="blend").prepare(mesh, h).solve(T)
+    p1 = Laplacian(iterations=1, rotations="project").prepare(mesh, h).solve(T)
+    assert np.abs(b1 - p1).max() < 0.3 * gap
+
+
+def test_auto_blends_small_turns_and_projects_large_ones(bar):
+    mesh, h = bar
+    for angle, path in ((0.4, "groups"), (0.8, "factor")):  # 23 and 46 degrees
+        T = twist(h, angle)
+        p = Laplacian(iterations=0).prepare(mesh, h)
+        X = p.solve(T)
+        assert p.info["path"] == path
+        ref = Laplacian(iterations=0, rotations="blend" if path == "groups" else "project")
+        assert np.abs(X - general(ref.prepare(mesh, h)).solve(T)).max() <= 1e-9 * mesh.bbox_diagonal
+
+
+def test_response_budget_caps_the_fast_path(bar, monkeypatch):
+    import igl_face_plugins.deform_laplacian as mod
+
+    mesh, h = bar
+    T = twist(h, 0.4)
+    X = Laplacian(iterations=0).prepare(mesh, h).solve(T)
+    monkeypatch.setattr(mod, "RESPONSE_BUDGET", 0)
+    p = Laplacian(iterations=0).prepare(mesh, h)
+    Y = p.solve(T)
+    assert p.info["path"] == "factor"
+    assert np.abs(X - Y).max() <= 1e-9 * mesh.bbox_diagonal

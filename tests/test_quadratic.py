@@ -124,10 +124,12 @@ def test_rigid_group_fast_path(mesh, coupled):
     R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
     T = h.targets.copy()
     T[12:] = T[12:] @ R.T + [0.3, 0.1, -0.2]
+    assert fast.moves_groups_affinely(T) and not slow.moves_groups_affinely(T)
     x = fast.solve(T)
     assert fast.last_path == "groups"
     assert np.abs(x - slow.solve(T)).max() < 1e-10
     T[13] += 0.01  # no longer affine: falls back to the factorisation
+    assert not fast.moves_groups_affinely(T)
     x = fast.solve(T)
     assert fast.last_path == "factor"
     assert np.abs(x - slow.solve(T)).max() < 1e-12
