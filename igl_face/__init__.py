@@ -37,7 +37,7 @@ _LAZY = {
     "fit": "igl_face.fitting",
     "fit_multi": "igl_face.fitting",
     "FitResult": "igl_face.fitting",
-    "compare": "igl_face.compare",
+    "compare": "igl_face.comparison",
     "swap_mouth": "igl_face.apps.mouth",
     "edit_photo": "igl_face.apps.edit",
 }

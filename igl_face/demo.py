@@ -216,7 +216,7 @@ def _face_scan(ctx: DemoContext) -> list[Path]:
 @demo_step("compare")
 def _compare(ctx: DemoContext) -> list[Path]:
     """Every registered deformer on the bar's bend-and-twist drag, side by side."""
-    from igl_face.compare import compare
+    from igl_face.comparison import compare
     from igl_face.samples import sample
 
     mesh, handles = sample("bar")
@@ -268,7 +268,7 @@ def _fit(ctx: DemoContext) -> list[Path]:
 @demo_step("face-ik")
 def _face_ik(ctx: DemoContext) -> list[Path]:
     """Every deformer, Face IK included, on a smile dragged on the model's mean face."""
-    from igl_face.compare import compare, model_face_setup
+    from igl_face.comparison import compare, model_face_setup
 
     try:
         mesh, handles = model_face_setup("sfm")

@@ -16,6 +16,7 @@ from importlib import metadata
 from typing import Any
 
 from igl_face.errors import PluginError
+from igl_face.jsonable import jsonable
 from igl_face.plugin import Plugin
 
 KINDS: dict[str, str] = {
@@ -140,7 +141,7 @@ class Registry:
         """``{"name", "kind", "summary", "params": {name: default}, "capabilities"}``."""
         cls = self.get(kind, name)
         params = {
-            k: (None if v is inspect.Parameter.empty else _jsonable(v))
+            k: (None if v is inspect.Parameter.empty else jsonable(v))
             for k, v in cls.param_defaults().items()
         }
         return {
@@ -150,16 +151,6 @@ class Registry:
             "params": params,
             "capabilities": sorted(cls.capabilities),
         }
-
-
-def _jsonable(v: Any) -> Any:
-    if v is None or isinstance(v, (bool, int, float, str)):
-        return v
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    return repr(v)
 
 
 def _check_kind(kind: str) -> None:

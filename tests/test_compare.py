@@ -12,7 +12,14 @@ from matplotlib.image import imread
 from test_deform_face_ik import toy_model
 
 from igl_face import DeformError, Handles, IglFaceError, Mesh, PluginError, registry
-from igl_face.compare import METRICS, compare, libigl_setup, model_face_setup, translate_groups, write_report
+from igl_face.comparison import (
+    METRICS,
+    compare,
+    libigl_setup,
+    model_face_setup,
+    translate_groups,
+    write_report,
+)
 from igl_face.deform import Deformer, PreparedDeformation
 from igl_face.energies import arap_energy, max_displacement
 from igl_face.figures import figure_size
@@ -198,11 +205,10 @@ def test_sfm_model_face(tmp_path):
     assert json.loads((tmp_path / "report.json").read_text())["mesh"]["model_instance"] is True
 
 
-def test_package_level_compare_is_callable(face_case):
+def test_package_level_compare_is_the_function(face_case):
     import igl_face
-    import igl_face.compare as module
+    import igl_face.comparison  # importing the module must not shadow the package's function
 
     mesh, handles = face_case
-    for fn in (igl_face.compare, module):
-        report = fn(mesh, handles, methods=["face-ik"])
-        assert list(report.results) == ["face-ik"]
+    report = igl_face.compare(mesh, handles, methods=["face-ik"])
+    assert list(report.results) == ["face-ik"]

@@ -7,7 +7,7 @@
 
 ``MESH`` is a mesh file (OBJ, OFF, PLY, STL), or ``model:sfm`` / ``model:PATH.npz`` for the mean
 face of a morphable model as a model instance (so that ``face-ik`` applies; give its handles as
-JSON; without ``--handles`` the model-face case of ``igl_face.compare.model_face_setup`` is used:
+JSON; without ``--handles`` the model-face case of ``igl_face.comparison.model_face_setup`` is used:
 ten landmark handles and a smile), or ``libigl:knight`` / ``libigl:bust`` for the libigl
 tutorial set-ups from the shared data (their selection files and tutorial motions; no
 ``--handles`` needed).
@@ -107,7 +107,7 @@ def parse_moves(items: list[str]) -> dict[int, np.ndarray]:
 
 def load_case(spec: str, handles_path: str | None, moves: list[str]) -> tuple[Mesh, Handles, list[str], str]:
     """The mesh and handles named on the command line, the input files, and a case label."""
-    from igl_face.compare import libigl_setup
+    from igl_face.comparison import libigl_setup
 
     inputs: list[str] = []
     if spec.startswith("libigl:"):
@@ -124,7 +124,7 @@ def load_case(spec: str, handles_path: str | None, moves: list[str]) -> tuple[Me
             if os.path.exists(name):
                 inputs.append(name)
             if not handles_path:
-                from igl_face.compare import model_face_setup
+                from igl_face.comparison import model_face_setup
 
                 mesh, handles = model_face_setup(load_model(name))
                 return translate_case(mesh, handles, moves, inputs, spec)
@@ -148,7 +148,7 @@ def load_case(spec: str, handles_path: str | None, moves: list[str]) -> tuple[Me
 
 def translate_case(mesh: Mesh, handles: Handles, moves: list[str], inputs: list[str],
                    spec: str) -> tuple[Mesh, Handles, list[str], str]:
-    from igl_face.compare import translate_groups
+    from igl_face.comparison import translate_groups
 
     if moves:
         handles = translate_groups(handles, parse_moves(moves))
@@ -156,7 +156,7 @@ def translate_case(mesh: Mesh, handles: Handles, moves: list[str], inputs: list[
 
 
 def run_deform(args: argparse.Namespace) -> int:
-    from igl_face.compare import measure
+    from igl_face.comparison import measure
     from igl_face.mesh import save_mesh
     from igl_face.registry import registry
 
@@ -177,10 +177,10 @@ def run_deform(args: argparse.Namespace) -> int:
     m = measure(mesh, handles, handles.targets, V)
     info = prepared.info
     if args.info:
-        from igl_face.compare import _jsonable
+        from igl_face.jsonable import jsonable
 
-        doc = {"method": args.method, "params": _jsonable(deformer.get_params()),
-               "prepare_seconds": t1 - t0, "solve_seconds": t2 - t1, **m, "info": _jsonable(info)}
+        doc = {"method": args.method, "params": jsonable(deformer.get_params()),
+               "prepare_seconds": t1 - t0, "solve_seconds": t2 - t1, **m, "info": jsonable(info)}
         write_text(args.info, json.dumps(doc, indent=2) + "\n")
     print(f"{args.method}: {mesh.n_vertices} vertices, {handles.k} handles; prepare {t1 - t0:.3g} s, "
           f"solve {t2 - t1:.3g} s; largest handle error {m['handle_error']:.3g} "
@@ -192,7 +192,7 @@ def run_deform(args: argparse.Namespace) -> int:
 
 
 def run_compare(args: argparse.Namespace) -> int:
-    from igl_face.compare import _fmt, compare, write_report
+    from igl_face.comparison import compare, format_number, write_report
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else None
     params: dict[str, dict[str, Any]] = {}
@@ -215,8 +215,9 @@ def run_compare(args: argparse.Namespace) -> int:
     report = compare(mesh, handles, methods=methods, params=params, case=case)
     paths = write_report(report, out, inputs=inputs, max_faces=args.max_faces, view=args.view)
     for name, r in report.results.items():
-        print(f"{name}: solve {_fmt(r.metrics['solve_seconds'])} s, handle error "
-              f"{_fmt(r.metrics['handle_error'])}, ARAP energy {_fmt(r.metrics['arap_energy'])}")
+        m = {k: format_number(r.metrics[k]) for k in ("solve_seconds", "handle_error", "arap_energy")}
+        print(f"{name}: solve {m['solve_seconds']} s, handle error {m['handle_error']}, "
+              f"ARAP energy {m['arap_energy']}")
     for name, why in report.skipped.items():
         print(f"{name}: skipped: {why}", file=sys.stderr)
     print("wrote " + ", ".join(str(p) for p in paths.values()))

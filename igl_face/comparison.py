@@ -30,9 +30,7 @@ import contextlib
 import json
 import math
 import os
-import sys
 import time
-import types
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +42,7 @@ from igl_face import energies
 from igl_face.atomic import refuse_overwrite, write_text
 from igl_face.errors import DeformError, HandleError, IglFaceError, MeshError, PluginError
 from igl_face.handles import Handles
+from igl_face.jsonable import jsonable
 from igl_face.mesh import Mesh
 from igl_face.registry import registry
 
@@ -74,7 +73,7 @@ class MethodResult:
     info: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
-        return {"params": _jsonable(self.params), "capabilities": self.capabilities,
+        return {"params": jsonable(self.params), "capabilities": self.capabilities,
                 **{k: self.metrics.get(k) for k in METRICS}, "info": _jsonable_info(self.info)}
 
 
@@ -148,7 +147,7 @@ def compare(
     skipped: dict[str, str] = {}
     for name in names:
         cls = registry.get("deformer", name)
-        reason = _cannot_apply(cls.capabilities, mesh, handles)
+        reason = cannot_apply(cls.capabilities, mesh, handles)
         if reason:
             skipped[name] = reason
             continue
@@ -201,7 +200,7 @@ def measure(mesh: Mesh, handles: Handles, targets: np.ndarray, V: np.ndarray) ->
     return out
 
 
-def _cannot_apply(caps: frozenset[str], mesh: Mesh, handles: Handles) -> str:
+def cannot_apply(caps: frozenset[str], mesh: Mesh, handles: Handles) -> str:
     if "needs_model" in caps and mesh.instance is None:
         return "needs a mesh that is a morphable-model instance; this mesh is not one"
     if not handles.all_vertices and "surface_handles" not in caps:
@@ -263,7 +262,7 @@ def report_markdown(report: ComparisonReport) -> str:
             "Dirichlet energy", "area change", "max displacement"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, r in report.results.items():
-        cells = [f"`{name}`"] + [_fmt(r.metrics.get(k)) for k in METRICS]
+        cells = [f"`{name}`"] + [format_number(r.metrics.get(k)) for k in METRICS]
         lines.append("| " + " | ".join(cells) + " |")
     if not report.results:
         lines.append("| (no method applied) |" + " |" * (len(head) - 1))
@@ -277,7 +276,7 @@ def report_markdown(report: ComparisonReport) -> str:
     return "\n".join(lines)
 
 
-def _fmt(x: float | None) -> str:
+def format_number(x: float | None) -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "n/a"
     return f"{x:.4g}"
@@ -316,7 +315,8 @@ def write_report(
     panels = []
     for name, r in report.results.items():
         err = r.metrics.get("handle_error_relative")
-        panels.append((name, r.V, f"handle error {_fmt(err)} of diag, ARAP {_fmt(r.metrics['arap_energy'])}"))
+        arap = format_number(r.metrics["arap_energy"])
+        panels.append((name, r.V, f"handle error {format_number(err)} of diag, ARAP {arap}"))
     panels += [(name, None, f"skipped: {why}") for name, why in report.skipped.items()]
     draw_meshes(paths["report.png"], report.mesh.V, report.mesh.F, panels,
                 rest_points=h.points(report.mesh.V), targets=report.targets, groups=h.groups,
@@ -394,29 +394,13 @@ def libigl_setup(name: str) -> tuple[Mesh, Handles]:
     return mesh, translate_groups(handles, libigl_group_moves(name, mesh.V))
 
 
-def _jsonable(v: Any) -> Any:
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, (np.integer, np.floating, np.bool_)):
-        return _jsonable(v.item())
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if v is None or isinstance(v, (bool, int, str)):
-        return v
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    return repr(v)
-
-
 def _jsonable_info(info: Mapping[str, Any]) -> dict[str, Any]:
     """Scalars and small arrays (up to 256 numbers) of a method's diagnostics."""
     out = {}
     for k, v in info.items():
         if isinstance(v, np.ndarray) and v.size > 256:
             continue
-        out[str(k)] = _jsonable(v)
+        out[str(k)] = jsonable(v)
     return out
 
 
@@ -458,15 +442,3 @@ def model_face_setup(model: Any = "sfm") -> tuple[Mesh, Handles]:
     moves = np.array([SMILE[i] for i in lms]) * scale
     handles = Handles.from_vertices(idx, mesh.V[idx] + moves, groups=lms)
     return mesh, handles
-
-
-class _CallableModule(types.ModuleType):
-    """``igl_face.compare`` names both this module and its ``compare`` function (the package's lazy
-    export); once the module is imported it shadows the function on the package, so calling the
-    module calls the function."""
-
-    def __call__(self, *args: Any, **kwargs: Any) -> ComparisonReport:
-        return compare(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
