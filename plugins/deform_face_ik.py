@@ -32,8 +32,8 @@ import numpy as np
 import scipy.linalg as sla
 from threadpoolctl import threadpool_limits
 
-from igl_face.deform import Deformer, PreparedDeformation
-from igl_face.errors import DeformError, HandleError, MeshError
+from igl_face.deform import Deformer, PreparedDeformation, check_inputs
+from igl_face.errors import DeformError
 from igl_face.handles import Handles
 from igl_face.mesh import Mesh
 
@@ -84,10 +84,7 @@ class PreparedFaceIK(PreparedDeformation):
     """Face IK bound to one model instance and handle set."""
 
     def __init__(self, params: FaceIK, mesh: Mesh, handles: Handles) -> None:
-        if not isinstance(mesh, Mesh):
-            raise MeshError(f"face-ik: mesh must be an igl_face.Mesh, got {type(mesh).__name__}")
-        if not isinstance(handles, Handles):
-            raise HandleError(f"face-ik: handles must be igl_face.Handles, got {type(handles).__name__}")
+        check_inputs("face-ik", mesh, handles)
         inst = mesh.instance
         if inst is None:
             raise DeformError(
