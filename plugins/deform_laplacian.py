@@ -235,8 +235,8 @@ class PreparedLaplacian(PreparedDeformation):
         cos = (np.einsum("gab,hab->gh", Rg, Rg) - 1.0) * 0.5
         return bool(cos.min() >= np.cos(np.radians(BLEND_ANGLE)))
 
-    def _first_solve(self, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
-        """Step 1: ``(X, target δ, path)``."""
+    def _first_solve(self, T: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, str]:
+        """Step 1: ``(X, target δ, path)``; no target δ on the rigid-group path (it is not formed)."""
         V = self.mesh.V
         Rg = self._group_fits(T)
         if Rg is None:
