@@ -100,7 +100,7 @@ def bench_deformer(name: str, mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndar
     cls = registry.get("deformer", name)
     if "needs_model" in cls.capabilities:
         return {"skip": "needs a morphable-model instance; the bunny is not one (see the Face IK row)"}
-    params = {"iterations": iterations} if "iterations" in cls.param_names() else {}
+    params = {"iterations": iterations} if name == "arap" else {}  # the others keep their defaults
     deformer = registry.create("deformer", name, **params)
     t = time.perf_counter()
     try:
@@ -115,7 +115,7 @@ def bench_deformer(name: str, mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndar
     solve_any = timed(lambda: prepared.solve(arbitrary), repeat)
     per_it = None
     if "iterative" in cls.capabilities:
-        its = prepared.info.get("iterations") or iterations
+        its = prepared.info.get("iterations") or cls.param_defaults().get("iterations") or 1
         per_it = solve_any / max(int(its), 1)
     return {"prepare": prep, "solve_rigid": solve_rigid, "solve_any": solve_any, "per_it": per_it,
             "first": first}
@@ -138,7 +138,7 @@ def bench_libigl(mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndarray, arbitrar
     igl.arap_solve(rigid, data, V.copy())
     pre = timed(arap_pre, max(1, min(repeat, 3)))
     sol = timed(lambda: igl.arap_solve(arbitrary, data, V.copy()), max(1, min(repeat, 3)))
-    out["arap"] = {"prepare": pre, "solve_rigid": sol, "solve_any": sol, "per_it": sol / iterations}
+    out["arap"] = {"prepare": pre, "solve_rigid": sol, "solve_any": sol, "per_it": sol / max(iterations, 1)}
 
     L = igl.cotmatrix(V, F)
     M = igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI)
