@@ -39,8 +39,8 @@ from typing import Any
 import numpy as np
 
 from igl_face import energies
-from igl_face.atomic import refuse_overwrite, write_text
 from igl_face.errors import DeformError, HandleError, IglFaceError, MeshError, PluginError
+from igl_face.files import refuse_overwrite, write_text
 from igl_face.handles import Handles
 from igl_face.jsonable import jsonable
 from igl_face.mesh import Mesh

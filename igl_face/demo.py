@@ -235,8 +235,8 @@ def _fit(ctx: DemoContext) -> list[Path]:
     """The face model fitted to a photo's landmarks: mesh, parameters and an overlay picture."""
     import json
 
-    from igl_face.atomic import write_text
     from igl_face.data import find
+    from igl_face.files import write_text
     from igl_face.fitting import fit
     from igl_face.image import image_size, read_image, write_image
     from igl_face.landmarks import load_landmarks

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from igl_face.atomic import atomic_path
 from igl_face.errors import IglFaceError
+from igl_face.files import atomic_path
 
 PANEL_INCHES = (3.2, 3.6)
 COLORBAR_INCHES = 1.1

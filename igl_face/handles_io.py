@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from igl_face.atomic import write_text
 from igl_face.errors import HandleError
+from igl_face.files import read_input, write_text
 from igl_face.handles import Handles
 
 
@@ -47,11 +47,7 @@ def read(path: str | os.PathLike[str], V: np.ndarray, F: np.ndarray) -> Handles:
     ext = os.path.splitext(p)[1].lower()
     if ext not in (".json", ".dmat"):
         raise HandleError(f"{p}: unknown handle file format {ext or '(no extension)'!r}; use .json or .dmat")
-    try:
-        with open(p, "rb") as fh:
-            data = fh.read()
-    except OSError as exc:
-        raise HandleError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    data = read_input(p, HandleError)
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F)
     try:
@@ -98,10 +94,7 @@ def read_dmat(path: str | os.PathLike[str]) -> np.ndarray:
     """A libigl ASCII ``.dmat`` matrix: ``(rows, cols) float64`` (``(rows,)`` when it has one column)."""
     p = os.fspath(path)
     try:
-        with open(p, "rb") as fh:
-            text = fh.read().decode("utf-8")
-    except OSError as exc:
-        raise HandleError(f"{p}: cannot read: {exc.strerror or exc}") from None
+        text = read_input(p, HandleError).decode("utf-8")
     except UnicodeDecodeError:
         raise HandleError(f"{p}: not a text .dmat file") from None
     try:

@@ -13,8 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from igl_face.atomic import atomic_path
 from igl_face.errors import ImageError
+from igl_face.files import atomic_path
 
 
 def read_image(path: str | os.PathLike[str]) -> np.ndarray:

@@ -337,7 +337,7 @@ def as_landmarks(obj: Any, n: int = N_IBUG68, *, name: str = "landmarks") -> np.
 
 def save_landmarks(path: str | os.PathLike[str], lm: np.ndarray) -> None:
     """Write landmarks as an ibug ``.pts`` file (atomically); missing points are written ``nan``."""
-    from igl_face.atomic import write_text
+    from igl_face.files import write_text
 
     a = as_landmarks(lm, n=np.asarray(lm).shape[0] if np.ndim(lm) == 2 else N_IBUG68)
     body = "\n".join(f"{x:.6f} {y:.6f}" for x, y in a)

@@ -20,8 +20,8 @@ import re
 
 import numpy as np
 
-from igl_face.atomic import atomic_path
 from igl_face.errors import IglFaceError, MeshError
+from igl_face.files import atomic_path, read_input
 from igl_face.mesh import validate_arrays
 
 FORMATS = (".obj", ".off", ".ply", ".stl")
@@ -45,11 +45,7 @@ def read(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
     ext = os.path.splitext(p)[1].lower()
     if ext not in _READERS:
         raise MeshError(f"{p}: unknown mesh format {ext or '(no extension)'!r}; use {', '.join(FORMATS)}")
-    try:
-        with open(p, "rb") as fh:
-            data = fh.read()
-    except OSError as exc:
-        raise MeshError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    data = read_input(p, MeshError)
     if not data.strip():
         raise MeshError(f"{p}: the file is empty")
     try:

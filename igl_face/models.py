@@ -141,7 +141,7 @@ def model_arrays(model: MorphableModel) -> dict[str, np.ndarray]:
 
 def save_model_npz(model: MorphableModel, path: str | os.PathLike[str]) -> Path:
     """Write ``model`` to ``path`` in the igl-face ``.npz`` model format, atomically."""
-    from igl_face.atomic import atomic_path
+    from igl_face.files import atomic_path
 
     if not isinstance(model, MorphableModel):
         raise ModelError(f"save_model_npz: expected a MorphableModel, got {type(model).__name__}")

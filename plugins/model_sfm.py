@@ -41,6 +41,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from igl_face.errors import ModelError
+from igl_face.files import read_input
 from igl_face.model import N_LANDMARKS, ModelLoader, MorphableModel
 
 SHAPE_FILE = "sfm_shape_3448.bin"
@@ -271,12 +272,9 @@ def read_model_contours(path: str | os.PathLike[str], n_vertices: int) -> tuple[
 
 
 def _read_bytes(path: str | os.PathLike[str]) -> bytes:
-    try:
-        return Path(path).read_bytes()
-    except FileNotFoundError:
-        raise ModelError(f"{os.fspath(path)}: file not found; {HOW_TO_GET}") from None
-    except OSError as exc:
-        raise ModelError(f"{os.fspath(path)}: cannot read: {exc.strerror or exc}") from None
+    if not Path(path).exists():
+        raise ModelError(f"{os.fspath(path)}: file not found; {HOW_TO_GET}")
+    return read_input(path, ModelError)
 
 
 def find_sfm_dir(path: str | os.PathLike[str] | None = None) -> Path:

@@ -199,7 +199,7 @@ def reference_path(case: str, method: str, full: bool) -> Path:
 
 def write_reference(case: str, method: str) -> Path:
     """Compute and store the reference of ``method`` on ``case``; returns the file written."""
-    from igl_face.atomic import atomic_path, write_text
+    from igl_face.files import atomic_path, write_text
 
     loader, shared = CASES[case]
     mesh, handles = loader()

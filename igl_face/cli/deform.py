@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from igl_face.atomic import refuse_overwrite, write_text
 from igl_face.errors import HandleError, IglFaceError, PluginError
+from igl_face.files import refuse_overwrite, write_text
 from igl_face.handles import Handles
 from igl_face.mesh import Mesh
 

@@ -20,8 +20,8 @@ import json
 import os
 from pathlib import Path
 
-from igl_face.atomic import refuse_overwrite, write_text
 from igl_face.errors import IglFaceError
+from igl_face.files import refuse_overwrite, write_text
 
 
 def register(sub: argparse._SubParsersAction) -> None:

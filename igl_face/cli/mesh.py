@@ -6,7 +6,7 @@ import argparse
 import json
 from typing import Any
 
-from igl_face.atomic import refuse_overwrite
+from igl_face.files import refuse_overwrite
 from igl_face.mesh import load_mesh, save_mesh
 
 

@@ -81,7 +81,7 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_convert(args: argparse.Namespace) -> int:
-    from igl_face.atomic import refuse_overwrite
+    from igl_face.files import refuse_overwrite
     from igl_face.models import load_model, save_model_npz
 
     if args.model.lower().endswith(".npz"):

@@ -1,6 +1,8 @@
-"""Atomic output: write to a temporary file in the same folder, then ``os.replace``.
+"""Files in and out: whole-file reads with one clear error, and atomic writes.
 
-A crash or an error half-way leaves no half-written output, and an output path that names one of
+Inputs are read in one call that turns any OS error into the caller's ``IglFaceError`` subclass,
+naming the file. Outputs are written to a temporary file in the same folder, then ``os.replace``d:
+a crash or an error half-way leaves no half-written output, and an output path that names one of
 the command's inputs is refused before anything is written.
 """
 
@@ -13,6 +15,16 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from igl_face.errors import IglFaceError
+
+
+def read_input(path: str | os.PathLike[str], error: type[IglFaceError] = IglFaceError) -> bytes:
+    """The bytes of the file at ``path``; a missing or unreadable file raises ``error`` naming it."""
+    p = os.fspath(path)
+    try:
+        with open(p, "rb") as fh:
+            return fh.read()
+    except OSError as exc:
+        raise error(f"{p}: cannot read: {exc.strerror or exc}") from None
 
 
 def refuse_overwrite(out: str | os.PathLike[str], *inputs: str | os.PathLike[str] | None) -> None:
