@@ -30,9 +30,9 @@ import cv2
 import numpy as np
 
 import igl_face
-from igl_face.camera import Camera, rotation_from_euler
+from igl_face.fitting.camera import Camera, rotation_from_euler
+from igl_face.fitting.landmarks import load_landmarks
 from igl_face.image import image_size, read_image
-from igl_face.landmarks import load_landmarks
 
 PHOTOS = ("image_0010", "einstein", "takeo")
 
@@ -134,7 +134,7 @@ def synthetic_view(model, V, rng, size, scale, noise):
 
 FIRST_FIT = """
 import time, igl_face
-from igl_face.landmarks import load_landmarks
+from igl_face.fitting.landmarks import load_landmarks
 m = igl_face.load_model("sfm")
 L = load_landmarks({pts!r})
 t = time.perf_counter(); igl_face.fit(L, (1280, 1024), model=m); t1 = time.perf_counter()

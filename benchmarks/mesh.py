@@ -22,11 +22,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from igl_face import meshio
-from igl_face.cleanup import clean_mesh
 from igl_face.mesh import Mesh
-from igl_face.samples import grid
-from igl_face.simplify import simplify_mesh
+from igl_face.mesh import io as meshio
+from igl_face.mesh.cleanup import clean_mesh
+from igl_face.mesh.samples import grid
+from igl_face.mesh.simplify import simplify_mesh
 
 
 def best(fn, repeat):

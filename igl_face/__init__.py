@@ -8,6 +8,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from igl_face.deform.handles import Handles
 from igl_face.errors import (
     DeformError,
     FitError,
@@ -19,25 +20,24 @@ from igl_face.errors import (
     ModelError,
     PluginError,
 )
-from igl_face.handles import Handles
 from igl_face.mesh import Mesh, load_mesh, save_mesh
 from igl_face.registry import registry
 
 __version__ = "0.1.0"
 
 _LAZY = {
-    "MorphableModel": "igl_face.model",
-    "ModelInstance": "igl_face.model",
-    "Camera": "igl_face.camera",
-    "clean_mesh": "igl_face.cleanup",
-    "simplify_mesh": "igl_face.simplify",
-    "mesh_info": "igl_face.meshinfo",
-    "load_model": "igl_face.models",
-    "load_landmarks": "igl_face.landmarks",
-    "fit": "igl_face.fitting",
-    "fit_multi": "igl_face.fitting",
-    "FitResult": "igl_face.fitting",
-    "compare": "igl_face.comparison",
+    "MorphableModel": "igl_face.fitting.model",
+    "ModelInstance": "igl_face.fitting.model",
+    "Camera": "igl_face.fitting.camera",
+    "clean_mesh": "igl_face.mesh.cleanup",
+    "simplify_mesh": "igl_face.mesh.simplify",
+    "mesh_info": "igl_face.mesh.topology",
+    "load_model": "igl_face.fitting.model_io",
+    "load_landmarks": "igl_face.fitting.landmarks",
+    "fit": "igl_face.fitting.api",
+    "fit_multi": "igl_face.fitting.api",
+    "FitResult": "igl_face.fitting.result",
+    "compare": "igl_face.deform.compare",
     "swap_mouth": "igl_face.apps.mouth",
     "edit_photo": "igl_face.apps.edit",
 }

@@ -95,7 +95,7 @@ def _rel(ctx: DemoContext, p: Path) -> str:
 # ---- steps ------------------------------------------------------------------------------------
 @demo_step("samples")
 def _samples(ctx: DemoContext) -> list[Path]:
-    from igl_face.samples import write_samples
+    from igl_face.mesh.samples import write_samples
 
     paths = write_samples(ctx.out / "samples")
     folder = _rel(ctx, paths[0].parent)
@@ -106,7 +106,7 @@ def _samples(ctx: DemoContext) -> list[Path]:
 def damaged_bumpy() -> tuple[np.ndarray, np.ndarray]:
     """The bumpy sample with known damage: a duplicated vertex and face, a null face, a stray vertex,
     a hole (two faces removed) and a floating triangle."""
-    from igl_face.samples import sample
+    from igl_face.mesh.samples import sample
 
     mesh, _ = sample("bumpy")
     V, F = np.array(mesh.V), np.array(mesh.F)
@@ -122,9 +122,9 @@ def damaged_bumpy() -> tuple[np.ndarray, np.ndarray]:
 
 @demo_step("clean")
 def _clean(ctx: DemoContext) -> list[Path]:
-    from igl_face import meshio
-    from igl_face.cleanup import clean_mesh
     from igl_face.mesh import Mesh
+    from igl_face.mesh import io as meshio
+    from igl_face.mesh.cleanup import clean_mesh
 
     V, F = damaged_bumpy()
     damaged = ctx.out / "bumpy-damaged.obj"
@@ -143,10 +143,11 @@ def _clean(ctx: DemoContext) -> list[Path]:
 
 @demo_step("simplify")
 def _simplify(ctx: DemoContext) -> list[Path]:
-    from igl_face import handles_io, meshio
-    from igl_face.cleanup import carry_handles
-    from igl_face.samples import sample
-    from igl_face.simplify import simplify_mesh
+    from igl_face.deform import handles_io
+    from igl_face.mesh import io as meshio
+    from igl_face.mesh.cleanup import carry_handles
+    from igl_face.mesh.samples import sample
+    from igl_face.mesh.simplify import simplify_mesh
 
     mesh, handles = sample("bar")
     result = simplify_mesh(mesh, ratio=0.25)
@@ -174,10 +175,10 @@ def pymeshlab_bunny() -> Path | None:
 
 @demo_step("bunny")
 def _bunny(ctx: DemoContext) -> list[Path]:
-    from igl_face import meshio
-    from igl_face.cleanup import clean_mesh
+    from igl_face.mesh import io as meshio
     from igl_face.mesh import load_mesh
-    from igl_face.simplify import simplify_mesh
+    from igl_face.mesh.cleanup import clean_mesh
+    from igl_face.mesh.simplify import simplify_mesh
 
     src = pymeshlab_bunny()
     if src is None:
@@ -194,11 +195,11 @@ def _bunny(ctx: DemoContext) -> list[Path]:
 
 @demo_step("face-scan")
 def _face_scan(ctx: DemoContext) -> list[Path]:
-    from igl_face import meshio
-    from igl_face.cleanup import clean_mesh
     from igl_face.data import find
+    from igl_face.mesh import io as meshio
     from igl_face.mesh import load_mesh
-    from igl_face.simplify import simplify_mesh
+    from igl_face.mesh.cleanup import clean_mesh
+    from igl_face.mesh.simplify import simplify_mesh
 
     src = find("meshes/face.obj")
     if src is None:
@@ -216,8 +217,8 @@ def _face_scan(ctx: DemoContext) -> list[Path]:
 @demo_step("compare")
 def _compare(ctx: DemoContext) -> list[Path]:
     """Every registered deformer on the bar's bend-and-twist drag, side by side."""
-    from igl_face.comparison import compare
-    from igl_face.samples import sample
+    from igl_face.deform.compare import compare
+    from igl_face.mesh.samples import sample
 
     mesh, handles = sample("bar")
     report = compare(mesh, handles, case="bar: one end fixed, the other twisted 45 and bent 20 degrees")
@@ -237,12 +238,12 @@ def _fit(ctx: DemoContext) -> list[Path]:
 
     from igl_face.data import find
     from igl_face.files import write_text
-    from igl_face.fitting import fit
+    from igl_face.fitting.api import fit
+    from igl_face.fitting.landmarks import load_landmarks
+    from igl_face.fitting.model_io import load_model
     from igl_face.image import image_size, read_image, write_image
-    from igl_face.landmarks import load_landmarks
+    from igl_face.image.overlay import draw_fit
     from igl_face.mesh import save_mesh
-    from igl_face.models import load_model
-    from igl_face.overlay import draw_fit
 
     photo, pts = find("faces/image_0010.png"), find("faces/image_0010.pts")
     try:
@@ -268,7 +269,7 @@ def _fit(ctx: DemoContext) -> list[Path]:
 @demo_step("face-ik")
 def _face_ik(ctx: DemoContext) -> list[Path]:
     """Every deformer, Face IK included, on a smile dragged on the model's mean face."""
-    from igl_face.comparison import compare, model_face_setup
+    from igl_face.deform.compare import compare, model_face_setup
 
     try:
         mesh, handles = model_face_setup("sfm")

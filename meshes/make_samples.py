@@ -20,7 +20,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-from igl_face.samples import write_samples  # noqa: E402
+from igl_face.mesh.samples import write_samples  # noqa: E402
 
 
 def main() -> None:

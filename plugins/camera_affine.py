@@ -7,8 +7,9 @@ the affine matrix itself.
 
 from __future__ import annotations
 
-from igl_face.camera import Camera, affine_camera, nearest_scaled_rotation
-from igl_face.stages import CameraStage, FitState, fit_cache
+from igl_face.fitting.camera import Camera, affine_camera, nearest_scaled_rotation
+from igl_face.fitting.stages import CameraStage
+from igl_face.fitting.state import FitState, fit_cache
 
 
 class Affine(CameraStage):

@@ -8,8 +8,9 @@ Geometry, 2nd ed., Alg. 7.2) with the orthogonality constraint imposed afterward
 
 from __future__ import annotations
 
-from igl_face.camera import FLIP, Camera, affine_camera, nearest_scaled_rotation
-from igl_face.stages import CameraStage, FitState, fit_cache
+from igl_face.fitting.camera import FLIP, Camera, affine_camera, nearest_scaled_rotation
+from igl_face.fitting.stages import CameraStage
+from igl_face.fitting.state import FitState, fit_cache
 
 
 class ScaledOrthographic(CameraStage):

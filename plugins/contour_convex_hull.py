@@ -4,7 +4,7 @@ The face outline in a photo is the silhouette of the head; for a face model seen
 weak-perspective camera its extreme points are vertices of the convex hull of the projection.
 Each outline landmark takes the hull vertex nearest to it. Only vertices of the model's 3D hulls
 that can be extreme in the current viewing direction are projected
-(``igl_face.stages.outline_candidates_by_view``).
+(``igl_face.fitting.outline.outline_candidates_by_view``).
 """
 
 from __future__ import annotations
@@ -12,7 +12,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from igl_face.stages import ContourStage, FitState, contour_landmarks, fit_cache, outline_rows
+from igl_face.fitting.outline import contour_landmarks, outline_rows
+from igl_face.fitting.stages import ContourStage
+from igl_face.fitting.state import FitState, fit_cache
 
 
 class ConvexHull(ContourStage):

@@ -11,8 +11,10 @@ from __future__ import annotations
 import numpy as np
 
 from igl_face.errors import PluginError
-from igl_face.model import CONTOUR_LEFT, CONTOUR_RIGHT
-from igl_face.stages import ContourStage, FitState, contour_landmarks, fit_cache
+from igl_face.fitting.model import CONTOUR_LEFT, CONTOUR_RIGHT
+from igl_face.fitting.outline import contour_landmarks
+from igl_face.fitting.stages import ContourStage
+from igl_face.fitting.state import FitState, fit_cache
 
 
 class ModelContour(ContourStage):

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from igl_face.stages import ContourStage, FitState, contour_landmarks
+from igl_face.fitting.outline import contour_landmarks
+from igl_face.fitting.stages import ContourStage
+from igl_face.fitting.state import FitState
 
 
 class NoContour(ContourStage):

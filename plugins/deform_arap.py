@@ -1,10 +1,10 @@
 """As-rigid-as-possible deformation (Sorkine & Alexa 2007), as a ``deformer`` plugin.
 
 Each iteration alternates a local step (the best rotation for every vertex or triangle, fitted
-to its covariance matrix in closed form, ``igl_face.rotations``) and a global step (the best
+to its covariance matrix in closed form, ``igl_face.deform.rotations``) and a global step (the best
 positions for those rotations: one back-substitution with the constrained cotangent Laplacian,
-factorised once in ``prepare``, ``igl_face.quadratic``). The energies are those of libigl
-(``igl_face.energies``): ``"spokes"`` (Sorkine & Alexa 2007), ``"spokes-and-rims"`` (Chao et al.
+factorised once in ``prepare``, ``igl_face.deform.quadratic``). The energies are those of libigl
+(``igl_face.deform.arap``): ``"spokes"`` (Sorkine & Alexa 2007), ``"spokes-and-rims"`` (Chao et al.
 2010) and ``"elements"`` (one rotation per triangle). With the same energy, handles and number of
 iterations the result is that of libigl's ``arap_solve`` computed in double precision throughout
 (libigl fits its rotations in single precision, which moves its result by 1e-5 to 1e-4 of the
@@ -18,19 +18,13 @@ from typing import Any
 import numpy as np
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
-from igl_face.energies import (
-    ARAP_ENERGIES,
-    arap_scatter,
-    cotangent_weights,
-    cotmatrix,
-    covariances,
-    laplacian_form,
-)
+from igl_face.deform.arap import ARAP_ENERGIES, arap_scatter, covariances
+from igl_face.deform.handles import Handles
+from igl_face.deform.laplacian import cotangent_weights, cotmatrix, laplacian_form
+from igl_face.deform.quadratic import ConstrainedQuadratic, single_blas_thread
+from igl_face.deform.rotations import METHODS, fit_rotations_sparse, fit_rotations_svd, scatter_rotations
 from igl_face.errors import DeformError, PluginError
-from igl_face.handles import Handles
 from igl_face.mesh import Mesh
-from igl_face.quadratic import ConstrainedQuadratic, single_blas_thread
-from igl_face.rotations import METHODS, fit_rotations_sparse, fit_rotations_svd, scatter_rotations
 
 
 class Arap(Deformer):

@@ -6,7 +6,7 @@ Voronoi mass matrix: libigl's ``harmonic(V, F, b, bc, k)`` discretisation, so th
 handles the result is ``V + igl.harmonic(V, F, b, T - V[b], k)``. The problem is linear:
 ``prepare`` factorises the reduced system once; ``solve`` is one back-substitution for the three
 coordinates, or, when every handle group moves affinely (a rigid drag of the rest points), one dense
-product with precomputed responses (``igl_face.quadratic``).
+product with precomputed responses (``igl_face.deform.quadratic``).
 """
 
 from __future__ import annotations
@@ -16,11 +16,11 @@ from typing import Any, ClassVar
 import numpy as np
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
+from igl_face.deform.handles import Handles
+from igl_face.deform.laplacian import cotangent_operators, kharmonic_operator
+from igl_face.deform.quadratic import ConstrainedQuadratic, check_constrained
 from igl_face.errors import PluginError
-from igl_face.handles import Handles
 from igl_face.mesh import Mesh
-from igl_face.operators import cotangent_operators, kharmonic_operator
-from igl_face.quadratic import ConstrainedQuadratic, check_constrained
 
 
 class Biharmonic(Deformer):

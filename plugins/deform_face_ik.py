@@ -33,8 +33,8 @@ import scipy.linalg as sla
 from threadpoolctl import threadpool_limits
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
+from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError
-from igl_face.handles import Handles
 from igl_face.mesh import Mesh
 
 

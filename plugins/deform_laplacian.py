@@ -27,7 +27,7 @@ the deformation and solves ``min_x |L x - R δ|^2_W`` with the same factorisatio
    The default, ``"auto"``, blends while no two groups turn more than 30 degrees apart (the
    benchmark's 20-degree drag: energy 0.02275 vs 0.02258 projected) and projects beyond;
 2. ``iterations`` rounds then refit every vertex's rotation to its deformed one-ring spokes
-   (weights ``|w_ij|``, closed form, ``igl_face.rotations``) and re-solve: the iterative rotation
+   (weights ``|w_ij|``, closed form, ``igl_face.deform.rotations``) and re-solve: the iterative rotation
    of differential coordinates of Lipman et al. 2004 ("Differential coordinates for interactive
    mesh editing"), in the local/global form of Sorkine & Alexa 2007. A solve from ``initial``
    skips step 1 and runs at least one round, so a drag that passes its last result refines as it
@@ -39,7 +39,7 @@ so large turns do not scale the details, and a rigid motion of all handles moves
 (the blend is then that rotation too: the group weights sum to one).
 
 Cost: the linear form is one back-substitution per solve, or, when every handle group moves
-affinely, one dense product with responses precomputed in ``prepare`` (``igl_face.quadratic``).
+affinely, one dense product with responses precomputed in ``prepare`` (``igl_face.deform.quadratic``).
 So is step 1 of the rotated form with blended rotations (6 ms at 112k vertices, two groups); a
 refit round costs a batched rotation fit and a back-substitution (about 0.09 s at 112k). The
 default ``iterations=1`` keeps quality (the ARAP energy after step 1 alone is 1.75x that after
@@ -59,13 +59,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
-from igl_face.energies import arap_terms, cotangent_weights, covariance_scatter, covariances
+from igl_face.deform.arap import arap_terms, covariance_scatter, covariances
+from igl_face.deform.handles import Handles
+from igl_face.deform.laplacian import cotangent_operators, cotangent_weights
+from igl_face.deform.quadratic import ConstrainedQuadratic, check_constrained, single_blas_thread
+from igl_face.deform.rotations import fit_rotations
 from igl_face.errors import DeformError, PluginError
-from igl_face.handles import Handles
 from igl_face.mesh import Mesh
-from igl_face.operators import cotangent_operators
-from igl_face.quadratic import ConstrainedQuadratic, check_constrained, single_blas_thread
-from igl_face.rotations import fit_rotations
 
 WEIGHTS = ("cotangent", "uniform")
 ROTATIONS = ("auto", "project", "blend")

@@ -9,14 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from igl_face.stages import (
-    DEFAULT_NOISE,
-    ExpressionStage,
-    FitState,
-    bounded_least_squares,
-    coefficient_system,
-    noise_pixels,
-)
+from igl_face.fitting.solvers import bounded_least_squares, coefficient_system
+from igl_face.fitting.stages import ExpressionStage
+from igl_face.fitting.state import DEFAULT_NOISE, FitState, noise_pixels
 
 
 class Blendshapes(ExpressionStage):

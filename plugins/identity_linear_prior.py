@@ -12,7 +12,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from igl_face.stages import DEFAULT_NOISE, FitState, IdentityStage, coefficient_system, noise_pixels
+from igl_face.fitting.solvers import coefficient_system
+from igl_face.fitting.stages import IdentityStage
+from igl_face.fitting.state import DEFAULT_NOISE, FitState, noise_pixels
 
 
 class LinearPrior(IdentityStage):

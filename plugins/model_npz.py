@@ -1,6 +1,6 @@
 """Morphable models in igl-face's own ``.npz`` format; any model converts to it.
 
-``igl_face.models.save_model_npz(model, path)`` writes the format (``igl-face convert-model sfm
+``igl_face.fitting.model_io.save_model_npz(model, path)`` writes the format (``igl-face convert-model sfm
 out.npz`` on the command line); this loader reads it. A NumPy ``.npz`` archive (no pickled
 objects) with these arrays, ``N`` vertices, ``p`` identity and ``q`` expression components:
 
@@ -41,7 +41,7 @@ from typing import ClassVar
 import numpy as np
 
 from igl_face.errors import ModelError
-from igl_face.model import ModelLoader, MorphableModel
+from igl_face.fitting.model import ModelLoader, MorphableModel
 
 FORMAT = "igl-face-model"
 SUPPORTED_VERSIONS = (1,)
@@ -118,7 +118,7 @@ class NpzModel(ModelLoader):
 
     Parameters
     ----------
-    path : the ``.npz`` file (written by ``igl_face.models.save_model_npz``).
+    path : the ``.npz`` file (written by ``igl_face.fitting.model_io.save_model_npz``).
     """
 
     name: ClassVar[str] = "npz"

@@ -42,7 +42,7 @@ import numpy as np
 
 from igl_face.errors import ModelError
 from igl_face.files import read_input
-from igl_face.model import N_LANDMARKS, ModelLoader, MorphableModel
+from igl_face.fitting.model import N_LANDMARKS, ModelLoader, MorphableModel
 
 SHAPE_FILE = "sfm_shape_3448.bin"
 BLENDSHAPES_FILE = "expression_blendshapes_3448.bin"

@@ -3,7 +3,7 @@
 A weak-perspective camera cannot tell face size from camera scale, so camera and shape are
 coupled through the prior alone, and alternating them one at a time converges slowly. Solving
 all of them together converges in a few steps from a linear start. The energy is the fitter's
-MAP energy (``igl_face.stages``) over every view at once: one identity, and per view a camera
+MAP energy (``igl_face.fitting.stages``) over every view at once: one identity, and per view a camera
 (rotation as a left-multiplied rotation vector, log-scale and translation; or the six entries of
 an affine matrix and translation) and an expression. Bounded expression weights are handled by
 a projected step over the free variables.
@@ -16,16 +16,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from igl_face.camera import Camera, nearest_scaled_rotation
-from igl_face.stages import (
-    DEFAULT_NOISE,
-    FitState,
-    RefineStage,
-    bounded_least_squares,
-    fit_cache,
-    noise_pixels,
-    spd_solve,
-)
+from igl_face.fitting.camera import Camera, nearest_scaled_rotation
+from igl_face.fitting.solvers import bounded_least_squares, spd_solve
+from igl_face.fitting.stages import RefineStage
+from igl_face.fitting.state import DEFAULT_NOISE, FitState, fit_cache, noise_pixels
 
 
 def rotation_vector_matrix(w: np.ndarray) -> np.ndarray:

@@ -15,9 +15,9 @@ Cases (``CASES``):
   (``meshes/``, described in ``igl_face/samples.py``);
 - ``toy-face``: a small analytic morphable model (below), its mean face with four vertex handles and
   one surface-point handle dragged, the case on which Face IK applies without the shared data;
-- ``knight``, ``bust``: the libigl tutorial set-ups 405 and 401 (``igl_face.comparison.libigl_setup``);
+- ``knight``, ``bust``: the libigl tutorial set-ups 405 and 401 (``igl_face.deform.compare.libigl_setup``);
 - ``sfm-smile``: the Surrey Face Model mean face with the ten-landmark smile
-  (``igl_face.comparison.model_face_setup``).
+  (``igl_face.deform.compare.model_face_setup``).
 
 References are one file per (case, method) under ``tests/references/CASE/``: for the project's own
 cases the full result, ``METHOD.npz``; for the shared-data cases (whose data must never enter the
@@ -59,7 +59,7 @@ from igl_face import DeformError, HandleError, Handles, Mesh, load_mesh, registr
 # ---- cases ----------------------------------------------------------------------------------
 def toy_face_model() -> Any:
     """An analytic morphable model on an 11 x 11 grid: 6 identity modes, 3 bounded blendshapes."""
-    from igl_face.model import MorphableModel
+    from igl_face.fitting.model import MorphableModel
 
     s = 11
     u, v = np.meshgrid(np.linspace(-1, 1, s), np.linspace(-1, 1, s), indexing="ij")
@@ -112,7 +112,7 @@ def sample_case(name: str) -> Callable[[], tuple[Mesh, Handles]]:
 
 def shared_case(name: str) -> Callable[[], tuple[Mesh, Handles]]:
     def load() -> tuple[Mesh, Handles]:
-        from igl_face.comparison import libigl_setup, model_face_setup
+        from igl_face.deform.compare import libigl_setup, model_face_setup
 
         return model_face_setup("sfm") if name == "sfm-smile" else libigl_setup(name)
 
@@ -141,7 +141,7 @@ def builtin_methods() -> list[str]:
 # ---- results and digests --------------------------------------------------------------------
 def run(method: str, mesh: Mesh, handles: Handles) -> tuple[np.ndarray | None, str]:
     """``(V, "")`` for a method with default parameters, or ``(None, reason)`` when it cannot apply."""
-    from igl_face.comparison import cannot_apply
+    from igl_face.deform.compare import cannot_apply
 
     cls = registry.get("deformer", method)
     reason = cannot_apply(cls.capabilities, mesh, handles)

@@ -7,11 +7,11 @@ import pytest
 from conftest import data_path
 
 from igl_face import Handles, Mesh, load_mesh
-from igl_face.cleanup import carry_handles, clean_mesh, merge_vertices
 from igl_face.demo import pymeshlab_bunny
 from igl_face.errors import HandleError, MeshError
-from igl_face.meshinfo import mesh_info
-from igl_face.samples import icosphere
+from igl_face.mesh.cleanup import carry_handles, clean_mesh, merge_vertices
+from igl_face.mesh.samples import icosphere
+from igl_face.mesh.topology import mesh_info
 
 
 def damaged_sphere():
@@ -164,7 +164,7 @@ def test_mesh_info_agrees_with_libigl(name):
     """On manifold meshes, loops, components and edge-manifoldness match libigl's own functions."""
     import igl
 
-    from igl_face.samples import sample
+    from igl_face.mesh.samples import sample
 
     if name == "knight":
         mesh = load_mesh(data_path("meshes/decimated-knight.off"))

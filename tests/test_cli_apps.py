@@ -12,8 +12,8 @@ from conftest import data_path
 from igl_face.cli import main
 from igl_face.cli.apps import method_outputs, parse_drag, parse_params
 from igl_face.errors import HandleError
+from igl_face.fitting.landmarks import load_landmarks
 from igl_face.image import read_image
-from igl_face.landmarks import load_landmarks
 from igl_face.registry import registry
 
 

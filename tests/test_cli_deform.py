@@ -12,8 +12,8 @@ from test_deform_face_ik import toy_model
 from igl_face import Handles, load_mesh, save_mesh
 from igl_face.cli import main
 from igl_face.cli.deform import parse_params, parse_value
-from igl_face.handles_io import write as write_handles
-from igl_face.models import save_model_npz
+from igl_face.deform.handles_io import write as write_handles
+from igl_face.fitting.model_io import save_model_npz
 
 
 @pytest.fixture

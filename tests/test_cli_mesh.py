@@ -7,10 +7,12 @@ import json
 import numpy as np
 import pytest
 
-from igl_face import handles_io, load_mesh, meshio
+from igl_face import load_mesh
 from igl_face.cli import main
+from igl_face.deform import handles_io
 from igl_face.demo import damaged_bumpy
-from igl_face.samples import sample_path
+from igl_face.mesh import io as meshio
+from igl_face.mesh.samples import sample_path
 
 
 def run(capsys, *argv):
@@ -88,7 +90,7 @@ def test_demo(capsys, tmp_path):
     for name in ("samples/bar.obj", "samples/bar-handles.json", "bumpy-cleaned.obj", "bar-coarse.obj"):
         assert (tmp_path / "d" / name).is_file() and str(tmp_path / "d" / name) in out
     cleaned = load_mesh(tmp_path / "d" / "bumpy-cleaned.obj")
-    from igl_face.meshinfo import mesh_info
+    from igl_face.mesh.topology import mesh_info
 
     assert mesh_info(cleaned)["components"] == 1
     code, _, err = run(capsys, "demo", "--out", str(tmp_path / "d"), "--steps", "nope")

@@ -12,7 +12,9 @@ from matplotlib.image import imread
 from test_deform_face_ik import toy_model
 
 from igl_face import DeformError, Handles, IglFaceError, Mesh, PluginError, registry
-from igl_face.comparison import (
+from igl_face.deform import Deformer, PreparedDeformation
+from igl_face.deform.arap import arap_energy
+from igl_face.deform.compare import (
     METRICS,
     compare,
     libigl_setup,
@@ -20,9 +22,8 @@ from igl_face.comparison import (
     translate_groups,
     write_report,
 )
-from igl_face.deform import Deformer, PreparedDeformation
-from igl_face.energies import arap_energy, max_displacement
-from igl_face.figures import figure_size
+from igl_face.deform.metrics import max_displacement
+from igl_face.deform.render import figure_size
 
 
 @pytest.fixture
@@ -148,7 +149,7 @@ def test_write_report_refuses_files_and_inputs(face_case, tmp_path):
 
 
 def test_large_meshes_are_decimated_for_the_picture_only(tmp_path):
-    from igl_face.figures import decimation, draw_meshes
+    from igl_face.deform.render import decimation, draw_meshes
 
     model = toy_model()
     mesh = model.mesh()
@@ -207,7 +208,7 @@ def test_sfm_model_face(tmp_path):
 
 def test_package_level_compare_is_the_function(face_case):
     import igl_face
-    import igl_face.comparison  # importing the module must not shadow the package's function
+    import igl_face.deform.compare  # importing the module must not shadow the package's function
 
     mesh, handles = face_case
     report = igl_face.compare(mesh, handles, methods=["face-ik"])

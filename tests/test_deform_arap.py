@@ -11,8 +11,8 @@ from conftest import data_path
 from igl_face_plugins.deform_arap import Arap
 
 import igl_face as ig
+from igl_face.deform.rotations import fit_rotations, fit_rotations_svd
 from igl_face.errors import DeformError, HandleError, PluginError
-from igl_face.rotations import fit_rotations, fit_rotations_svd
 
 ENERGIES = ("spokes", "spokes-and-rims", "elements")
 IGL_ENERGY = {
@@ -224,7 +224,7 @@ def test_energy_never_increases(knight, energy):
 
 
 def test_reported_energy_is_the_arap_energy(knight):
-    from igl_face.energies import arap_energy
+    from igl_face.deform.arap import arap_energy
 
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
@@ -415,7 +415,7 @@ def test_rotation_fit_is_optimal_and_valid_on_degenerate_matrices():
 
 def test_parallel_kernels_agree_with_serial(knight, monkeypatch):
     """The threaded kernels (used on large meshes with enough cores) give the serial results."""
-    from igl_face import energies, rotations
+    from igl_face.deform import laplacian, rotations
 
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
@@ -429,8 +429,8 @@ def test_parallel_kernels_agree_with_serial(knight, monkeypatch):
     rng = np.random.default_rng(4)
     S = rng.normal(size=(50, 3, 3))
     assert np.abs(fit_rotations(S) - fit_rotations_svd(S)).max() < 1e-10
-    L = energies.cotmatrix(mesh.V, mesh.F)
-    assert energies.laplacian_form(L, mesh.V) == pytest.approx(-np.sum(mesh.V * (L @ mesh.V)), rel=1e-12)
+    L = laplacian.cotmatrix(mesh.V, mesh.F)
+    assert laplacian.laplacian_form(L, mesh.V) == pytest.approx(-np.sum(mesh.V * (L @ mesh.V)), rel=1e-12)
 
 
 def test_rotation_fit_rejects_bad_shapes():

@@ -13,10 +13,11 @@ from conftest import data_path
 from igl_face_plugins.deform_biharmonic import Biharmonic
 
 import igl_face as ig
-from igl_face import DeformError, Handles, Mesh, PluginError, registry, testing_deformer
-from igl_face.operators import cotangent_operators, kharmonic_operator
+from igl_face import DeformError, Handles, Mesh, PluginError, registry
+from igl_face.deform.laplacian import cotangent_operators, kharmonic_operator
 from igl_face.testing import check_plugin
-from igl_face.testing_deformer import tube
+from igl_face.testing import deformer as testing_deformer
+from igl_face.testing.deformer import tube
 
 
 def rotation(axis, angle):

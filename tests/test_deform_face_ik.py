@@ -11,7 +11,7 @@ from igl_face_plugins.deform_face_ik import FaceIK, box_qp
 from scipy.optimize import lsq_linear
 
 from igl_face import DeformError, Handles, Mesh, registry
-from igl_face.model import MorphableModel
+from igl_face.fitting.model import MorphableModel
 
 
 def toy_model(p: int = 8, q: int = 4, kind: str = "blendshapes", seed: int = 0) -> MorphableModel:

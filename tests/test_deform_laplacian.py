@@ -10,8 +10,8 @@ import scipy.sparse.linalg as spla
 from igl_face_plugins.deform_laplacian import Laplacian, uniform_laplacian
 
 from igl_face import Handles, Mesh, PluginError, registry
-from igl_face.energies import arap_energy
-from igl_face.testing_deformer import tube
+from igl_face.deform.arap import arap_energy
+from igl_face.testing.deformer import tube
 
 
 def rotation(axis, angle):

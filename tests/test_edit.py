@@ -10,9 +10,9 @@ import igl_face
 from igl_face.apps.edit import edit_photo, warp_field
 from igl_face.apps.mouth import mouth_cap, mouth_region
 from igl_face.errors import DeformError, HandleError, PluginError
+from igl_face.fitting.landmarks import load_landmarks
 from igl_face.image import read_image
-from igl_face.landmarks import load_landmarks
-from igl_face.raster import rasterize
+from igl_face.image.raster import rasterize
 from igl_face.registry import registry
 
 BUILT_IN = ["arap", "biharmonic", "face-ik", "laplacian"]

@@ -14,7 +14,7 @@ from conftest import data_path
 
 from igl_face.cli import main
 from igl_face.errors import ModelError
-from igl_face.models import EOS_COMMIT, SOURCES, clear_model_cache, fetch_model, load_model
+from igl_face.fitting.model_io import EOS_COMMIT, SOURCES, clear_model_cache, fetch_model, load_model
 
 
 class _Quiet(http.server.SimpleHTTPRequestHandler):

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from fitting_helpers import camera, landmarks, synthetic_model
 
-from igl_face.camera import Camera, euler_from_rotation, rotation_from_euler
-from igl_face.fitting import initial_state
+from igl_face.fitting.api import initial_state
+from igl_face.fitting.camera import Camera, euler_from_rotation, rotation_from_euler
 from igl_face.registry import registry
 
 

@@ -8,9 +8,9 @@ import pytest
 from fitting_helpers import CONTOUR_LEFT, CONTOUR_RIGHT, camera, landmarks, synthetic_model
 
 from igl_face.errors import PluginError
-from igl_face.fitting import fit, initial_state
+from igl_face.fitting.api import fit, initial_state
+from igl_face.fitting.outline import contour_landmarks
 from igl_face.registry import registry
-from igl_face.stages import contour_landmarks
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import pytest
 from fitting_helpers import camera, landmarks, synthetic_model
 
 from igl_face.errors import LandmarkError
-from igl_face.fitting import fit, fit_multi
+from igl_face.fitting.api import fit, fit_multi
 
 
 @pytest.fixture(scope="module")

@@ -11,8 +11,8 @@ from fitting_helpers import camera, landmarks, synthetic_model
 
 import igl_face
 from igl_face.errors import LandmarkError, ModelError, PluginError
-from igl_face.fitting import fit
-from igl_face.model import MorphableModel
+from igl_face.fitting.api import fit
+from igl_face.fitting.model import MorphableModel
 
 
 @pytest.fixture(scope="module")
@@ -171,7 +171,7 @@ def test_real_photo_fit():
     pts = data_path("faces/image_0010.pts")
     data_path("sfm/sfm_shape_3448.bin")
     sfm = igl_face.load_model("sfm")
-    from igl_face.landmarks import load_landmarks
+    from igl_face.fitting.landmarks import load_landmarks
 
     L = load_landmarks(pts)
     eye = np.linalg.norm(L[36] - L[45])
@@ -196,7 +196,8 @@ def test_stage_conformance(kind, name):
 
 
 def test_single_view_refine_matches_general_path(model):
-    from igl_face.fitting import initial_state, make_fitter
+    from igl_face.fitting.api import initial_state
+    from igl_face.fitting.driver import make_fitter
 
     rng = np.random.default_rng(11)
     a = rng.standard_normal(model.n_identity)
@@ -216,7 +217,7 @@ def test_single_view_refine_matches_general_path(model):
 
 
 def test_fitted_mesh_goes_into_face_ik(model):
-    from igl_face.handles import Handles
+    from igl_face.deform.handles import Handles
 
     rng = np.random.default_rng(12)
     a = rng.standard_normal(model.n_identity)

@@ -9,7 +9,7 @@ import pytest
 from conftest import data_path
 
 from igl_face import Handles, load_mesh
-from igl_face import handles_io as hio
+from igl_face.deform import handles_io as hio
 from igl_face.errors import HandleError
 
 V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [2, 0, 0]], float)

@@ -9,9 +9,14 @@ import numpy as np
 import pytest
 from conftest import data_path
 
-from igl_face import landmarks as L
 from igl_face.errors import LandmarkError
-from igl_face.landmarks import as_landmarks, check_landmarks_in_image, load_landmarks, save_landmarks
+from igl_face.fitting import landmarks as L
+from igl_face.fitting.landmarks import (
+    as_landmarks,
+    check_landmarks_in_image,
+    load_landmarks,
+    save_landmarks,
+)
 
 
 @pytest.fixture

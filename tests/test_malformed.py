@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from igl_face import meshio
 from igl_face.errors import MeshError
+from igl_face.mesh import io as meshio
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -224,7 +224,7 @@ def test_corpus_in_a_subprocess_never_aborts(tmp_path):
     paths = write_corpus(tmp_path)
     code = (
         "import json, sys\n"
-        "from igl_face import meshio\n"
+        "from igl_face.mesh import io as meshio\n"
         "from igl_face.errors import MeshError\n"
         "out = {}\n"
         "for p in sys.argv[1:]:\n"

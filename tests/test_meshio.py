@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from conftest import data_path
 
-from igl_face import Mesh, load_mesh, meshio, save_mesh
+from igl_face import Mesh, load_mesh, save_mesh
 from igl_face.errors import MeshError
+from igl_face.mesh import io as meshio
 
 
 def grid(n: int = 12, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -160,7 +161,7 @@ def test_committed_samples_are_current(tmp_path):
     """meshes/ holds exactly what the generators write (deterministic, each file < 200 KB)."""
     from pathlib import Path
 
-    from igl_face.samples import write_samples
+    from igl_face.mesh.samples import write_samples
 
     repo = Path(__file__).resolve().parent.parent / "meshes"
     for p in write_samples(tmp_path):
@@ -169,8 +170,8 @@ def test_committed_samples_are_current(tmp_path):
 
 
 def test_sample_drags_are_what_they_say():
-    from igl_face.meshinfo import mesh_info
-    from igl_face.samples import sample, sample_path
+    from igl_face.mesh.samples import sample, sample_path
+    from igl_face.mesh.topology import mesh_info
 
     mesh, h = sample("bar")
     assert 2000 <= mesh.n_vertices <= 5000 and mesh_info(mesh)["closed"]

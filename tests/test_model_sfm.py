@@ -12,7 +12,7 @@ from igl_face_plugins.model_sfm import REQUIRED_FILES, load_sfm, read_eos_blends
 
 import igl_face
 from igl_face.errors import ModelError
-from igl_face.models import clear_model_cache, load_model
+from igl_face.fitting.model_io import clear_model_cache, load_model
 
 eos = pytest.importorskip("eos")
 

@@ -10,9 +10,9 @@ from conftest import data_path
 import igl_face
 from igl_face.apps.mouth import mouth_cap, mouth_region, region_faces, swap_mouth
 from igl_face.errors import IglFaceError, LandmarkError
+from igl_face.fitting.landmarks import load_landmarks
 from igl_face.image import read_image
-from igl_face.landmarks import load_landmarks
-from igl_face.raster import rasterize
+from igl_face.image.raster import rasterize
 
 FILES = {"image_0010": "image_0010.png", "einstein": "einstein.jpg", "takeo": "takeo.ppm"}
 

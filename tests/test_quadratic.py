@@ -9,7 +9,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from igl_face import DeformError, HandleError, Handles
-from igl_face.quadratic import CholeskyFactor, ConstrainedQuadratic, unconstrained_components
+from igl_face.deform.quadratic import CholeskyFactor, ConstrainedQuadratic, unconstrained_components
 
 
 def grid(nx=12, ny=10):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from igl_face.errors import IglFaceError, MeshError
-from igl_face.raster import interpolate, lookup, rasterize, visible_faces
+from igl_face.image.raster import interpolate, lookup, rasterize, visible_faces
 
 
 def _centres(w, h):

@@ -11,8 +11,8 @@ import pytest
 from igl_face import Handles
 from igl_face.cli import main
 from igl_face.errors import PluginError
+from igl_face.mesh.samples import sample
 from igl_face.registry import KINDS, Registry, registry
-from igl_face.samples import sample
 
 FAKE_MODULE = '''
 """Toy plugins for the registry tests."""

@@ -7,11 +7,11 @@ import pytest
 from conftest import data_path
 
 from igl_face import load_mesh
-from igl_face.cleanup import carry_handles
 from igl_face.errors import MeshError
-from igl_face.meshinfo import mesh_info
-from igl_face.samples import sample
-from igl_face.simplify import simplify_mesh
+from igl_face.mesh.cleanup import carry_handles
+from igl_face.mesh.samples import sample
+from igl_face.mesh.simplify import simplify_mesh
+from igl_face.mesh.topology import mesh_info
 
 
 @pytest.mark.parametrize("target", [500, 2000])
@@ -64,7 +64,7 @@ def test_arguments():
 
 
 def test_preserve_border_keeps_the_border():
-    from igl_face.meshinfo import boundary_loops
+    from igl_face.mesh.topology import boundary_loops
 
     mesh, _ = sample("plane")
     border = set(np.concatenate(boundary_loops(mesh.F, mesh.n_vertices)).tolist())

@@ -60,7 +60,7 @@ def test_conforms_and_deforms(venv_python, tmp_path):
         "import json, numpy as np\n"
         "from igl_face import registry\n"
         "from igl_face.testing import check_plugin\n"
-        "from igl_face.samples import sample\n"
+        "from igl_face.mesh.samples import sample\n"
         "check_plugin('deformer', 'rbf')\n"
         "mesh, handles = sample('bar')\n"
         "X = registry.create('deformer', 'rbf').deform(mesh, handles)\n"

@@ -97,6 +97,7 @@ def test_demo_generates_samples_without_a_checkout(venv):
     r = _run([str(venv["bin"] / "igl-face"), "demo", "--out", str(out), "--steps", "samples,simplify"],
              cwd=venv["cwd"], env=_env(venv))
     assert (out / "samples" / "bar.obj").is_file() and (out / "bar-coarse.obj").is_file(), r.stdout
-    r = _run([str(venv["python"]), "-c", "from igl_face.samples import samples_dir; print(samples_dir())"],
+    code = "from igl_face.mesh.samples import samples_dir; print(samples_dir())"
+    r = _run([str(venv["python"]), "-c", code],
              cwd=venv["cwd"], env=_env(venv))
     assert Path(r.stdout.strip()) == venv["cwd"] / "cache" / "samples"

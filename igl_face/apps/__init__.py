@@ -1,0 +1,6 @@
+"""Photo applications built on a fit: mouth substitution and face editing.
+
+- ``photo``: what both share (fitting a photo, landmark checks, colour layouts, previews)
+- ``mouth``: ``swap_mouth``, the mouth of one photo carried into another
+- ``edit``: ``edit_photo``, a photo warped by a mesh deformation dragged on the fitted face
+"""

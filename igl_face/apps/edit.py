@@ -30,11 +30,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-from igl_face.apps.mouth import colour_layout, fit_model, fit_photo, mouth_cap, mouth_region
+from igl_face.apps.mouth import mouth_cap, mouth_region
+from igl_face.apps.photo import colour_layout, fit_model, fit_photo
+from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError, HandleError, ModelError
-from igl_face.handles import Handles
-from igl_face.model import MorphableModel
-from igl_face.raster import interpolate, lookup, rasterize
+from igl_face.fitting.model import MorphableModel
+from igl_face.image.raster import interpolate, lookup, rasterize
 from igl_face.registry import registry
 
 APP_DEFAULTS: dict[str, dict[str, Any]] = {"face-ik": {"relative": True, "sigma": 0.05}}

@@ -60,8 +60,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _load_inputs(image: str, landmarks: str) -> tuple[np.ndarray, np.ndarray]:
+    from igl_face.fitting.landmarks import load_landmarks
     from igl_face.image import read_image
-    from igl_face.landmarks import load_landmarks
 
     return read_image(image), load_landmarks(landmarks)
 
@@ -73,8 +73,8 @@ def side_file(out: str | os.PathLike[str]) -> Path:
 
 def run_swap_mouth(args: argparse.Namespace) -> int:
     from igl_face.apps.mouth import swap_mouth
+    from igl_face.fitting.model_io import load_model
     from igl_face.image import write_image
-    from igl_face.models import load_model
 
     inputs = (args.source, args.source_landmarks, args.target, args.target_landmarks)
     outs = [args.out, side_file(args.out)] + ([args.preview] if args.preview else [])
@@ -101,7 +101,7 @@ def run_swap_mouth(args: argparse.Namespace) -> int:
 
 def _crop_preview(before: np.ndarray, after: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Before and after, cropped around the replaced region (with context), side by side."""
-    from igl_face.apps.mouth import preview
+    from igl_face.apps.photo import preview
 
     grown = mask.copy()
     ys, xs = np.nonzero(mask)
@@ -156,9 +156,9 @@ def method_outputs(out: str, methods: list[str]) -> dict[str, Path]:
 
 def run_edit(args: argparse.Namespace) -> int:
     from igl_face.apps.edit import edit_photo
-    from igl_face.apps.mouth import fit_photo, preview
+    from igl_face.apps.photo import fit_photo, preview
+    from igl_face.fitting.model_io import load_model
     from igl_face.image import write_image
-    from igl_face.models import load_model
     from igl_face.registry import registry
 
     drags = [parse_drag(d) for d in args.drag]
@@ -203,7 +203,7 @@ def _handles_picture(img: np.ndarray, res: Any) -> np.ndarray:
     """The photo with each drag drawn as an arrow (start to end) and where its point went (dot)."""
     import cv2
 
-    from igl_face.apps.mouth import colour_layout
+    from igl_face.apps.photo import colour_layout
 
     col, _ = colour_layout(img)
     a = col.astype(np.float32) / (257.0 if col.dtype == np.uint16 else 1.0)

@@ -7,7 +7,7 @@
 
 ``MESH`` is a mesh file (OBJ, OFF, PLY, STL), or ``model:sfm`` / ``model:PATH.npz`` for the mean
 face of a morphable model as a model instance (so that ``face-ik`` applies; give its handles as
-JSON; without ``--handles`` the model-face case of ``igl_face.comparison.model_face_setup`` is used:
+JSON; without ``--handles`` the model-face case of ``igl_face.deform.compare.model_face_setup`` is used:
 ten landmark handles and a smile), or ``libigl:knight`` / ``libigl:bust`` for the libigl
 tutorial set-ups from the shared data (their selection files and tutorial motions; no
 ``--handles`` needed).
@@ -29,9 +29,9 @@ from typing import Any
 
 import numpy as np
 
+from igl_face.deform.handles import Handles
 from igl_face.errors import HandleError, IglFaceError, PluginError
 from igl_face.files import refuse_overwrite, write_text
-from igl_face.handles import Handles
 from igl_face.mesh import Mesh
 
 
@@ -107,7 +107,7 @@ def parse_moves(items: list[str]) -> dict[int, np.ndarray]:
 
 def load_case(spec: str, handles_path: str | None, moves: list[str]) -> tuple[Mesh, Handles, list[str], str]:
     """The mesh and handles named on the command line, the input files, and a case label."""
-    from igl_face.comparison import libigl_setup
+    from igl_face.deform.compare import libigl_setup
 
     inputs: list[str] = []
     if spec.startswith("libigl:"):
@@ -116,7 +116,7 @@ def load_case(spec: str, handles_path: str | None, moves: list[str]) -> tuple[Me
             handles = Handles.load(handles_path, mesh.V, mesh.F)
     else:
         if spec.startswith("model:"):
-            from igl_face.models import load_model
+            from igl_face.fitting.model_io import load_model
 
             name = spec.split(":", 1)[1]
             if not name:
@@ -124,7 +124,7 @@ def load_case(spec: str, handles_path: str | None, moves: list[str]) -> tuple[Me
             if os.path.exists(name):
                 inputs.append(name)
             if not handles_path:
-                from igl_face.comparison import model_face_setup
+                from igl_face.deform.compare import model_face_setup
 
                 mesh, handles = model_face_setup(load_model(name))
                 return translate_case(mesh, handles, moves, inputs, spec)
@@ -148,7 +148,7 @@ def load_case(spec: str, handles_path: str | None, moves: list[str]) -> tuple[Me
 
 def translate_case(mesh: Mesh, handles: Handles, moves: list[str], inputs: list[str],
                    spec: str) -> tuple[Mesh, Handles, list[str], str]:
-    from igl_face.comparison import translate_groups
+    from igl_face.deform.compare import translate_groups
 
     if moves:
         handles = translate_groups(handles, parse_moves(moves))
@@ -156,7 +156,7 @@ def translate_case(mesh: Mesh, handles: Handles, moves: list[str], inputs: list[
 
 
 def run_deform(args: argparse.Namespace) -> int:
-    from igl_face.comparison import measure
+    from igl_face.deform.compare import measure
     from igl_face.mesh import save_mesh
     from igl_face.registry import registry
 
@@ -192,7 +192,7 @@ def run_deform(args: argparse.Namespace) -> int:
 
 
 def run_compare(args: argparse.Namespace) -> int:
-    from igl_face.comparison import compare, format_number, write_report
+    from igl_face.deform.compare import compare, format_number, write_report
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else None
     params: dict[str, dict[str, Any]] = {}
@@ -204,7 +204,7 @@ def run_compare(args: argparse.Namespace) -> int:
     if args.max_faces < 4:
         raise IglFaceError("--max-faces must be at least 4")
     if args.view:
-        from igl_face.figures import axis_camera
+        from igl_face.deform.render import axis_camera
 
         axis_camera(args.view)
     out = os.path.expanduser(args.out)

@@ -58,8 +58,8 @@ def _options(args: argparse.Namespace) -> dict:
 
 
 def _prepare(args: argparse.Namespace, images: list[str], landmarks: list[str]) -> tuple[Path, list, list]:
+    from igl_face.fitting.landmarks import load_landmarks
     from igl_face.image import image_size, read_image
-    from igl_face.landmarks import load_landmarks
 
     if len(images) != len(landmarks):
         raise IglFaceError(
@@ -71,7 +71,7 @@ def _prepare(args: argparse.Namespace, images: list[str], landmarks: list[str]) 
     imgs = [read_image(p) for p in images]
     lms = [load_landmarks(p) for p in landmarks]
     for p, img, lm in zip(images, imgs, lms, strict=True):
-        from igl_face.landmarks import check_landmarks_in_image
+        from igl_face.fitting.landmarks import check_landmarks_in_image
 
         check_landmarks_in_image(lm, image_size(img), name=os.fspath(p))
     return out, imgs, lms
@@ -86,16 +86,16 @@ def _outputs(out: Path, names: list[str], inputs: list[str]) -> list[Path]:
 
 
 def _load_model(name: str):  # noqa: ANN202
-    from igl_face.models import load_model
+    from igl_face.fitting.model_io import load_model
 
     return load_model(name)
 
 
 def run_fit(args: argparse.Namespace) -> int:
-    from igl_face.fitting import fit
+    from igl_face.fitting.api import fit
     from igl_face.image import image_size, write_image
+    from igl_face.image.overlay import draw_fit
     from igl_face.mesh import save_mesh
-    from igl_face.overlay import draw_fit
 
     out, (img,), (lm,) = _prepare(args, [args.image], [args.landmarks])
     mesh_p, json_p, over_p = _outputs(out, ["mesh.obj", "fit.json", "overlay.png"],
@@ -112,10 +112,10 @@ def run_fit(args: argparse.Namespace) -> int:
 
 
 def run_multi(args: argparse.Namespace) -> int:
-    from igl_face.fitting import fit_multi
+    from igl_face.fitting.api import fit_multi
     from igl_face.image import image_size, write_image
+    from igl_face.image.overlay import draw_fit
     from igl_face.mesh import save_mesh
-    from igl_face.overlay import draw_fit
 
     out, imgs, lms = _prepare(args, args.image, args.landmarks)
     n = len(imgs)

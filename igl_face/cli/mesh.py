@@ -52,7 +52,7 @@ def _print_table(d: dict[str, Any]) -> None:
 
 
 def run_info(args: argparse.Namespace) -> int:
-    from igl_face.meshinfo import mesh_info
+    from igl_face.mesh.topology import mesh_info
 
     info = mesh_info(load_mesh(args.mesh))
     if args.json:
@@ -63,8 +63,8 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_clean(args: argparse.Namespace) -> int:
-    from igl_face.cleanup import carry_handles, clean_mesh
     from igl_face.errors import IglFaceError
+    from igl_face.mesh.cleanup import carry_handles, clean_mesh
 
     refuse_overwrite(args.output, args.input, args.handles)
     if args.handles_out:
@@ -74,7 +74,7 @@ def run_clean(args: argparse.Namespace) -> int:
     mesh = load_mesh(args.input)
     handles = None
     if args.handles:
-        from igl_face.handles import Handles
+        from igl_face.deform.handles import Handles
 
         handles = Handles.load(args.handles, mesh.V, mesh.F)
     result = clean_mesh(mesh, merge_tolerance=args.merge_tolerance, close_holes=args.close_holes,
@@ -84,7 +84,7 @@ def run_clean(args: argparse.Namespace) -> int:
     report = result.report()
     report["output"] = args.output
     if carried is not None and args.handles_out:
-        from igl_face import handles_io
+        from igl_face.deform import handles_io
 
         handles_io.write(args.handles_out, carried, result.mesh.F)
         report["handles_output"] = args.handles_out
@@ -108,7 +108,7 @@ def run_clean(args: argparse.Namespace) -> int:
 
 
 def run_simplify(args: argparse.Namespace) -> int:
-    from igl_face.simplify import simplify_mesh
+    from igl_face.mesh.simplify import simplify_mesh
 
     refuse_overwrite(args.output, args.input)
     mesh = load_mesh(args.input)

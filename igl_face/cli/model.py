@@ -8,7 +8,7 @@ import os
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from igl_face.model import MorphableModel
+    from igl_face.fitting.model import MorphableModel
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_fetch(args: argparse.Namespace) -> int:
-    from igl_face.models import SOURCES, fetch_model
+    from igl_face.fitting.model_io import SOURCES, fetch_model
 
     folder = fetch_model(args.name, base_url=args.url, dest=args.dest)
     print(f"{args.name}: {len(SOURCES[args.name]['files'])} files verified in {os.fspath(folder)}")
@@ -61,7 +61,7 @@ def model_info(model: MorphableModel) -> dict:
 
 
 def run_info(args: argparse.Namespace) -> int:
-    from igl_face.models import load_model
+    from igl_face.fitting.model_io import load_model
 
     info = model_info(load_model(args.model))
     if args.json:
@@ -82,7 +82,7 @@ def run_info(args: argparse.Namespace) -> int:
 
 def run_convert(args: argparse.Namespace) -> int:
     from igl_face.files import refuse_overwrite
-    from igl_face.models import load_model, save_model_npz
+    from igl_face.fitting.model_io import load_model, save_model_npz
 
     if args.model.lower().endswith(".npz"):
         refuse_overwrite(args.out, args.model)

@@ -13,8 +13,8 @@ from typing import ClassVar
 import numpy as np
 
 from igl_face.deform import Deformer, PreparedDeformation
+from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError, HandleError
-from igl_face.handles import Handles
 from igl_face.mesh import Mesh
 
 KERNELS = {"cubic": lambda r: r**3, "linear": lambda r: r}

@@ -123,7 +123,7 @@ class Handles:
     @classmethod
     def load(cls, path: str | os.PathLike[str], V: np.ndarray, F: np.ndarray) -> Handles:
         """Read handles from JSON (``.json``) or a libigl selection file (``.dmat``)."""
-        from igl_face import handles_io
+        from igl_face.deform import handles_io
 
         return handles_io.read(os.fspath(path), V, F)
 

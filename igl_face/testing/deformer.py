@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 
 from igl_face.deform import Deformer
+from igl_face.deform.handles import Handles
 from igl_face.errors import IglFaceError
-from igl_face.handles import Handles
 from igl_face.mesh import Mesh
 from igl_face.registry import registry
 from igl_face.testing import check
@@ -62,7 +62,7 @@ def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
 @functools.cache
 def _model() -> Any:
     """A small random morphable model in millimetres: the tube (100 mm across) as its mean."""
-    from igl_face.model import MorphableModel
+    from igl_face.fitting.model import MorphableModel
 
     V, F = tube()
     rng = np.random.default_rng(7)

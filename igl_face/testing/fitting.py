@@ -12,10 +12,11 @@ import functools
 
 import numpy as np
 
-from igl_face.camera import Camera, rotation_from_euler
-from igl_face.model import MorphableModel
+from igl_face.fitting.camera import Camera, rotation_from_euler
+from igl_face.fitting.model import MorphableModel
+from igl_face.fitting.outline import contour_landmarks
+from igl_face.fitting.state import FitState
 from igl_face.registry import registry
-from igl_face.stages import FitState, contour_landmarks
 from igl_face.testing import check
 
 
@@ -51,7 +52,7 @@ def check_model() -> MorphableModel:
 
 def _case(seed: int = 1) -> tuple[FitState, Camera, np.ndarray, np.ndarray]:
     """A view of a known face: the start state (mean, no camera), the camera and coefficients."""
-    from igl_face.fitting import initial_state
+    from igl_face.fitting.api import initial_state
 
     model = check_model()
     rng = np.random.default_rng(seed)

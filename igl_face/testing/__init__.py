@@ -52,10 +52,10 @@ def check_plugin(kind: str, name: str) -> None:
 
 
 def _load_kind_checks() -> None:
-    # Kind-specific checks live beside their interface, in igl_face.testing_<kind> modules.
+    # Kind-specific checks live beside their interface, in igl_face.testing.<kind> modules.
     import importlib
 
-    for mod in ("igl_face.testing_deformer", "igl_face.testing_fitting"):
+    for mod in ("igl_face.testing.deformer", "igl_face.testing.fitting"):
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as exc:

@@ -23,10 +23,10 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from igl_face.deform.handles import Handles
 from igl_face.errors import HandleError, MeshError
-from igl_face.handles import Handles
 from igl_face.mesh import Mesh
-from igl_face.meshinfo import edge_topology, mesh_info, non_manifold_vertices
+from igl_face.mesh.topology import edge_topology, mesh_info, non_manifold_vertices
 
 
 @dataclass(frozen=True)

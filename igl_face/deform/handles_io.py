@@ -32,9 +32,9 @@ from typing import Any
 
 import numpy as np
 
+from igl_face.deform.handles import Handles
 from igl_face.errors import HandleError
 from igl_face.files import read_input, write_text
-from igl_face.handles import Handles
 
 
 def read(path: str | os.PathLike[str], V: np.ndarray, F: np.ndarray) -> Handles:

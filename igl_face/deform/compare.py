@@ -8,13 +8,13 @@ a ``DeformError`` from ``prepare``). For each method it records::
     prepare_seconds, solve_seconds          wall-clock, after a warm-up on a tiny mesh (so that JIT
                                             compilation is not counted); solve: the fastest of up to 5
     handle_error, handle_error_relative     max_i |points_i(V) - target_i|, and / bbox diagonal
-    arap_energy, dirichlet_energy           energies.arap_energy / dirichlet_energy of V0 -> V
-    area_change, max_displacement           energies.area_change / max_displacement
+    arap_energy, dirichlet_energy           arap.arap_energy / dirichlet_energy of V0 -> V
+    area_change, max_displacement           metrics.area_change / max_displacement
 
 ``write_report(report, out_dir)`` writes ``report.json`` (those numbers, the parameters and
 small diagnostics of each method, and the skipped methods with their reasons), ``report.md``
 (the same as a table) and ``report.png`` (every result side by side, shaded and coloured by
-displacement; ``igl_face.figures``), each atomically.
+displacement; ``igl_face.deform.render``), each atomically.
 
 ``libigl_setup("knight")`` and ``libigl_setup("bust")`` give the libigl tutorial cases from the
 shared data: the ARAP tutorial (405) with its knight and selection, each group moved as the
@@ -38,10 +38,10 @@ from typing import Any
 
 import numpy as np
 
-from igl_face import energies
+from igl_face.deform import arap, metrics
+from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError, HandleError, IglFaceError, MeshError, PluginError
 from igl_face.files import refuse_overwrite, write_text
-from igl_face.handles import Handles
 from igl_face.jsonable import jsonable
 from igl_face.mesh import Mesh
 from igl_face.registry import registry
@@ -188,10 +188,10 @@ def measure(mesh: Mesh, handles: Handles, targets: np.ndarray, V: np.ndarray) ->
         "handle_error_relative": err / diag if diag > 0 else None,
     }
     for key, fn in (
-        ("arap_energy", lambda: energies.arap_energy(mesh.V, V, mesh.F)),
-        ("dirichlet_energy", lambda: energies.dirichlet_energy(mesh.V, V, mesh.F)),
-        ("area_change", lambda: energies.area_change(mesh.V, V, mesh.F)),
-        ("max_displacement", lambda: energies.max_displacement(mesh.V, V)),
+        ("arap_energy", lambda: arap.arap_energy(mesh.V, V, mesh.F)),
+        ("dirichlet_energy", lambda: metrics.dirichlet_energy(mesh.V, V, mesh.F)),
+        ("area_change", lambda: metrics.area_change(mesh.V, V, mesh.F)),
+        ("max_displacement", lambda: metrics.max_displacement(mesh.V, V)),
     ):
         try:
             out[key] = float(fn())
@@ -213,7 +213,7 @@ def cannot_apply(caps: frozenset[str], mesh: Mesh, handles: Handles) -> str:
 def _warm_up(deformer: Any, needs_model: bool) -> None:
     """Prepare and solve a tiny case first, so that one-time costs (JIT compilation, loading
     caches) do not count against the first method timed."""
-    from igl_face.model import MorphableModel
+    from igl_face.fitting.model import MorphableModel
 
     u, v = np.meshgrid(np.linspace(0, 1, 5), np.linspace(0, 1, 5), indexing="ij")
     V = np.c_[u.ravel(), v.ravel(), 0.1 * np.sin(3 * u.ravel())]
@@ -307,7 +307,7 @@ def write_report(
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise IglFaceError(f"cannot create output folder {os.fspath(out_dir)!r}: {exc}") from None
-    from igl_face.figures import axis_camera, draw_meshes
+    from igl_face.deform.render import axis_camera, draw_meshes
 
     camera = axis_camera(view) if view else None
 
@@ -430,7 +430,7 @@ def model_face_setup(model: Any = "sfm") -> tuple[Mesh, Handles]:
     ``model`` is a ``MorphableModel`` or a name or ``.npz`` path for ``load_model``. The group of
     each handle is its ibug landmark number.
     """
-    from igl_face.models import load_model
+    from igl_face.fitting.model_io import load_model
 
     m = load_model(model) if isinstance(model, (str, os.PathLike)) else model
     mesh = m.mesh()

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from igl_face.errors import ModelError
-from igl_face.model import MorphableModel
+from igl_face.fitting.model import MorphableModel
 
 NPZ_FORMAT_VERSION = 1
 

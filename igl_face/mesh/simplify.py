@@ -4,7 +4,7 @@
 simplification using quadric error metrics", SIGGRAPH 1997) through fast-simplification's port of
 Sven Forstmann's Fast-Quadric-Mesh-Simplification, records the collapses and replays them to learn
 which coarse vertex each fine vertex went to, so that data on the fine mesh (handles, landmarks,
-labels) can be carried to the coarse one (``igl_face.cleanup.carry_handles`` with ``merge="first"``).
+labels) can be carried to the coarse one (``igl_face.mesh.cleanup.carry_handles`` with ``merge="first"``).
 """
 
 from __future__ import annotations

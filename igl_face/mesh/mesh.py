@@ -17,7 +17,7 @@ import numpy as np
 from igl_face.errors import MeshError
 
 if TYPE_CHECKING:
-    from igl_face.model import ModelInstance
+    from igl_face.fitting.model import ModelInstance
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -121,7 +121,7 @@ def load_mesh(path: str | os.PathLike[str]) -> Mesh:
     The file is parsed in Python/numpy (never through a reader that can abort the process) and
     validated; a malformed file raises ``MeshError`` naming the file and the problem.
     """
-    from igl_face import meshio
+    from igl_face.mesh import io as meshio
 
     V, F = meshio.read(os.fspath(path))
     return Mesh(*validate_arrays(V, F, source=os.fspath(path)))
@@ -129,6 +129,6 @@ def load_mesh(path: str | os.PathLike[str]) -> Mesh:
 
 def save_mesh(mesh: Mesh, path: str | os.PathLike[str]) -> None:
     """Write ``mesh`` to OBJ, OFF, PLY or STL (by extension), atomically."""
-    from igl_face import meshio
+    from igl_face.mesh import io as meshio
 
     meshio.write(os.fspath(path), mesh.V, mesh.F)

@@ -18,8 +18,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError, HandleError
-from igl_face.handles import Handles
 from igl_face.mesh import Mesh
 from igl_face.plugin import Plugin
 

@@ -3,7 +3,7 @@ each pixel, with a depth test.
 
 One rasteriser serves the fitting overlay, mouth substitution and photo editing. Vertices come in
 image space (``Camera.to_image``): pixel x, pixel y, depth with larger nearer the viewer. Pixels are
-sampled at their centres ``(c + 0.5, r + 0.5)`` (the convention of ``igl_face.camera``); a pixel is
+sampled at their centres ``(c + 0.5, r + 0.5)`` (the convention of ``igl_face.fitting.camera``); a pixel is
 covered by a triangle when its centre lies inside or on the triangle's boundary, and the nearest
 covering triangle wins (ties go to the lower face index, so the result is deterministic). With an
 orthographic or weak-perspective camera depth is affine in the image, so interpolating it with the

@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from igl_face.data import cache_dir
+from igl_face.deform.handles import Handles
+from igl_face.deform.handles_io import move_groups, rigid_transform
 from igl_face.errors import IglFaceError
-from igl_face.handles import Handles
-from igl_face.handles_io import move_groups, rigid_transform
 from igl_face.mesh import Mesh
 
 NAMES = ("bar", "plane", "sphere", "bumpy")
@@ -154,7 +154,8 @@ def sample(name: str) -> tuple[Mesh, Handles]:
 
 def write_samples(folder: str | os.PathLike[str]) -> list[Path]:
     """Write ``NAME.obj`` and ``NAME-handles.json`` for every sample into ``folder``; the paths written."""
-    from igl_face import handles_io, meshio
+    from igl_face.deform import handles_io
+    from igl_face.mesh import io as meshio
 
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)

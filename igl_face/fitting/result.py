@@ -1,0 +1,145 @@
+"""The results of a fit: ``FitResult`` (one photo) and ``MultiFitResult`` (several photos, one identity)."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from igl_face.fitting.camera import Camera
+from igl_face.fitting.model import MorphableModel
+from igl_face.plugin import Plugin
+
+
+@dataclass(frozen=True, eq=False)
+class FitResult:
+    """The fit of one view.
+
+    Attributes
+    ----------
+    model : the morphable model
+    identity : (p,) float64, expression : (q,) float64 coefficients
+    camera : ``Camera``; ``camera.project(points (k,3)) -> (k,2)`` pixels in the image's frame
+    landmarks : (68,2) float64 input landmarks (NaN: missing)
+    correspondences : (68,) int64 model vertex of each landmark in the final fit, -1 where none
+    projected : (68,2) float64 projections of those vertices, NaN where there is none
+    residuals : (68,) float64 pixel distance landmark-projection, NaN where unused
+    iterations : int, converged : bool
+    history : per-iteration diagnostics (residual in pixels, correspondences used, change, time)
+    image_size : (w, h) or None
+    stages : the stage plugins used, by kind
+    timings : seconds spent, total and per stage kind
+    """
+
+    model: MorphableModel
+    identity: np.ndarray
+    expression: np.ndarray
+    camera: Camera
+    landmarks: np.ndarray
+    correspondences: np.ndarray
+    projected: np.ndarray
+    residuals: np.ndarray
+    iterations: int
+    converged: bool
+    history: tuple[dict[str, Any], ...]
+    image_size: tuple[int, int] | None
+    stages: Mapping[str, Plugin | None] = field(default_factory=dict)
+    timings: Mapping[str, float] = field(default_factory=dict)
+
+    @functools.cached_property
+    def vertices(self) -> np.ndarray:
+        """``(N,3) float64`` fitted shape in model space (identity and expression applied)."""
+        V = self.model.shape(self.identity, self.expression)
+        V.setflags(write=False)
+        return V
+
+    @property
+    def mesh(self):  # noqa: ANN201
+        """The fitted shape as a ``Mesh`` carrying its ``ModelInstance`` (for Face IK)."""
+        return self.model.mesh(self.identity, self.expression)
+
+    @property
+    def instance(self):  # noqa: ANN201
+        """The ``ModelInstance`` (model and coefficients)."""
+        return self.model.instance(self.identity, self.expression)
+
+    @property
+    def rms_residual(self) -> float:
+        """Root mean square of the finite residuals, in pixels."""
+        r = self.residuals[np.isfinite(self.residuals)]
+        return float(np.sqrt(np.mean(r * r))) if r.size else float("nan")
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready description (camera, coefficients, residuals, history, timings)."""
+        yaw, pitch, roll = self.camera.euler_angles
+
+        def nan_list(a: np.ndarray) -> list:
+            return [None if not np.isfinite(x) else float(x) for x in np.ravel(a)]
+
+        return {
+            "model": self.model.name,
+            "image_size": list(self.image_size) if self.image_size else None,
+            "camera": {**self.camera.to_dict(), "yaw": yaw, "pitch": pitch, "roll": roll},
+            "identity": self.identity.tolist(),
+            "expression": dict(zip(self.model.expression_names, self.expression.tolist(), strict=False)),
+            "landmarks": [nan_list(p) for p in self.landmarks],
+            "correspondences": self.correspondences.tolist(),
+            "projected": [nan_list(p) for p in self.projected],
+            "residuals": nan_list(self.residuals),
+            "rms_residual_px": self.rms_residual,
+            "iterations": self.iterations,
+            "converged": self.converged,
+            "history": list(self.history),
+            "stages": {
+                k: (None if s is None else {"name": s.name, "params": _json_params(s)})
+                for k, s in self.stages.items()
+            },
+            "timings": dict(self.timings),
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class MultiFitResult:
+    """A joint fit of several photos of one person: one identity, a camera and expression each.
+
+    ``views`` holds one ``FitResult`` per photo (all with the same ``identity``).
+    """
+
+    identity: np.ndarray
+    views: tuple[FitResult, ...]
+    iterations: int
+    converged: bool
+    history: tuple[dict[str, Any], ...]
+    timings: Mapping[str, float] = field(default_factory=dict)
+
+    @property
+    def model(self) -> MorphableModel:
+        return self.views[0].model
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready description: the shared identity and each view's fit."""
+        views = []
+        for v in self.views:
+            d = v.to_dict()
+            d.pop("identity")
+            d.pop("history")
+            views.append(d)
+        return {
+            "model": self.model.name,
+            "identity": self.identity.tolist(),
+            "views": views,
+            "iterations": self.iterations,
+            "converged": self.converged,
+            "history": list(self.history),
+            "timings": dict(self.timings),
+        }
+
+
+def _json_params(p: Plugin) -> dict[str, Any]:
+    out = {}
+    for k, v in p.get_params().items():
+        out[k] = v if v is None or isinstance(v, (bool, int, float, str)) else repr(v)
+    return out

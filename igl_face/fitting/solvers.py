@@ -1,0 +1,184 @@
+"""Small dense solvers of the fitter stages: bounded least squares (an active-set method) and SPD solves.
+
+``coefficient_system`` forms the normal equations of one coefficient block (identity or expression)
+of the MAP energy for fixed cameras, which the stages then solve with these.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.linalg.lapack import dposv as _posv
+
+from igl_face.fitting.state import FitState, fit_cache
+
+
+def bounded_least_squares(
+    H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.ndarray | None = None
+) -> np.ndarray:
+    """Minimise ``x.H.x / 2 - g.x`` subject to ``lo <= x <= hi`` (primal active set).
+
+    Parameters
+    ----------
+    H : (q,q) float64 symmetric positive definite, g : (q,) float64
+    lo, hi : (q,) float64 bounds (may be infinite), x0 : (q,) feasible start or None
+
+    Returns ``x : (q,) float64``. Small problems (a few dozen variables) are solved exactly.
+    """
+    if g.size == 0:
+        return np.zeros(0)
+    x = np.clip(np.zeros(g.size) if x0 is None else np.asarray(x0, np.float64), lo, hi)
+    if g.size <= 16:
+        f = [np.asarray(v, np.float64).tolist() for v in (H, g, lo, hi)]
+        return np.array(_active_set_small(*f, x.tolist()))
+    return _active_set(np.ascontiguousarray(H, np.float64), np.ascontiguousarray(g, np.float64),
+                       np.ascontiguousarray(lo, np.float64), np.ascontiguousarray(hi, np.float64), x)
+
+
+def _active_set(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x: np.ndarray) -> np.ndarray:
+    q = g.size
+    fixed = (x <= lo) | (x >= hi)
+    for _ in range(4 * q + 4):
+        free = ~fixed
+        y = x.copy()
+        if free.any():
+            Hf = H[free]
+            y[free] = spd_solve(Hf[:, free], g[free] - Hf[:, fixed] @ x[fixed])
+        out = free & ((y < lo) | (y > hi))
+        if not out.any():
+            x = y
+            grad = H @ x - g
+            release = fixed & (((x <= lo) & (grad < 0)) | ((x >= hi) & (grad > 0)))
+            if not release.any():
+                return x
+            fixed[int(np.argmax(np.where(release, np.abs(grad), -1.0)))] = False
+        else:
+            d = y - x
+            st = np.full(q, np.inf)
+            st[out] = np.where(y[out] < lo[out], lo[out] - x[out], hi[out] - x[out]) / d[out]
+            j = int(np.argmin(st))
+            x = np.minimum(np.maximum(x + st[j] * d, lo), hi)
+            x[j] = lo[j] if y[j] < x[j] else hi[j]
+            fixed[j] = True
+    return x
+
+
+def _active_set_small(H: list, g: list, lo: list, hi: list, x: list) -> list:
+    """``_active_set`` on Python floats: for a few variables each numpy call would cost more than
+    the arithmetic."""
+    q = len(g)
+    rq = range(q)
+    fixed = [x[i] <= lo[i] or x[i] >= hi[i] for i in rq]
+    for _ in range(4 * q + 4):
+        fi = [i for i in rq if not fixed[i]]
+        xi = [j for j in rq if fixed[j]]
+        y = list(x)
+        if fi:
+            b = []
+            for i in fi:
+                Hi, v = H[i], g[i]
+                for j in xi:
+                    v -= Hi[j] * x[j]
+                b.append(v)
+            for i, v in zip(fi, _solve_small([[H[i][j] for j in fi] for i in fi], b), strict=True):
+                y[i] = v
+        t, j = math.inf, -1
+        for i in fi:
+            d = y[i] - x[i]
+            if d < 0:
+                st = (lo[i] - x[i]) / d
+            elif d > 0:
+                st = (hi[i] - x[i]) / d
+            else:
+                continue
+            if st < t:
+                t, j = st, i
+        if t >= 1.0:
+            x = y
+            best, jr = -1.0, -1
+            for i in xi:
+                Hi, gi = H[i], -g[i]
+                for m in rq:
+                    gi += Hi[m] * x[m]
+                if ((x[i] <= lo[i] and gi < 0) or (x[i] >= hi[i] and gi > 0)) and abs(gi) > best:
+                    best, jr = abs(gi), i
+            if jr < 0:
+                return x
+            fixed[jr] = False
+        else:
+            x = [min(max(x[i] + t * (y[i] - x[i]), lo[i]), hi[i]) for i in rq]
+            x[j] = lo[j] if y[j] < x[j] else hi[j]
+            fixed[j] = True
+    return x
+
+
+def _solve_small(A: list, b: list) -> list:
+    """Solve ``A x = b`` (small, symmetric positive definite) by Cholesky on Python floats; LU by
+    numpy if the factorisation breaks down."""
+    n = len(b)
+    Lf = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        Li, Ai = Lf[i], A[i]
+        for j in range(i + 1):
+            Lj = Lf[j]
+            v = Ai[j]
+            for k in range(j):
+                v -= Li[k] * Lj[k]
+            if i == j:
+                if v <= 0.0:
+                    return np.linalg.solve(np.array(A), np.array(b)).tolist()
+                Li[i] = math.sqrt(v)
+            else:
+                Li[j] = v / Lj[j]
+    z = list(b)
+    for i in range(n):
+        Li, v = Lf[i], z[i]
+        for k in range(i):
+            v -= Li[k] * z[k]
+        z[i] = v / Li[i]
+    for i in range(n - 1, -1, -1):
+        v = z[i]
+        for k in range(i + 1, n):
+            v -= Lf[k][i] * z[k]
+        z[i] = v / Lf[i][i]
+    return z
+
+
+def spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``A^-1 b`` for a small symmetric positive definite ``A (n,n)``, ``b (n,)`` or ``(n,m)``
+    (LAPACK ``posv``, with little call overhead; LU when ``A`` is not positive definite)."""
+    _, x, info = _posv(A, b)
+    if info != 0:
+        return np.linalg.solve(A, b)
+    return x
+
+
+def coefficient_system(state: FitState, block: str, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Normal equations of one coefficient block with everything else fixed.
+
+    For ``block`` ``"identity"`` (``x = a``) or ``"expression"`` (``x = e``), the data term
+    ``sum_i w_i ||M (m0_i + B_i x) + t - l_i||^2 / sigma^2`` equals ``x.H.x - 2 g.x + const``,
+    where ``m0`` is the shape without that block and ``M, t`` the camera. Returns ``H (n,n)`` and
+    ``g (n,)``; the caller adds its prior.
+    """
+    cache = fit_cache(state.model)
+    idx = state.active
+    rows = cache.row_of[state.correspondences[idx]]
+    if block == "identity":
+        B = cache.identity[rows]
+        base = cache.mean[rows]
+        if state.expression.size:
+            base = base + cache.expression[rows] @ state.expression
+    else:
+        B = cache.expression[rows]
+        base = cache.mean[rows] + cache.identity[rows] @ state.identity
+    cam = state.camera
+    M = cam.matrix
+    y = (state.landmarks[idx] - base @ M.T - cam.translation) * (state.weights[idx] / sigma**2)[:, None]
+    g = B.reshape(-1, B.shape[2]).T @ (y @ M).ravel()
+    if block == "identity":
+        return cache.identity_hessian(state, M, sigma), g
+    J = np.matmul(M, B) * (np.sqrt(state.weights[idx]) / sigma)[:, None, None]
+    J = J.reshape(-1, J.shape[2])
+    return J.T @ J, g

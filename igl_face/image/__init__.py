@@ -1,0 +1,10 @@
+"""Photos: reading and writing images, the triangle rasteriser, and the fit overlay.
+
+- ``io``: ``read_image``, ``write_image`` (OpenCV, modes kept), ``image_size``, ``as_rgb``
+- ``raster``: a z-buffer of a projected mesh (face id, barycentrics, depth per pixel)
+- ``overlay``: the fitted mesh and landmarks drawn over the photo
+"""
+
+from igl_face.image.io import as_rgb, image_size, read_image, write_image
+
+__all__ = ["as_rgb", "image_size", "read_image", "write_image"]
