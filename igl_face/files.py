@@ -1,30 +1,129 @@
-"""Files in and out: whole-file reads with one clear error, and atomic writes.
+"""Files in and out: checked whole-file reads with one clear error, atomic and staged writes.
 
 Inputs are read in one call that turns any OS error into the caller's ``IglFaceError`` subclass,
-naming the file. Outputs are written to a temporary file in the same folder, then ``os.replace``d:
-a crash or an error half-way leaves no half-written output, and an output path that names one of
-the command's inputs is refused before anything is written.
+naming the file. An input must be a regular file (a symlink to one is fine; ``/dev/zero``, a FIFO,
+a socket or a folder are refused before any read) no larger than ``max_input_bytes()`` (4 GiB by
+default; ``IGL_FACE_MAX_INPUT_BYTES`` sets it, e.g. ``IGL_FACE_MAX_INPUT_BYTES=100M``), so that a
+mistaken path fails at once instead of reading forever. ``load_json`` parses JSON with the same
+care: a document nested too deeply is an error, not a ``RecursionError``.
+
+Outputs are written to a temporary file in the same folder, then ``os.replace``d: a crash or an
+error half-way leaves no half-written output, and an output path that names one of the command's
+inputs is refused before anything is written. A command that writes several files stages them
+all (``StagedOutputs``) and moves them in only when every one is written: all or none. Every
+temporary is hidden and named ``.igl-face-tmp-<pid>-...``; ``install_signal_handlers`` turns
+SIGTERM into the same clean unwinding as Ctrl-C, and temporaries left by a killed process (whose
+pid is gone) are removed by the next run that stages into the same folder.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
+import re
+import shutil
+import signal
+import stat
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 from igl_face.errors import IglFaceError
 
+ENV_MAX_INPUT = "IGL_FACE_MAX_INPUT_BYTES"
+DEFAULT_MAX_INPUT = 4 << 30
+"""Inputs larger than this (4 GiB) are refused unless ``IGL_FACE_MAX_INPUT_BYTES`` allows them."""
 
-def read_input(path: str | os.PathLike[str], error: type[IglFaceError] = IglFaceError) -> bytes:
-    """The bytes of the file at ``path``; a missing or unreadable file raises ``error`` naming it."""
-    p = os.fspath(path)
+TMP_PREFIX = ".igl-face-tmp-"
+"""Every temporary file or folder igl-face creates starts with this (hidden) prefix."""
+
+_SIZE = re.compile(r"\s*([0-9]+(?:\.[0-9]*)?)\s*([kmgt]?)i?b?\s*\Z", re.IGNORECASE)
+
+
+def display_path(path: str | os.PathLike[str] | bytes) -> str:
+    """``path`` as printable text: a file name that is not valid UTF-8 shows its bytes escaped."""
+    p = os.fsdecode(path) if isinstance(path, bytes) else os.fspath(path)
+    return p.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
+def parse_size(text: str) -> int:
+    """``"4G"`` -> 4 GiB, ``"100M"``, ``"512k"``, ``"12345"`` (bytes); ``ValueError`` otherwise."""
+    m = _SIZE.match(text)
+    if not m:
+        raise ValueError(f"not a size: {text!r} (e.g. 4G, 100M, 12345)")
+    value = float(m.group(1)) * 1024 ** " kmgt".index(m.group(2).lower() or " ")
+    if value < 1:
+        raise ValueError(f"size must be at least 1 byte: {text!r}")
+    return int(value)
+
+
+def max_input_bytes() -> int:
+    """The largest input file accepted: ``IGL_FACE_MAX_INPUT_BYTES`` (e.g. ``100M``), else 4 GiB."""
+    env = os.environ.get(ENV_MAX_INPUT)
+    if not env:
+        return DEFAULT_MAX_INPUT
     try:
-        with open(p, "rb") as fh:
-            return fh.read()
+        return parse_size(env)
+    except ValueError as exc:
+        raise IglFaceError(f"{ENV_MAX_INPUT}: {exc}") from None
+
+
+def check_input_file(path: str | os.PathLike[str], error: type[IglFaceError] = IglFaceError) -> int:
+    """Raise ``error`` unless ``path`` is a readable regular file within the size limit; its size.
+
+    Symlinks are followed. Devices (``/dev/zero``), FIFOs, sockets and folders are refused
+    without opening them, so that a mistaken path never blocks or reads without end.
+    """
+    if path is None or not isinstance(path, (str, os.PathLike)):
+        raise error(f"expected a file path, got {type(path).__name__}")
+    p = display_path(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise error(f"{p}: no such file") from None
     except OSError as exc:
         raise error(f"{p}: cannot read: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise error(f"{p}: is a folder, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode) else
+                "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else
+                "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+        raise error(f"{p}: is {kind}, not a regular file")
+    limit = max_input_bytes()
+    if st.st_size > limit:
+        raise error(f"{p}: {st.st_size} bytes is larger than the input limit of {limit} bytes "
+                    f"(set {ENV_MAX_INPUT} to allow more)")
+    return int(st.st_size)
+
+
+def read_input(path: str | os.PathLike[str], error: type[IglFaceError] = IglFaceError) -> bytes:
+    """The bytes of the file at ``path``; a missing, unreadable, irregular or oversized file raises
+    ``error`` naming it (see ``check_input_file``)."""
+    size = check_input_file(path, error)
+    p = display_path(path)
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(size + 1)
+    except OSError as exc:
+        raise error(f"{p}: cannot read: {exc.strerror or exc}") from None
+    except MemoryError:
+        raise error(f"{p}: not enough memory to read {size} bytes") from None
+    if len(data) > size and len(data) > max_input_bytes():
+        raise error(f"{p}: grew beyond the input limit while being read")
+    return data
+
+
+def load_json(text: str | bytes, source: str, error: type[IglFaceError] = IglFaceError, **kw: Any) -> Any:
+    """``json.loads(text)``; malformed or too deeply nested JSON raises ``error`` naming ``source``."""
+    try:
+        return json.loads(text, **kw)
+    except RecursionError:
+        raise error(f"{source}: JSON nested too deeply") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise error(f"{source}: not valid JSON: {exc}") from None
 
 
 def refuse_overwrite(out: str | os.PathLike[str], *inputs: str | os.PathLike[str] | None) -> None:
@@ -48,13 +147,20 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     parent = target.parent if str(target.parent) else Path(".")
     if not parent.is_dir():
         raise IglFaceError(f"cannot write {os.fspath(path)!r}: folder {os.fspath(parent)!r} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=target.suffix, dir=parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f"{TMP_PREFIX}{os.getpid()}-{target.name}.", suffix=target.suffix,
+                                   dir=parent)
+    except OSError as exc:
+        raise IglFaceError(f"{display_path(path)}: cannot write: {exc.strerror or exc}") from None
     os.close(fd)
     os.chmod(tmp, 0o666 & ~_umask())
     tmp_path = Path(tmp)
     try:
         yield tmp_path
-        os.replace(tmp_path, target)
+        try:
+            os.replace(tmp_path, target)
+        except OSError as exc:
+            raise IglFaceError(f"{display_path(path)}: cannot write: {exc.strerror or exc}") from None
     finally:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
@@ -69,9 +175,226 @@ def _umask() -> int:
 def write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
     with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
+        try:
+            tmp.write_bytes(data)
+        except OSError as exc:
+            raise IglFaceError(f"{display_path(path)}: cannot write: {exc.strerror or exc}") from None
 
 
 def write_text(path: str | os.PathLike[str], text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     write_bytes(path, text.encode("utf-8"))
+
+
+# ---- checking outputs before any work --------------------------------------------------------
+def check_outputs(outputs: Sequence[str | os.PathLike[str]],
+                  inputs: Sequence[str | os.PathLike[str] | None] = (), *,
+                  extensions: dict[str | None, Sequence[str]] | None = None) -> None:
+    """Raise ``IglFaceError`` for outputs that cannot be written, before any work starts.
+
+    Refused: two outputs naming the same file, an output that is an input, an output that is an
+    existing folder, an output whose folder is missing or not writable, and (with ``extensions``,
+    ``{output: allowed suffixes}``) an output with an extension its writer does not know.
+    """
+    seen: dict[Path, str] = {}
+    for out in outputs:
+        label = display_path(out)
+        target = Path(out).expanduser()
+        key = target.resolve()
+        if key in seen:
+            raise IglFaceError(f"{label}: the same file is given for two outputs ({seen[key]} and {label})")
+        seen[key] = label
+        refuse_overwrite(out, *inputs)
+        if target.is_dir():
+            raise IglFaceError(f"{label}: cannot write: a folder is in the way")
+        allowed = (extensions or {}).get(os.fspath(out))
+        if allowed is not None and target.suffix.lower() not in allowed:
+            raise IglFaceError(f"{label}: unknown output extension {target.suffix or '(none)'!r}; "
+                               f"use {', '.join(allowed)}")
+        check_writable_folder(target.parent if str(target.parent) else Path("."), label)
+
+
+def check_writable_folder(folder: str | os.PathLike[str], label: str | None = None) -> None:
+    """Raise ``IglFaceError`` unless ``folder`` (or, if missing, its nearest existing ancestor, in
+    which it would be created) is a writable folder."""
+    f = Path(folder).expanduser()
+    probe = f
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    who = label or display_path(folder)
+    if probe.exists() and not probe.is_dir():
+        raise IglFaceError(f"{who}: cannot write: {display_path(probe)} is a file, not a folder")
+    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
+        raise IglFaceError(f"{who}: cannot write: no permission to write in {display_path(probe)}")
+
+
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
+"""Photo outputs igl-face writes (through OpenCV)."""
+
+MESH_EXTENSIONS = (".obj", ".off", ".ply", ".stl")
+"""Mesh outputs igl-face writes."""
+
+
+# ---- staged multi-file outputs -----------------------------------------------------------------
+class StagedOutputs:
+    """Write several output files all or none.
+
+    ::
+
+        with StagedOutputs(out_dir) as stage:
+            save_mesh(mesh, stage.path("mesh.obj"))
+            write_text(stage.path("fit.json"), text)
+        # here every file is in out_dir; after an exception (or SIGTERM, SIGINT) none is, and
+        # out_dir was not created if it did not exist
+
+    Files are written into a hidden staging folder beside ``folder`` (``.igl-face-tmp-<pid>-...``)
+    and moved in by ``os.replace`` once the block succeeds. ``folder`` keeps a hidden list of the
+    files the last run put there (``.igl-face-outputs``); files of an earlier run that this run
+    does not write again are removed, so two runs into one folder never mix their outputs (files
+    igl-face did not write are never touched). ``folder=None`` stages files named by full path
+    (``stage.path_for(target)``) in their own folders.
+    """
+
+    MANIFEST = ".igl-face-outputs"
+
+    def __init__(self, folder: str | os.PathLike[str] | None = None) -> None:
+        self.folder = Path(folder).expanduser() if folder is not None else None
+        self._staged: dict[Path, Path] = {}
+        self._dirs: list[Path] = []
+        self.written: list[Path] = []
+
+    def __enter__(self) -> StagedOutputs:
+        if self.folder is not None:
+            check_writable_folder(self.folder)
+            if self.folder.exists() and not self.folder.is_dir():
+                raise IglFaceError(f"{display_path(self.folder)}: cannot write: a file is in the way")
+        return self
+
+    def _stage_dir(self, parent: Path) -> Path:
+        for d in self._dirs:
+            if d.parent == parent:
+                return d
+        remove_stale_temporaries(parent)
+        try:
+            d = Path(tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{os.getpid()}-", dir=parent))
+        except OSError as exc:
+            raise IglFaceError(f"{display_path(parent)}: cannot write: {exc.strerror or exc}") from None
+        self._dirs.append(d)
+        return d
+
+    def path(self, name: str) -> Path:
+        """A staging path for the output ``folder/name``."""
+        if self.folder is None:
+            raise IglFaceError("StagedOutputs(None): use path_for(target)")
+        return self.path_for(self.folder / name)
+
+    def path_for(self, target: str | os.PathLike[str]) -> Path:
+        """A staging path for the output file ``target`` (anywhere)."""
+        t = Path(target).expanduser()
+        if t in self._staged:
+            return self._staged[t]
+        anchor = t.parent if str(t.parent) else Path(".")
+        if self.folder is not None and anchor == self.folder:
+            anchor = self.folder.parent if str(self.folder.parent) else Path(".")
+        while not anchor.is_dir() and anchor.parent != anchor:  # stage in the nearest existing folder
+            anchor = anchor.parent
+        d = self._stage_dir(anchor)
+        staged = d / f"{len(self._staged)}-{t.name}"
+        self._staged[t] = staged
+        return staged
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        try:
+            if exc_type is None:
+                self._commit()
+        finally:
+            for d in self._dirs:
+                shutil.rmtree(d, ignore_errors=True)
+
+    def _commit(self) -> None:
+        missing = [t for t, s in self._staged.items() if not s.exists()]
+        if missing:
+            raise IglFaceError(f"{display_path(missing[0])}: was not written")
+        try:
+            if self.folder is not None:
+                self.folder.mkdir(parents=True, exist_ok=True)
+            for target, staged in self._staged.items():
+                target.parent.mkdir(parents=True, exist_ok=True)
+                if target.is_dir():
+                    raise IglFaceError(f"{display_path(target)}: cannot write: a folder is in the way")
+                os.replace(staged, target)
+                self.written.append(target)
+        except OSError as exc:
+            raise IglFaceError(f"{display_path(exc.filename or self.folder or '.')}: cannot write: "
+                               f"{exc.strerror or exc}") from None
+        if self.folder is not None:
+            self._write_manifest()
+
+    def _write_manifest(self) -> None:
+        assert self.folder is not None
+        mpath = self.folder / self.MANIFEST
+        ours = sorted(t.name for t in self._staged if t.parent == self.folder)
+        try:
+            before = json.loads(mpath.read_text("utf-8")) if mpath.is_file() else []
+        except (OSError, ValueError):
+            before = []
+        for name in before if isinstance(before, list) else []:
+            if isinstance(name, str) and name not in ours and "/" not in name and not name.startswith("."):
+                with contextlib.suppress(OSError):
+                    (self.folder / name).unlink()
+        write_text(mpath, json.dumps(ours) + "\n")
+
+
+def is_temporary(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` names one of igl-face's temporaries (never an output)."""
+    return Path(path).name.startswith(TMP_PREFIX)
+
+
+def remove_stale_temporaries(folder: str | os.PathLike[str]) -> list[Path]:
+    """Remove the temporaries in ``folder`` left by igl-face processes that no longer run."""
+    removed: list[Path] = []
+    try:
+        entries = list(Path(folder).iterdir())
+    except OSError:
+        return removed
+    for e in entries:
+        m = re.match(re.escape(TMP_PREFIX) + r"(\d+)-", e.name)
+        if not m or _pid_alive(int(m.group(1))):
+            continue
+        with contextlib.suppress(OSError):
+            shutil.rmtree(e) if e.is_dir() and not e.is_symlink() else e.unlink()
+            removed.append(e)
+    return removed
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
+
+
+class Terminated(BaseException):
+    """Raised in the main thread on SIGTERM, so that ``finally`` blocks remove temporaries."""
+
+
+def install_signal_handlers() -> None:
+    """Make SIGTERM (and SIGHUP) unwind like Ctrl-C: ``Terminated`` is raised in the main thread."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def _raise(signum: int, frame: object) -> None:
+        raise Terminated(signum)
+
+    for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+        if sig is not None and signal.getsignal(sig) in (signal.SIG_DFL, None):
+            signal.signal(sig, _raise)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pytest
 
 from igl_face import load_mesh
 from igl_face.cli import main
@@ -80,8 +79,9 @@ def test_bad_input_is_one_line(capsys, tmp_path):
         assert code == 2 and err.startswith("igl-face: error: ") and "bad.off" in err
         assert err.count("\n") == 1 and "Traceback" not in err
     assert not (tmp_path / "o.obj").exists()
-    with pytest.raises(SystemExit):
-        main(["simplify", str(bad), "x.obj"])  # --faces or --ratio is required
+    assert main(["simplify", str(bad), "x.obj"]) == 2  # --faces or --ratio is required
+    err = capsys.readouterr().err
+    assert err.startswith("igl-face: error: simplify: ") and err.count("\n") == 1
 
 
 def test_demo(capsys, tmp_path):

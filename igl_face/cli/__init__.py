@@ -15,6 +15,19 @@ from collections.abc import Sequence
 
 from igl_face.errors import IglFaceError
 
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose usage errors are one line, ``igl-face: error: ...``, exit 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        from igl_face.files import display_path
+
+        cmd = self.prog.split(" ", 1)[1] if " " in self.prog else ""
+        where = f"{cmd}: " if cmd else ""
+        hint = f" (see igl-face {cmd + ' ' if cmd else ''}--help)"
+        print(f"igl-face: error: {where}{display_path(message)}{hint}", file=sys.stderr)
+        raise SystemExit(2)
+
 COMMAND_MODULES = (
     "igl_face.cli.demo",
     "igl_face.cli.plugins",
@@ -28,11 +41,12 @@ COMMAND_MODULES = (
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command registered."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="igl-face",
         description="Fit 3D morphable face models to landmarks and deform face meshes.",
     )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
+                                parser_class=OneLineParser)
     for name in COMMAND_MODULES:
         try:
             module = importlib.import_module(name)
@@ -41,21 +55,46 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         module.register(sub)
+    for p in sub.choices.values():
+        if not any("--quiet" in a.option_strings for a in p._actions):
+            p.add_argument("--quiet", action="store_true",
+                           help="no progress bars or notices (off anyway when stdout is not a terminal)")
     return parser
+
+
+COMPILED = {"deform", "compare", "edit", "swap-mouth", "fit", "fit-multi", "demo"}
+"""Commands that run the compiled kernels (their first run in a fresh cache compiles them)."""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``igl-face`` console script."""
+    from igl_face.files import Terminated, display_path, install_signal_handlers
+
+    install_signal_handlers()
     parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0) if isinstance(exc.code, int) or exc.code is None else 2
+    try:
+        from igl_face.progress import set_quiet
+
+        set_quiet(True if args.quiet else None)
+        if args.command in COMPILED:
+            from igl_face.progress import announce_compilation
+
+            announce_compilation()
         return int(args.func(args) or 0)
     except IglFaceError as exc:
-        print(f"igl-face: error: {exc}", file=sys.stderr)
+        msg = " ".join(display_path(str(exc)).split("\n"))
+        print(f"igl-face: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("igl-face: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print("igl-face: terminated", file=sys.stderr)
+        return 143
     except BrokenPipeError:
         # The reader of our output went away (``igl-face plugins | head``): not an error of ours.
         devnull = os.open(os.devnull, os.O_WRONLY)

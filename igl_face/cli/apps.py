@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from igl_face.cli.options import number
 from igl_face.errors import HandleError, IglFaceError, PluginError
 from igl_face.files import refuse_overwrite, write_text
 
@@ -32,8 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="keep the target's mouth expression (by default the source's is carried over)")
     p.add_argument("--blend", default="poisson", choices=["poisson", "mixed", "none"],
                    help="seam blending (default: poisson)")
-    p.add_argument("--margin", type=float, default=0.2,
-                   help="region margin around the mouth, fraction of the mouth width (default 0.2)")
+    p.add_argument("--margin", type=number(0, 5), default=0.2,
+                   help="region margin around the mouth, fraction of the mouth width, in [0, 5] "
+                        "(default 0.2)")
     p.add_argument("--model", default="sfm", help="morphable model name or .npz file (default: sfm)")
     p.set_defaults(func=run_swap_mouth)
 

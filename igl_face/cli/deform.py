@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from igl_face.cli.options import count
 from igl_face.deform.handles import Handles
 from igl_face.errors import HandleError, IglFaceError, PluginError
 from igl_face.files import refuse_overwrite, write_text
@@ -63,7 +64,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a method's parameter")
     c.add_argument("--move", action="append", default=[], metavar="GROUP=DX,DY,DZ",
                    help="translate a handle group's targets")
-    c.add_argument("--max-faces", type=int, default=8000, help="decimate larger meshes for the picture")
+    c.add_argument("--max-faces", type=count(4, 10_000_000), default=8000,
+                   help="decimate larger meshes for the picture (4 to 10 million, default 8000)")
     c.add_argument("--view", help="look at the meshes from this axis: +x, +y, +z, or (written --view=-z) "
                    "-x, -y, -z "
                    "(default: chosen from the mesh's shape)")

@@ -20,8 +20,16 @@ import json
 import os
 from pathlib import Path
 
+from igl_face.checks import MAX_ITERATIONS
+from igl_face.cli.options import count, number
 from igl_face.errors import IglFaceError
-from igl_face.files import refuse_overwrite, write_text
+from igl_face.files import (
+    StagedOutputs,
+    check_outputs,
+    check_writable_folder,
+    display_path,
+    write_text,
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -41,11 +49,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--expression", default=None, help="expression stage (default: the model's kind)")
         p.add_argument("--identity", default="linear-prior", help="identity stage")
         p.add_argument("--refine", default="gauss-newton", help="refine stage, or 'none'")
-        p.add_argument("--max-iterations", type=int, default=10)
-        p.add_argument("--tolerance", type=float, default=1e-2,
-                       help="stop when the coefficients change by less than this (relative)")
-        p.add_argument("--noise", type=float, default=None,
-                       help="landmark noise as a fraction of the model's eye-corner distance")
+        p.add_argument("--max-iterations", type=count(1, MAX_ITERATIONS), default=10,
+                       help=f"outer iterations, 1 to {MAX_ITERATIONS} (default 10)")
+        p.add_argument("--tolerance", type=number(0, 1, lo_open=True), default=1e-2,
+                       help="stop when the coefficients change by less than this (relative, in (0, 1])")
+        p.add_argument("--noise", type=number(0, 10, lo_open=True), default=None,
+                       help="landmark noise as a fraction of the model's eye-corner distance, in (0, 10]")
         p.set_defaults(func=run_multi if multi else run_fit)
 
 
@@ -67,7 +76,8 @@ def _prepare(args: argparse.Namespace, images: list[str], landmarks: list[str]) 
         )
     out = Path(args.out)
     if out.exists() and not out.is_dir():
-        raise IglFaceError(f"--out {args.out!r} exists and is not a folder")
+        raise IglFaceError(f"--out {display_path(args.out)}: exists and is not a folder")
+    check_writable_folder(out, f"--out {display_path(args.out)}")
     imgs = [read_image(p) for p in images]
     lms = [load_landmarks(p) for p in landmarks]
     for p, img, lm in zip(images, imgs, lms, strict=True):
@@ -79,10 +89,13 @@ def _prepare(args: argparse.Namespace, images: list[str], landmarks: list[str]) 
 
 def _outputs(out: Path, names: list[str], inputs: list[str]) -> list[Path]:
     paths = [out / n for n in names]
-    for p in paths:
-        refuse_overwrite(p, *inputs)
-    out.mkdir(parents=True, exist_ok=True)
+    check_outputs(paths, inputs)
     return paths
+
+
+def _text_path(p: str) -> str:
+    """A path for a JSON document (a name that is not UTF-8 shows its bytes escaped)."""
+    return display_path(p)
 
 
 def _load_model(name: str):  # noqa: ANN202
@@ -102,12 +115,14 @@ def run_fit(args: argparse.Namespace) -> int:
                                       [args.image, args.landmarks])
     model = _load_model(args.model)
     r = fit(lm, image_size(img), model=model, **_options(args))
-    save_mesh(r.mesh, mesh_p)
-    d = {"image_path": os.fspath(args.image), "landmarks_path": os.fspath(args.landmarks), **r.to_dict()}
-    write_text(json_p, json.dumps(d, indent=1))
-    write_image(over_p, draw_fit(img, r))
-    print(f"fit {args.image}: {r.iterations} iterations ({'converged' if r.converged else 'not converged'}), "
-          f"rms residual {r.rms_residual:.2f} px, {1e3 * r.timings['total']:.1f} ms -> {out}")
+    d = {"image_path": _text_path(args.image), "landmarks_path": _text_path(args.landmarks), **r.to_dict()}
+    with StagedOutputs(out) as stage:  # all three files or none
+        save_mesh(r.mesh, stage.path(mesh_p.name))
+        write_text(stage.path(json_p.name), json.dumps(d, indent=1))
+        write_image(stage.path(over_p.name), draw_fit(img, r))
+    state = "converged" if r.converged else "not converged"
+    print(f"fit {display_path(args.image)}: {r.iterations} iterations ({state}), "
+          f"rms residual {r.rms_residual:.2f} px, {1e3 * r.timings['total']:.1f} ms -> {display_path(out)}")
     return 0
 
 
@@ -122,16 +137,20 @@ def run_multi(args: argparse.Namespace) -> int:
     names = ["mesh.obj", "fit.json", *(f"mesh_{k}.obj" for k in range(n)),
              *(f"overlay_{k}.png" for k in range(n))]
     paths = _outputs(out, names, [*args.image, *args.landmarks])
+    from igl_face.progress import progress
+
     model = _load_model(args.model)
     r = fit_multi(lms, [image_size(i) for i in imgs], model=model, **_options(args))
-    save_mesh(model.mesh(r.identity), paths[0])
     d = r.to_dict()
     for k, v in enumerate(d["views"]):
-        v["image_path"], v["landmarks_path"] = os.fspath(args.image[k]), os.fspath(args.landmarks[k])
-    write_text(paths[1], json.dumps(d, indent=1))
-    for k, (img, v) in enumerate(zip(imgs, r.views, strict=True)):
-        save_mesh(v.mesh, paths[2 + k])
-        write_image(paths[2 + n + k], draw_fit(img, v))
+        v["image_path"], v["landmarks_path"] = _text_path(args.image[k]), _text_path(args.landmarks[k])
+    with StagedOutputs(out) as stage:  # every file or none
+        save_mesh(model.mesh(r.identity), stage.path(paths[0].name))
+        write_text(stage.path(paths[1].name), json.dumps(d, indent=1))
+        views = zip(imgs, r.views, strict=True)
+        for k, (img, v) in enumerate(progress(views, total=n, desc="writing views", quiet=args.quiet)):
+            save_mesh(v.mesh, stage.path(paths[2 + k].name))
+            write_image(stage.path(paths[2 + n + k].name), draw_fit(img, v))
     rms = ", ".join(f"{v.rms_residual:.2f}" for v in r.views)
     print(f"fit-multi {n} photos: {r.iterations} iterations, rms residuals {rms} px -> {out}")
     return 0

@@ -6,7 +6,9 @@ import argparse
 import json
 from typing import Any
 
-from igl_face.files import refuse_overwrite
+from igl_face.checks import MAX_COUNT
+from igl_face.cli.options import count, number
+from igl_face.files import MESH_EXTENSIONS, check_outputs
 from igl_face.mesh import load_mesh, save_mesh
 
 
@@ -19,10 +21,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("clean", help="repair a mesh (duplicates, null faces, non-manifold parts, holes)")
     p.add_argument("input", help="mesh to repair")
     p.add_argument("output", help="where to write the repaired mesh (format by extension)")
-    p.add_argument("--merge-tolerance", type=float, default=0.0, metavar="D",
+    p.add_argument("--merge-tolerance", type=number(lo=0), default=0.0, metavar="D",
                    help="merge vertices closer than D (default 0: exact duplicates)")
-    p.add_argument("--close-holes", type=int, metavar="N", help="close holes of at most N edges")
-    p.add_argument("--min-component", type=int, metavar="N", help="remove components with fewer than N faces")
+    p.add_argument("--close-holes", type=count(3, MAX_COUNT), metavar="N",
+                   help="close holes of at most N edges")
+    p.add_argument("--min-component", type=count(0, MAX_COUNT), metavar="N",
+                   help="remove components with fewer than N faces")
     p.add_argument("--handles", metavar="FILE", help="handles (.json or .dmat) to carry to the repaired mesh")
     p.add_argument("--handles-out", metavar="FILE", help="where to write the carried handles (JSON)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -32,10 +36,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("input", help="mesh to decimate")
     p.add_argument("output", help="where to write the coarse mesh (format by extension)")
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--faces", type=int, metavar="N", help="target number of faces")
-    g.add_argument("--ratio", type=float, metavar="R", help="fraction of the faces to keep, in (0, 1]")
-    p.add_argument("--aggressiveness", type=float, default=7.0,
-                   help="higher is faster, lower keeps the shape better (default 7)")
+    g.add_argument("--faces", type=count(1, MAX_COUNT), metavar="N", help="target number of faces")
+    g.add_argument("--ratio", type=number(0, 1, lo_open=True), metavar="R",
+                   help="fraction of the faces to keep, in (0, 1]")
+    p.add_argument("--aggressiveness", type=number(0, 100), default=7.0,
+                   help="in [0, 100]: higher is faster, lower keeps the shape better (default 7)")
     p.add_argument("--preserve-border", action="store_true", help="never collapse edges on an open border")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run_simplify)
@@ -64,13 +69,14 @@ def run_info(args: argparse.Namespace) -> int:
 
 def run_clean(args: argparse.Namespace) -> int:
     from igl_face.errors import IglFaceError
+    from igl_face.files import StagedOutputs
     from igl_face.mesh.cleanup import carry_handles, clean_mesh
 
-    refuse_overwrite(args.output, args.input, args.handles)
-    if args.handles_out:
-        if not args.handles:
-            raise IglFaceError("--handles-out needs --handles")
-        refuse_overwrite(args.handles_out, args.input, args.handles, args.output)
+    if args.handles_out and not args.handles:
+        raise IglFaceError("--handles-out needs --handles")
+    outs = [args.output, *([args.handles_out] if args.handles_out else [])]
+    check_outputs(outs, [args.input, args.handles], extensions={args.output: MESH_EXTENSIONS,
+                                                                  args.handles_out: (".json",)})
     mesh = load_mesh(args.input)
     handles = None
     if args.handles:
@@ -80,14 +86,15 @@ def run_clean(args: argparse.Namespace) -> int:
     result = clean_mesh(mesh, merge_tolerance=args.merge_tolerance, close_holes=args.close_holes,
                         min_component_faces=args.min_component)
     carried = carry_handles(handles, result.vertex_map) if handles is not None else None
-    save_mesh(result.mesh, args.output)
     report = result.report()
     report["output"] = args.output
-    if carried is not None and args.handles_out:
-        from igl_face.deform import handles_io
+    with StagedOutputs() as stage:  # the mesh and its handles: both or neither
+        save_mesh(result.mesh, stage.path_for(args.output))
+        if carried is not None and args.handles_out:
+            from igl_face.deform import handles_io
 
-        handles_io.write(args.handles_out, carried, result.mesh.F)
-        report["handles_output"] = args.handles_out
+            handles_io.write(stage.path_for(args.handles_out), carried, result.mesh.F)
+            report["handles_output"] = args.handles_out
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
@@ -110,7 +117,7 @@ def run_clean(args: argparse.Namespace) -> int:
 def run_simplify(args: argparse.Namespace) -> int:
     from igl_face.mesh.simplify import simplify_mesh
 
-    refuse_overwrite(args.output, args.input)
+    check_outputs([args.output], [args.input], extensions={args.output: MESH_EXTENSIONS})
     mesh = load_mesh(args.input)
     result = simplify_mesh(mesh, target_faces=args.faces, ratio=args.ratio,
                            aggressiveness=args.aggressiveness, preserve_border=args.preserve_border)

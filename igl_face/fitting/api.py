@@ -77,6 +77,10 @@ def initial_state(
     L[~np.isfinite(L).all(axis=1)] = np.nan
     L.setflags(write=False)
     size = _image_size(image_size, name)
+    if size is not None:
+        from igl_face.fitting.landmarks import check_landmarks_in_image
+
+        check_landmarks_in_image(L, size, name=name)
     corr = fixed_correspondences(model)
     usable = np.isfinite(L[:, 0]) & (corr >= 0)
     k = int(usable.sum())

@@ -212,10 +212,15 @@ def make_fitter(
 
     Stages hold only their parameters, so fitters built from names are reused between calls.
     """
-    if not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
-        raise PluginError(f"fit: max_iterations must be an integer >= 1, got {max_iterations!r}")
-    if not (isinstance(tolerance, (int, float)) and tolerance > 0):
-        raise PluginError(f"fit: tolerance must be a positive number, got {tolerance!r}")
+    from igl_face.checks import MAX_ITERATIONS, check_count, check_number
+
+    max_iterations = check_count(max_iterations, "fit: max_iterations", lo=1, hi=MAX_ITERATIONS,
+                                 error=PluginError)
+    tolerance = check_number(tolerance, "fit: tolerance", lo=0, hi=1, lo_open=True, error=PluginError)
+    if noise is not None:
+        noise = check_number(noise, "fit: noise", lo=0, hi=10, lo_open=True, error=PluginError)
+    if noise_px is not None:
+        noise_px = check_number(noise_px, "fit: noise_px", lo=0, hi=1e6, lo_open=True, error=PluginError)
     if expression is None:
         expression = model.expression_kind
     key = (camera, contour, expression, identity, refine, max_iterations, tolerance, noise, noise_px)
