@@ -259,7 +259,7 @@ def read_model_contours(path: str | os.PathLike[str], n_vertices: int) -> tuple[
         doc = json.loads(_read_bytes(path).decode("utf-8"))
         c = doc["model_contour"]
         sides = [np.asarray(c[k]) for k in ("right_contour", "left_contour")]
-    except (UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+    except (UnicodeDecodeError, ValueError, KeyError, TypeError, RecursionError) as exc:
         raise ModelError(f"{os.fspath(path)}: not an eos model contour file "
                          f"({{\"model_contour\": {{\"right_contour\": [...], \"left_contour\": [...]}}}}): "
                          f"{type(exc).__name__}: {exc}") from None
@@ -339,6 +339,13 @@ def load_sfm(path: str | os.PathLike[str] | None = None, *, expressions: bool = 
             raise ModelError(f"{src}: expressions contain NaN or infinite values (corrupted?)")
     lm = read_landmark_mapping(d / MAPPING_FILE, n)
     right, left = read_model_contours(d / CONTOURS_FILE, n)
+    # Files that parse but have the name and size of the pinned eos files with other bytes are
+    # corrupted copies (a value overwritten in place would otherwise load silently).
+    from igl_face.fitting.model_io import check_pinned_file
+
+    for f in (SHAPE_FILE, MAPPING_FILE, CONTOURS_FILE, *([BLENDSHAPES_FILE] if src.name == BLENDSHAPES_FILE
+                                                         else [])):
+        check_pinned_file(d / f)
     return MorphableModel(
         mean=mean.reshape(n, 3), identity_basis=basis, identity_std=std, expression_basis=E,
         expression_kind=kind, expression_names=names, faces=F, landmark_vertices=lm,

@@ -145,6 +145,8 @@ def _read_dmat(text: str, V: np.ndarray) -> Handles:
 def _read_json(text: str, V: np.ndarray, F: np.ndarray) -> Handles:
     try:
         doc = json.loads(text, parse_constant=_reject_constant)
+    except RecursionError:
+        raise HandleError("JSON nested too deeply (not a handle file)") from None
     except json.JSONDecodeError as exc:
         raise HandleError(f"not valid JSON: {exc.msg} at line {exc.lineno}") from None
     if not isinstance(doc, dict):

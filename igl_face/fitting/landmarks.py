@@ -120,22 +120,24 @@ def load_landmarks(path: str | os.PathLike[str], n: int = N_IBUG68) -> np.ndarra
     ``LandmarkError`` naming the file (and line) for a malformed file, a wrong number of points,
     non-numeric or infinite values.
     """
+    from igl_face.files import display_path, read_input
+
+    if path is None or not isinstance(path, (str, os.PathLike)):
+        raise LandmarkError(f"load_landmarks: expected a file path, got {type(path).__name__}")
     p = Path(path)
-    name = os.fspath(path)
+    name = display_path(path)
     ext = p.suffix.lower()
     readers = {".pts": _read_pts, ".ljson": _read_ljson, ".json": _read_json, ".csv": _read_csv,
                ".txt": _read_csv}
     if ext not in readers:
         raise LandmarkError(f"{name}: unknown landmark file type {ext or '(none)'!r}; "
                             f"expected one of {', '.join(readers)}")
+    if not os.path.lexists(path):
+        raise LandmarkError(f"{name}: landmark file not found")
     try:
-        text = p.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise LandmarkError(f"{name}: landmark file not found") from None
+        text = read_input(path, LandmarkError).decode("utf-8-sig")
     except UnicodeDecodeError:
         raise LandmarkError(f"{name}: not a text file (binary or wrong encoding)") from None
-    except OSError as exc:
-        raise LandmarkError(f"{name}: cannot read: {exc.strerror or exc}") from None
     pts = readers[ext](text, name)
     return _finish(pts, n, name)
 
@@ -214,6 +216,8 @@ def _read_pts(text: str, name: str) -> np.ndarray:
 def _json(text: str, name: str) -> Any:
     try:
         return json.loads(text)
+    except RecursionError:
+        raise LandmarkError(f"{name}: malformed JSON: nested too deeply") from None
     except ValueError as exc:
         raise LandmarkError(f"{name}: malformed JSON: {exc}") from None
 

@@ -7,7 +7,13 @@ parameters and the size and modification time of its files, since tests and fits
 models are immutable, so sharing one is safe.
 
 ``fetch_model("sfm")`` downloads the model files from the eos repository at a pinned commit,
-checks each against a pinned SHA-256 and moves it into ``cache_dir()/sfm``.
+checks each against a pinned SHA-256 and moves it into ``cache_dir()/sfm``; ``fetch_sample_photo()``
+does the same for the sample photo and its landmarks (``cache_dir()/faces``), which the demo uses.
+
+A model file whose name and size are those of a pinned file but whose bytes differ is a corrupted
+copy (a flipped bit, a value overwritten in place): ``check_pinned_file`` refuses it with a
+``ModelError`` saying so, and loaders call it. Files of other names or sizes (a model of your own,
+an eos model re-saved in another format version) are not pinned and load as they are.
 """
 
 from __future__ import annotations
@@ -57,10 +63,61 @@ SOURCES: dict[str, dict[str, Any]] = {
             "sfm_reference_symmetry.txt":
                 "d26e02dbb2cf72bfa88bc6bf6f175bf261bae7aff00509cc0ff277675f2fff47",
         },
+        "sizes": {
+            "sfm_shape_3448.bin": 2784392, "expression_blendshapes_3448.bin": 248400,
+            "ibug_to_sfm.txt": 3166, "sfm_model_contours.json": 679,
+            "sfm_3448_edge_topology.json": 1861240, "sfm_reference.obj": 45107,
+            "sfm_reference_annotated.obj": 47564, "sfm_reference_symmetry.txt": 3447,
+        },
+        "description": "the Surrey Face Model (low resolution, 3448 vertices) from the eos repository",
         "licence": "Surrey Face Model: free for non-commercial use only (see the eos repository).",
     },
 }
-"""Downloadable models: where their files live and the SHA-256 of each."""
+"""Downloadable models: where their files live, the SHA-256 and size of each."""
+
+ENV_SAMPLE_URL = "IGL_FACE_SAMPLE_URL"
+
+SAMPLE_PHOTO: dict[str, Any] = {
+    "base_url": f"https://raw.githubusercontent.com/patrikhuber/eos/{EOS_COMMIT}/examples/data",
+    "files": {
+        "image_0010.png": "59fa2a12a2b99a3ae403f30e4dcdcde0fe21d89fe28700c64328cb553c8e64f1",
+        "image_0010.pts": "4cffb147e5f445687546eb5a6d0ce75a8ddfcc0655a17636c0c5331c4e3b5cfe",
+    },
+    "sizes": {"image_0010.png": 1486900, "image_0010.pts": 1524},
+    "description": "a sample photo with its 68 landmarks (image_0010, 300-W, as in eos's examples)",
+    "licence": "300-W sample photo: for research use (see the eos repository and the 300-W terms).",
+}
+"""The sample photo the demo fits, from the same eos commit (``examples/data/``)."""
+
+
+def check_pinned_file(path: str | os.PathLike[str], data: bytes | None = None) -> None:
+    """Raise ``ModelError`` if ``path`` has the name and size of a pinned model file but other bytes.
+
+    ``data`` are the file's bytes when the caller has read them already.
+    """
+    p = Path(path)
+    for source, spec in SOURCES.items():
+        sha = spec["files"].get(p.name)
+        size = spec.get("sizes", {}).get(p.name)
+        if sha is None:
+            continue
+        if data is None:
+            try:
+                if size is not None and p.stat().st_size != size:
+                    return
+                data = p.read_bytes()
+            except OSError:
+                return
+        if size is not None and len(data) != size:
+            return
+        got = hashlib.sha256(data).hexdigest()
+        if got != sha:
+            raise ModelError(
+                f"{os.fspath(path)}: corrupted: it has the name and size of the pinned {source} file "
+                f"but not its SHA-256 (got {got[:12]}..., expected {sha[:12]}...); fetch a fresh copy "
+                f"(igl-face fetch-model {source}) or, for a model of your own, give it another name"
+            )
+        return
 
 
 def load_model(name_or_path: str | os.PathLike[str] = "sfm", **params: Any) -> MorphableModel:
@@ -160,6 +217,7 @@ def fetch_model(
     base_url: str | None = None,
     dest: str | os.PathLike[str] | None = None,
     timeout: float = 60.0,
+    quiet: bool = False,
 ) -> Path:
     """Download model ``name``'s files, check their SHA-256, and store them; return the folder.
 
@@ -171,25 +229,64 @@ def fetch_model(
     """
     from igl_face.data import cache_dir
 
-    if name not in SOURCES:
+    if not isinstance(name, str) or name not in SOURCES:
         raise ModelError(f"no downloadable model named {name!r}; known: {', '.join(SOURCES)}")
     src = SOURCES[name]
     base = (base_url or os.environ.get(ENV_MODEL_URL) or src["base_url"]).rstrip("/")
     folder = Path(dest).expanduser() if dest is not None else cache_dir() / name
-    todo = {f: sha for f, sha in src["files"].items()
+    return fetch_files(src, base, folder, timeout=timeout, quiet=quiet)
+
+
+def fetch_sample_photo(
+    *,
+    base_url: str | None = None,
+    dest: str | os.PathLike[str] | None = None,
+    timeout: float = 60.0,
+    quiet: bool = False,
+) -> Path:
+    """Download the sample photo ``image_0010.png`` and its ``.pts`` landmarks; return the folder.
+
+    ``base_url`` defaults to ``IGL_FACE_SAMPLE_URL``, then eos's ``examples/data`` at the pinned
+    commit; ``dest`` to ``cache_dir()/faces`` (where ``igl_face.data.find("faces/...")`` looks).
+    Checked and stored as ``fetch_model`` does.
+    """
+    from igl_face.data import cache_dir
+
+    base = (base_url or os.environ.get(ENV_SAMPLE_URL) or SAMPLE_PHOTO["base_url"]).rstrip("/")
+    folder = Path(dest).expanduser() if dest is not None else cache_dir() / "faces"
+    return fetch_files(SAMPLE_PHOTO, base, folder, timeout=timeout, quiet=quiet)
+
+
+def missing_files(spec: dict[str, Any], folder: Path) -> dict[str, str]:
+    """The files of ``spec`` (a ``SOURCES`` entry or ``SAMPLE_PHOTO``) not verified in ``folder``."""
+    return {f: sha for f, sha in spec["files"].items()
             if not ((folder / f).is_file() and _sha256(folder / f) == sha)}
+
+
+def fetch_files(spec: dict[str, Any], base: str, folder: Path, *, timeout: float = 60.0,
+                quiet: bool = False) -> Path:
+    """Download the files of ``spec`` missing from ``folder`` from ``base``; all or none are stored."""
+    from igl_face.checks import check_number
+
+    timeout = check_number(timeout, "timeout", lo=0, hi=3600, lo_open=True, error=ModelError)
+    todo = missing_files(spec, folder)
     if not todo:
         return folder
+    from igl_face.files import TMP_PREFIX, remove_stale_temporaries
+
     try:
         folder.parent.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}-fetch-", dir=folder.parent))
+        remove_stale_temporaries(folder.parent)
+        staging = Path(tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{os.getpid()}-{folder.name}-fetch-",
+                                        dir=folder.parent))
     except OSError as exc:
         raise ModelError(
             f"cannot create the model folder {os.fspath(folder)!r}: {exc.strerror or exc}"
         ) from None
     try:
         for fname, sha in todo.items():
-            _download(f"{base}/{fname}", staging / fname, sha, timeout)
+            _download(f"{base}/{fname}", staging / fname, sha, timeout, spec.get("sizes", {}).get(fname),
+                      quiet)
         try:
             folder.mkdir(parents=True, exist_ok=True)
             for fname in todo:
@@ -210,14 +307,27 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _download(url: str, target: Path, sha: str, timeout: float) -> None:
+def _download(url: str, target: Path, sha: str, timeout: float, size: int | None = None,
+              quiet: bool = False) -> None:
+    from igl_face.progress import download_bar
+
     h = hashlib.sha256()
+    limit = 4 * size if size else None  # a server sending far more than the pinned size is wrong
+    got = 0
     with open(target, "wb") as out:
         try:
-            with urllib.request.urlopen(url, timeout=timeout) as resp:
-                for block in iter(lambda: resp.read(1 << 20), b""):
+            with urllib.request.urlopen(url, timeout=timeout) as resp, \
+                    download_bar(size, target.name, quiet=quiet) as bar:
+                for block in iter(lambda: resp.read(1 << 16), b""):
                     h.update(block)
                     out.write(block)
+                    bar.update(len(block))
+                    got += len(block)
+                    if limit is not None and got > limit:
+                        raise ModelError(f"{url}: the server sends more than {limit} bytes for a "
+                                         f"{size}-byte file; nothing was stored")
+        except ModelError:
+            raise
         except urllib.error.HTTPError as exc:
             raise ModelError(f"cannot download {url}: HTTP {exc.code} {exc.reason}") from None
         except (urllib.error.URLError, OSError, ValueError, http.client.HTTPException) as exc:
@@ -233,10 +343,15 @@ def _download(url: str, target: Path, sha: str, timeout: float) -> None:
 __all__ = [
     "EOS_COMMIT",
     "NPZ_FORMAT_VERSION",
+    "SAMPLE_PHOTO",
     "SOURCES",
+    "check_pinned_file",
     "clear_model_cache",
+    "fetch_files",
     "fetch_model",
+    "fetch_sample_photo",
     "load_model",
+    "missing_files",
     "model_arrays",
     "save_model_npz",
 ]

@@ -1,8 +1,10 @@
 """Photo input and output through OpenCV, in RGB(A) order, written atomically.
 
 ``read_image`` returns ``(h,w)`` (grey), ``(h,w,3)`` (RGB) or ``(h,w,4)`` (RGBA) arrays of the
-file's own depth (uint8 or uint16); ``write_image`` writes the same layouts back, so an output
-keeps its input's size and colour mode.
+file's own depth (uint8 or uint16; a floating-point TIFF with values in [0, 1] becomes uint16,
+other depths are refused); ``write_image`` writes the same layouts back, so an output keeps its
+input's size and colour mode. A 16-bit image written to a format that holds 8 bits per channel
+(JPEG, BMP, WebP) is scaled to 8 bits (``round(v / 257)``), never clipped to white.
 """
 
 from __future__ import annotations
@@ -14,18 +16,30 @@ import cv2
 import numpy as np
 
 from igl_face.errors import ImageError
-from igl_face.files import atomic_path
+from igl_face.files import IMAGE_EXTENSIONS, atomic_path, check_input_file, display_path
+
+EIGHT_BIT_FORMATS = (".jpg", ".jpeg", ".bmp", ".webp")
+"""Output formats OpenCV writes with 8 bits per channel only."""
 
 
 def read_image(path: str | os.PathLike[str]) -> np.ndarray:
     """Read a photo (PNG, JPEG, PPM/PGM, BMP, TIFF, WebP, ...) as an RGB(A) or grey array."""
+    if path is None or not isinstance(path, (str, os.PathLike)):
+        raise ImageError(f"read_image: expected a file path, got {type(path).__name__}")
+    check_input_file(path, ImageError)
     p = Path(path)
-    if not p.is_file():
-        raise ImageError(f"{os.fspath(path)}: no such image file")
-    data = np.fromfile(p, dtype=np.uint8)
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    label = display_path(path)
+    try:
+        data = np.fromfile(p, dtype=np.uint8)
+    except OSError as exc:
+        raise ImageError(f"{label}: cannot read: {exc.strerror or exc}") from None
+    try:
+        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    except cv2.error:
+        img = None
     if img is None:
-        raise ImageError(f"{os.fspath(path)}: not a readable image (unknown format or corrupted)")
+        raise ImageError(f"{label}: not a readable image (unknown format or corrupted)")
+    img = _to_integer_depth(img, label)
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[:, :, 0]
     if img.ndim == 3 and img.shape[2] == 3:
@@ -33,6 +47,22 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
     elif img.ndim == 3 and img.shape[2] == 4:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGBA)
     return np.ascontiguousarray(img)
+
+
+def _to_integer_depth(img: np.ndarray, label: str) -> np.ndarray:
+    """uint8 and uint16 as they are; floating point in [0, 1] to uint16; other depths refused."""
+    if img.dtype in (np.uint8, np.uint16):
+        return img
+    if img.dtype.kind == "f":
+        a = img.astype(np.float64)
+        if not np.isfinite(a).all():
+            raise ImageError(f"{label}: a floating-point image with NaN or infinite pixels")
+        lo, hi = float(a.min()), float(a.max())
+        if lo < 0 or hi > 1:
+            raise ImageError(f"{label}: a floating-point image with values in [{lo:g}, {hi:g}]; "
+                             "only [0, 1] is understood (convert it to 8 or 16 bits)")
+        return np.round(a * 65535.0).astype(np.uint16)
+    raise ImageError(f"{label}: {img.dtype} pixels are not supported (use 8 or 16 bits per channel)")
 
 
 def image_size(img: np.ndarray) -> tuple[int, int]:
@@ -49,16 +79,29 @@ def as_rgb(img: np.ndarray) -> np.ndarray:
 
 def write_image(path: str | os.PathLike[str], img: np.ndarray) -> None:
     """Write a grey, RGB or RGBA array atomically; the format follows the extension."""
+    if path is None or not isinstance(path, (str, os.PathLike)):
+        raise ImageError(f"write_image: expected a file path, got {type(path).__name__}")
+    label = display_path(path)
     a = np.asarray(img)
-    if a.dtype not in (np.uint8, np.uint16) or a.ndim not in (2, 3):
-        raise ImageError(f"{os.fspath(path)}: cannot write an image of dtype {a.dtype}, shape {a.shape}")
+    layout_ok = a.ndim == 2 or (a.ndim == 3 and a.shape[2] in (3, 4))
+    if a.dtype not in (np.uint8, np.uint16) or not layout_ok:
+        raise ImageError(f"{label}: cannot write an image of dtype {a.dtype}, shape {a.shape}")
+    ext = Path(path).suffix.lower()
+    if ext not in IMAGE_EXTENSIONS:
+        raise ImageError(f"{label}: unknown image extension {ext or '(none)'!r}; "
+                         f"use {', '.join(IMAGE_EXTENSIONS)}")
+    if a.dtype == np.uint16 and ext in EIGHT_BIT_FORMATS:
+        a = np.round(a / 257.0).astype(np.uint8)
     if a.ndim == 3 and a.shape[2] == 3:
         a = cv2.cvtColor(a, cv2.COLOR_RGB2BGR)
     elif a.ndim == 3 and a.shape[2] == 4:
         a = cv2.cvtColor(a, cv2.COLOR_RGBA2BGRA)
-    ext = Path(path).suffix.lower() or ".png"
-    ok, buf = cv2.imencode(ext, a)
+    try:
+        ok, buf = cv2.imencode(ext, a)
+    except cv2.error as exc:
+        reason = str(exc).strip().splitlines()[-1] if str(exc).strip() else "OpenCV refused"
+        raise ImageError(f"{label}: OpenCV cannot write this image as {ext!r}: {reason}") from None
     if not ok:
-        raise ImageError(f"{os.fspath(path)}: cannot encode an image as {ext!r}")
+        raise ImageError(f"{label}: OpenCV cannot write this image as {ext!r}")
     with atomic_path(path) as tmp:
         buf.tofile(tmp)
