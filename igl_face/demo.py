@@ -3,7 +3,17 @@
 The demo is a list of steps, ``STEPS``; each is a function of a ``DemoContext`` that writes files into
 ``ctx.out``, returns their paths and reports one line through ``ctx.log``. A step that lacks what it
 needs (the shared data, an optional mesh) raises ``SkipStep`` with the reason, which is printed, and
-the demo goes on. A step is added with ``demo_step``::
+the demo goes on. A step that fails (a corrupted model) is reported as failed, the others still run,
+and ``run_demo`` raises ``DemoFailed`` at the end.
+
+The face steps need the Surrey Face Model and a sample photo. The ``fetch`` step downloads what is
+missing (the model and ``image_0010.png``/``.pts`` from the pinned eos commit, each file checked
+against its SHA-256), saying in one line what, how big and under which licence; without network it
+says in one line what it could not fetch, the face steps are skipped silently and the mesh steps
+still run. ``offline=True`` (``igl-face demo --offline``) downloads nothing. Then ``fit`` fits the
+photo and writes the overlay, ``face-ik`` deforms the fitted face with Face IK (a smile), ``edit``
+edits the photo by dragging the mouth corners, and ``swap-mouth`` puts the edited photo's mouth into
+the original photo. A step is added with ``demo_step``::
 
     @demo_step("deform", after="simplify")
     def _deform(ctx: DemoContext) -> list[Path]: ...
@@ -23,16 +33,37 @@ from igl_face.errors import IglFaceError
 
 
 class SkipStep(Exception):
-    """Raised by a demo step that cannot run here; the message says why."""
+    """Raised by a demo step that cannot run here; the message says why (``quiet``: said already)."""
+
+    def __init__(self, reason: str, *, quiet: bool = False) -> None:
+        super().__init__(reason)
+        self.quiet = quiet
+
+
+class DemoFailed(IglFaceError):
+    """Some demo steps failed (their reasons were logged); ``paths`` is what the others wrote."""
+
+    def __init__(self, failed: list[str], paths: list[Path]) -> None:
+        super().__init__(f"demo step(s) failed: {', '.join(failed)} (reasons above)")
+        self.failed = failed
+        self.paths = paths
 
 
 @dataclass
 class DemoContext:
-    """What the steps share: the output folder, a one-line logger and results of earlier steps."""
+    """What the steps share: the output folder, a one-line logger and results of earlier steps.
+
+    ``offline``: download nothing; ``quiet``: no progress bars; ``base_urls``: ``{"sfm": URL,
+    "photo": URL}`` to download from instead of GitHub (tests serve them on 127.0.0.1).
+    """
 
     out: Path
     log: Callable[[str], None] = print
     state: dict[str, Any] = field(default_factory=dict)
+    offline: bool = False
+    quiet: bool = False
+    base_urls: dict[str, str] = field(default_factory=dict)
+    timeout: float = 30.0
 
 
 Step = Callable[[DemoContext], list[Path]]
@@ -59,8 +90,15 @@ def run_demo(
     *,
     steps: list[str] | None = None,
     log: Callable[[str], None] = print,
+    offline: bool = False,
+    quiet: bool = False,
+    base_urls: dict[str, str] | None = None,
+    timeout: float = 30.0,
 ) -> list[Path]:
-    """Run the demo steps (all, or those named in ``steps``) and return every path written."""
+    """Run the demo steps (all, or those named in ``steps``) and return every path written.
+
+    Raises ``DemoFailed`` (after running every step) when a step failed rather than skipped.
+    """
     known = [n for n, _ in STEPS]
     if steps is not None:
         unknown = [s for s in steps if s not in known]
@@ -71,17 +109,26 @@ def run_demo(
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise IglFaceError(f"cannot create the demo folder {out}: {exc.strerror or exc}") from None
-    ctx = DemoContext(out, log)
+    ctx = DemoContext(out, log, offline=offline, quiet=quiet, base_urls=dict(base_urls or {}),
+                      timeout=timeout)
     written: list[Path] = []
+    failed: list[str] = []
     for name, fn in list(STEPS):
         if steps is not None and name not in steps:
             continue
         try:
             paths = fn(ctx)
         except SkipStep as why:
-            log(f"[{name}] skipped: {why}")
+            if not why.quiet:
+                log(f"[{name}] skipped: {why}")
+            continue
+        except IglFaceError as exc:
+            log(f"[{name}] failed: {exc}")
+            failed.append(name)
             continue
         written += paths
+    if failed:
+        raise DemoFailed(failed, written)
     return written
 
 
@@ -231,54 +278,244 @@ def _compare(ctx: DemoContext) -> list[Path]:
     return paths
 
 
+# ---- the face steps: the model and the sample photo ----------------------------------------------
+SAMPLE = "image_0010"
+
+
+def _model_folder() -> Path | None:
+    """Where the Surrey Face Model's files are found (data folder, then cache), or None."""
+    from igl_face.data import search_dirs
+    from igl_face.fitting.model_io import SOURCES
+
+    shape = next(iter(SOURCES["sfm"]["files"]))
+    for d in search_dirs():
+        if (d / "sfm" / shape).is_file():
+            return d / "sfm"
+    return None
+
+
+def _photo_files() -> tuple[Path, Path] | None:
+    from igl_face.data import find
+
+    photo, pts = find(f"faces/{SAMPLE}.png"), find(f"faces/{SAMPLE}.pts")
+    return (photo, pts) if photo is not None and pts is not None else None
+
+
+def _megabytes(spec: dict[str, Any], names: Any) -> float:
+    return sum(spec["sizes"][n] for n in names) / 1e6
+
+
+@demo_step("fetch")
+def _fetch(ctx: DemoContext) -> list[Path]:
+    """Download the Surrey Face Model and the sample photo if they are missing (SHA-256 checked)."""
+    from igl_face.data import cache_dir
+    from igl_face.fitting.model_io import (
+        EOS_COMMIT,
+        SAMPLE_PHOTO,
+        SOURCES,
+        fetch_model,
+        fetch_sample_photo,
+        missing_files,
+    )
+
+    sfm = SOURCES["sfm"]
+    folder = _model_folder()
+    # a copy in the cache (ours) with damaged files is repaired; one in the data folder is the user's
+    model_todo = (list(sfm["files"]) if folder is None else
+                  list(missing_files(sfm, folder)) if folder.parent == cache_dir() else [])
+    photo_todo = list(SAMPLE_PHOTO["files"]) if _photo_files() is None else []
+    if not model_todo and not photo_todo:
+        ctx.state["face_ready"] = True
+        return []
+    what, short = [], []
+    if model_todo:
+        short.append("the Surrey Face Model")
+        what.append(f"the Surrey Face Model ({len(model_todo)} files, {_megabytes(sfm, model_todo):.1f} MB)")
+    if photo_todo:
+        short.append("the sample photo")
+        what.append(f"the sample photo {SAMPLE}.png with its landmarks "
+                    f"({_megabytes(SAMPLE_PHOTO, photo_todo):.1f} MB)")
+    listing = " and ".join(what)
+    if ctx.offline:
+        ctx.log(f"[fetch] offline: not downloading {listing}; the face steps are skipped")
+        ctx.state["face_ready"] = False
+        return []
+    licences = sfm["licence"] if model_todo else SAMPLE_PHOTO["licence"]
+    ctx.log(f"[fetch] downloading {listing} from github.com/patrikhuber/eos at {EOS_COMMIT[:7]} into "
+            f"{cache_dir()}; licence: {licences}")
+    try:
+        if model_todo:
+            fetch_model("sfm", base_url=ctx.base_urls.get("sfm"), timeout=ctx.timeout, quiet=ctx.quiet)
+        if photo_todo:
+            fetch_sample_photo(base_url=ctx.base_urls.get("photo"), timeout=ctx.timeout, quiet=ctx.quiet)
+    except IglFaceError as exc:
+        ctx.log(f"[fetch] could not fetch {' and '.join(short)} ({exc}); the face steps are skipped")
+        ctx.state["face_ready"] = False
+        return []
+    ctx.state["face_ready"] = True
+    return []
+
+
+def _need_face(ctx: DemoContext) -> None:
+    if ctx.state.get("face_ready") is False:
+        raise SkipStep("the model or the sample photo could not be fetched", quiet=True)
+
+
+def _sample_photo(ctx: DemoContext) -> tuple[np.ndarray, np.ndarray]:
+    from igl_face.fitting.landmarks import load_landmarks
+    from igl_face.image import read_image
+
+    if "photo" not in ctx.state:
+        files = _photo_files()
+        if files is None:
+            raise SkipStep(f"faces/{SAMPLE}.png and .pts are not in the data folder or the cache "
+                           "(run the demo without --offline to download them)")
+        ctx.state["photo"] = (read_image(files[0]), load_landmarks(files[1]))
+    return ctx.state["photo"]
+
+
+def _sfm(ctx: DemoContext) -> Any:
+    from igl_face.fitting.model_io import load_model
+
+    if _model_folder() is None:
+        raise SkipStep("the Surrey Face Model is not installed (run the demo without --offline, "
+                       "or igl-face fetch-model sfm)")
+    return load_model("sfm")  # a corrupted model raises ModelError: the step fails, saying so
+
+
 @demo_step("fit")
 def _fit(ctx: DemoContext) -> list[Path]:
     """The face model fitted to a photo's landmarks: mesh, parameters and an overlay picture."""
     import json
 
-    from igl_face.data import find
-    from igl_face.files import write_text
+    from igl_face.files import StagedOutputs, write_text
     from igl_face.fitting.api import fit
-    from igl_face.fitting.landmarks import load_landmarks
-    from igl_face.fitting.model_io import load_model
-    from igl_face.image import image_size, read_image, write_image
+    from igl_face.image import image_size, write_image
     from igl_face.image.overlay import draw_fit
     from igl_face.mesh import save_mesh
 
-    photo, pts = find("faces/image_0010.png"), find("faces/image_0010.pts")
-    try:
-        model = load_model("sfm")
-    except IglFaceError as exc:
-        raise SkipStep(str(exc)) from None
-    if photo is None or pts is None:
-        raise SkipStep("faces/image_0010.png and .pts are not in the data folder (set IGL_FACE_DATA)")
-    img = read_image(photo)
-    result = fit(load_landmarks(pts), image_size(img), model=model)
-    out = ctx.out / "fit-image_0010"
-    out.mkdir(exist_ok=True)
-    paths = [out / "mesh.obj", out / "fit.json", out / "overlay.png"]
-    save_mesh(result.mesh, paths[0])
-    write_text(paths[1], json.dumps(result.to_dict(), indent=1))
-    write_image(paths[2], draw_fit(img, result))
+    _need_face(ctx)
+    model = _sfm(ctx)
+    img, lm = _sample_photo(ctx)
+    result = fit(lm, image_size(img), model=model)
+    out = ctx.out / f"fit-{SAMPLE}"
+    with StagedOutputs(out) as stage:
+        save_mesh(result.mesh, stage.path("mesh.obj"))
+        write_text(stage.path("fit.json"), json.dumps(result.to_dict(), indent=1))
+        write_image(stage.path("overlay.png"), draw_fit(img, result))
     ctx.state["fit"] = result
-    ctx.log(f"[fit] image_0010: {result.iterations} iterations, rms residual {result.rms_residual:.2f} px, "
-            f"{result.timings['total'] * 1e3:.1f} ms -> {_rel(ctx, out)}/")
-    return paths
+    ctx.log(f"[fit] {SAMPLE}: {result.iterations} iterations, rms residual {result.rms_residual:.2f} px, "
+            f"{result.timings['total'] * 1e3:.1f} ms -> {_rel(ctx, out)}/ (mesh.obj, fit.json, overlay.png)")
+    return stage.written
 
 
 @demo_step("face-ik")
 def _face_ik(ctx: DemoContext) -> list[Path]:
-    """Every deformer, Face IK included, on a smile dragged on the model's mean face."""
-    from igl_face.deform.compare import compare, model_face_setup
+    """Every deformer, Face IK included, on a smile dragged on the fitted face (the model's mean
+    face when there is no fit)."""
+    from igl_face.deform.compare import SFM_DIAGONAL, SMILE, compare, model_face_setup
+    from igl_face.deform.handles import Handles
 
-    try:
-        mesh, handles = model_face_setup("sfm")
-    except IglFaceError as exc:
-        raise SkipStep(str(exc)) from None
-    report = compare(mesh, handles, case="model face: ten landmark handles, a smile")
+    _need_face(ctx)
+    fitted = ctx.state.get("fit")
+    if fitted is not None:
+        mesh, model = fitted.mesh, fitted.model
+        lms = np.array(sorted(SMILE))
+        idx = model.landmark_vertices[lms - 1]
+        moves = np.array([SMILE[i] for i in lms]) * (mesh.bbox_diagonal / SFM_DIAGONAL)
+        handles = Handles.from_vertices(idx, mesh.V[idx] + moves, groups=lms)
+        what = f"the face fitted to {SAMPLE}"
+    else:
+        mesh, handles = model_face_setup(_sfm(ctx))
+        what = "the model's mean face"
+    report = compare(mesh, handles, case=f"{what}: ten landmark handles, a smile")
     paths = list(report.write(ctx.out / "compare-face").values())
     ik = report.results.get("face-ik")
     extra = f"; face-ik solve {ik.metrics['solve_seconds'] * 1e3:.2f} ms" if ik else ""
-    ctx.log(f"[face-ik] model face ({mesh.n_vertices} vertices), {len(report.results)} methods{extra} "
+    ctx.log(f"[face-ik] {what} ({mesh.n_vertices} vertices), {len(report.results)} methods{extra} "
             f"-> {_rel(ctx, paths[0].parent)}/")
     return paths
+
+
+MOUTH_CORNERS = (48, 54)
+"""ibug points 49 and 55 (0-based 48, 54): the mouth corners the demo's edit drags."""
+
+
+def forward_landmarks(landmarks: np.ndarray, displacement: np.ndarray, rounds: int = 20) -> np.ndarray:
+    """Where ``landmarks (68,2)`` of a photo are in its warped copy, given the warp's backward
+    ``displacement (h,w,2)`` (output pixel ``x`` shows source pixel ``x + displacement[x]``).
+
+    Solves ``x + d(x) = l`` by fixed-point iteration ``x <- l - d(x)`` (the warp is smooth and
+    small, so this converges), with ``d`` sampled at the nearest pixel.
+    """
+    L = np.asarray(landmarks, np.float64)
+    h, w = displacement.shape[:2]
+    x = L.copy()
+    ok = np.isfinite(L).all(axis=1)
+    for _ in range(rounds):
+        c = np.clip(np.round(x[ok, 0] - 0.5).astype(int), 0, w - 1)
+        r = np.clip(np.round(x[ok, 1] - 0.5).astype(int), 0, h - 1)
+        x[ok] = L[ok] - displacement[r, c].astype(np.float64)
+    return x
+
+
+@demo_step("edit")
+def _edit(ctx: DemoContext) -> list[Path]:
+    """The sample photo edited with Face IK: both mouth corners dragged up and out (a smile)."""
+    import json
+
+    from igl_face.apps.edit import edit_photo
+    from igl_face.apps.photo import preview
+    from igl_face.files import StagedOutputs, write_text
+    from igl_face.image import write_image
+
+    _need_face(ctx)
+    model = _sfm(ctx)
+    img, lm = _sample_photo(ctx)
+    a, b = lm[MOUTH_CORNERS[0]], lm[MOUTH_CORNERS[1]]
+    width = float(np.linalg.norm(b - a))
+    out_a = a + np.array([-0.12, -0.10]) * width
+    out_b = b + np.array([0.12, -0.10]) * width
+    drags = [(*a, *out_a), (*b, *out_b)]
+    res = edit_photo(img, lm, drags, method="face-ik", model=model, fit=ctx.state.get("fit"))
+    out = ctx.out / f"edit-{SAMPLE}"
+    with StagedOutputs(out) as stage:
+        write_image(stage.path("edited.png"), res.image)
+        write_image(stage.path("before-after.png"), preview(img, res.image, labels=("before", "after")))
+        write_text(stage.path("edit.json"), json.dumps(res.to_dict(), indent=1) + "\n")
+    ctx.state["edited"] = (res.image, forward_landmarks(lm, res.displacement))
+    errs = ", ".join(f"{e:.1f}" for e in res.errors)
+    ctx.log(f"[edit] {SAMPLE}: mouth corners dragged {0.16 * width:.0f} px up and out with face-ik, "
+            f"reached to {errs} px -> {_rel(ctx, out)}/")
+    return stage.written
+
+
+@demo_step("swap-mouth")
+def _swap_mouth(ctx: DemoContext) -> list[Path]:
+    """The edited photo's (smiling) mouth put into the original photo, Poisson-blended."""
+    import json
+
+    from igl_face.apps.mouth import swap_mouth
+    from igl_face.files import StagedOutputs, write_text
+    from igl_face.fitting.landmarks import MIRROR
+    from igl_face.image import write_image
+
+    _need_face(ctx)
+    model = _sfm(ctx)
+    img, lm = _sample_photo(ctx)
+    if "edited" in ctx.state:
+        src, src_lm = ctx.state["edited"]
+        what = "the edited photo"
+    else:  # the edit step did not run: the mirrored photo is the second image
+        src = np.ascontiguousarray(img[:, ::-1])
+        src_lm = lm[MIRROR].copy()
+        src_lm[:, 0] = img.shape[1] - src_lm[:, 0]
+        what = "the mirrored photo"
+    res = swap_mouth(src, src_lm, img, lm, model=model, target_fit=ctx.state.get("fit"))
+    out = ctx.out / f"swap-mouth-{SAMPLE}"
+    with StagedOutputs(out) as stage:
+        write_image(stage.path("swapped.png"), res.image)
+        write_text(stage.path("swap.json"), json.dumps(res.info, indent=1, default=str) + "\n")
+    ctx.log(f"[swap-mouth] the mouth of {what} put into {SAMPLE}: {res.info['pixels']} pixels replaced "
+            f"-> {_rel(ctx, out)}/")
+    return stage.written

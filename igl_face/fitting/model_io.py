@@ -115,7 +115,7 @@ def check_pinned_file(path: str | os.PathLike[str], data: bytes | None = None) -
             raise ModelError(
                 f"{os.fspath(path)}: corrupted: it has the name and size of the pinned {source} file "
                 f"but not its SHA-256 (got {got[:12]}..., expected {sha[:12]}...); fetch a fresh copy "
-                f"(igl-face fetch-model {source}) or, for a model of your own, give it another name"
+                f"(igl-face fetch-model {source})"
             )
         return
 
