@@ -165,6 +165,9 @@ def _check_plugin_class(cls: object, kind: str, name: str) -> None:
         raise PluginError(f"entry point '{name}' of kind '{kind}' is not an igl_face Plugin class")
     if cls.kind != kind:
         raise PluginError(f"plugin '{name}' declares kind '{cls.kind}', registered as '{kind}'")
+    from igl_face.capabilities import check_capabilities
+
+    check_capabilities(cls, kind, name)
 
 
 registry = Registry()

@@ -161,3 +161,49 @@ def test_broken_plugin_does_not_break_the_others(fake_dist):
     h = Handles.at_rest(mesh.V, [0, 1])
     d = fake_dist.create("deformer", "mean-shift")
     assert np.allclose(d.deform(mesh, h), mesh.V)
+
+
+# ---- capabilities are validated at registration ----------------------------------------------------
+def test_unknown_capability_is_refused_at_registration():
+    from igl_face.deform import Deformer
+
+    class Typo(Deformer):
+        """A deformer whose capability is misspelt."""
+
+        name = "typo"
+        capabilities = frozenset({"soft_handle", "rigid_invariant"})
+
+        def prepare(self, mesh, handles):
+            raise NotImplementedError
+
+    r = Registry()
+    with pytest.raises(PluginError, match=r"unknown capability 'soft_handle'; did you mean 'soft_handles'"):
+        r.register(Typo)
+    assert "typo" not in r.names("deformer")
+
+    class WrongKind(Typo):
+        """A camera's capability on a deformer."""
+
+        name = "wrong-kind"
+        capabilities = frozenset({"affine"})
+
+    with pytest.raises(PluginError, match=r"unknown capability 'affine'.*Known for deformer: soft_handles"):
+        r.register(WrongKind)
+
+    class AString(Typo):
+        """Capabilities given as one string (a classic slip: set("abc") would be letters)."""
+
+        name = "a-string"
+        capabilities = "iterative"
+
+    with pytest.raises(PluginError, match="capabilities must be a frozenset of names"):
+        r.register(AString)
+
+
+def test_every_registered_plugin_declares_known_capabilities():
+    from igl_face.capabilities import CAPABILITIES
+
+    assert not [f for f in registry.failures() if "capabilit" in f.error]
+    for kind in KINDS:
+        for name in registry.names(kind):
+            assert registry.get(kind, name).capabilities <= set(CAPABILITIES[kind]), (kind, name)

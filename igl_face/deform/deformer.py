@@ -18,19 +18,14 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from igl_face.capabilities import CAPABILITIES as _ALL_CAPABILITIES
 from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError, HandleError
 from igl_face.mesh import Mesh
 from igl_face.plugin import Plugin
 
-CAPABILITIES = {
-    "soft_handles": "handles may carry weights (soft constraints)",
-    "surface_handles": "handles may sit at surface points (a face and barycentric coordinates)",
-    "rigid_invariant": "a rigid motion of mesh and targets moves the result by the same motion",
-    "needs_model": "the mesh must be a morphable-model instance (Mesh.instance)",
-    "iterative": "solve iterates and accepts an initial guess",
-    "approximate_handles": "handles are met in the least-squares sense, not exactly",
-}
+CAPABILITIES = _ALL_CAPABILITIES["deformer"]
+"""What a deformer may declare (``igl_face.capabilities``); the registry refuses any other name."""
 
 
 class PreparedDeformation(ABC):
