@@ -250,17 +250,17 @@ class StagedOutputs:
         # out_dir was not created if it did not exist
 
     Files are written into a hidden staging folder beside ``folder`` (``.igl-face-tmp-<pid>-...``)
-    and moved in by ``os.replace`` once the block succeeds. ``folder`` keeps a hidden list of the
-    files the last run put there (``.igl-face-outputs``); files of an earlier run that this run
-    does not write again are removed, so two runs into one folder never mix their outputs (files
-    igl-face did not write are never touched). ``folder=None`` stages files named by full path
-    (``stage.path_for(target)``) in their own folders.
+    and moved in by ``os.replace`` once the block succeeds, holding an exclusive lock on ``folder``
+    so that two runs finishing at once do not interleave their files. ``owns`` names the glob
+    patterns of files the command writes a varying number of (``"mesh_*.obj"``): files matching
+    them that this run does not write are an earlier run's and are removed, so two runs into one
+    folder never mix their outputs (other files are never touched). ``folder=None`` stages files
+    named by full path (``stage.path_for(target)``) beside their targets.
     """
 
-    MANIFEST = ".igl-face-outputs"
-
-    def __init__(self, folder: str | os.PathLike[str] | None = None) -> None:
+    def __init__(self, folder: str | os.PathLike[str] | None = None, *, owns: Sequence[str] = ()) -> None:
         self.folder = Path(folder).expanduser() if folder is not None else None
+        self.owns = tuple(owns)
         self._staged: dict[Path, Path] = {}
         self._dirs: list[Path] = []
         self.written: list[Path] = []
@@ -320,31 +320,43 @@ class StagedOutputs:
         try:
             if self.folder is not None:
                 self.folder.mkdir(parents=True, exist_ok=True)
-            for target, staged in self._staged.items():
-                target.parent.mkdir(parents=True, exist_ok=True)
-                if target.is_dir():
-                    raise IglFaceError(f"{display_path(target)}: cannot write: a folder is in the way")
-                os.replace(staged, target)
-                self.written.append(target)
+            with _folder_lock(self.folder):
+                for target, staged in self._staged.items():
+                    target.parent.mkdir(parents=True, exist_ok=True)
+                    if target.is_dir():
+                        raise IglFaceError(f"{display_path(target)}: cannot write: a folder is in the way")
+                    os.replace(staged, target)
+                    self.written.append(target)
+                if self.folder is not None:
+                    ours = {t.resolve() for t in self._staged}
+                    for pattern in self.owns:
+                        for old in self.folder.glob(pattern):
+                            if old.resolve() not in ours and old.is_file():
+                                old.unlink()
         except OSError as exc:
             raise IglFaceError(f"{display_path(exc.filename or self.folder or '.')}: cannot write: "
                                f"{exc.strerror or exc}") from None
-        if self.folder is not None:
-            self._write_manifest()
 
-    def _write_manifest(self) -> None:
-        assert self.folder is not None
-        mpath = self.folder / self.MANIFEST
-        ours = sorted(t.name for t in self._staged if t.parent == self.folder)
-        try:
-            before = json.loads(mpath.read_text("utf-8")) if mpath.is_file() else []
-        except (OSError, ValueError):
-            before = []
-        for name in before if isinstance(before, list) else []:
-            if isinstance(name, str) and name not in ours and "/" not in name and not name.startswith("."):
-                with contextlib.suppress(OSError):
-                    (self.folder / name).unlink()
-        write_text(mpath, json.dumps(ours) + "\n")
+
+@contextlib.contextmanager
+def _folder_lock(folder: Path | None) -> Iterator[None]:
+    """An exclusive ``flock`` on ``folder`` (nothing where folders cannot be locked)."""
+    if folder is None:
+        yield
+        return
+    try:
+        import fcntl
+
+        fd = os.open(folder, os.O_RDONLY)
+    except (ImportError, OSError):
+        yield
+        return
+    try:
+        with contextlib.suppress(OSError):
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
 
 
 def is_temporary(path: str | os.PathLike[str]) -> bool:

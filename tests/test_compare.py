@@ -67,12 +67,13 @@ def extra_plugins():
         registry.unregister("deformer", cls.name)
 
 
-def test_every_registered_method_runs_or_is_skipped_with_reason(face_case, extra_plugins):
+def test_every_registered_method_runs_is_skipped_or_failed_with_reason(face_case, extra_plugins):
     mesh, handles = face_case
     report = compare(mesh, handles)
-    assert set(report.results) | set(report.skipped) == set(registry.names("deformer"))
+    assert set(report.results) | set(report.skipped) | set(report.failed) == set(registry.names("deformer"))
     assert report.skipped["test-refuses"] == "test-refuses never applies"
-    assert report.skipped["test-broken"].startswith("failed: RuntimeError: boom")
+    assert "test-broken" not in report.skipped  # a crash is not "does not apply"
+    assert report.failed["test-broken"] == "RuntimeError in solve: boom"
     assert "face-ik" in report.results
     for name, r in report.results.items():
         assert set(METRICS) <= set(r.metrics), name
@@ -124,7 +125,8 @@ def test_write_report_files(face_case, extra_plugins, tmp_path):
         assert f"| `{name}` |" in md
     assert "test-refuses never applies" in md
     img = imread(paths["report.png"])
-    n_panels = 1 + len(report.results) + len(report.skipped)
+    assert doc["failed"] == {"test-broken": "RuntimeError in solve: boom"} and "Failed:" in md
+    n_panels = 1 + len(report.results) + len(report.skipped) + len(report.failed)
     w, h = figure_size(n_panels)
     assert img.shape[:2] == (h, w)
     rest = img[int(0.2 * h):int(0.9 * h), : w // min(n_panels, 5), :3]
@@ -213,3 +215,74 @@ def test_package_level_compare_is_the_function(face_case):
     mesh, handles = face_case
     report = igl_face.compare(mesh, handles, methods=["face-ik"])
     assert list(report.results) == ["face-ik"]
+
+
+class Counting(Deformer):
+    """A deformer that counts its prepares (to see that no work started)."""
+
+    name = "test-counting"
+    capabilities = frozenset({"soft_handles", "surface_handles"})
+    prepared = 0
+
+    def __init__(self, *, scale: float = 1.0) -> None:
+        self.scale = scale
+
+    def prepare(self, mesh, handles):
+        if not isinstance(self.scale, float):
+            raise TypeError("scale must be a float")
+        type(self).prepared += 1
+        return registry.create("deformer", "biharmonic").prepare(mesh, handles)
+
+
+@pytest.fixture
+def counting():
+    Counting.prepared = 0
+    registry.register(Counting)
+    yield Counting
+    registry.unregister("deformer", Counting.name)
+
+
+def test_a_bad_parameter_is_refused_before_any_work(face_case, counting):
+    mesh, handles = face_case
+    with pytest.raises(PluginError, match=r"compare: .*no parameter"):
+        compare(mesh, handles, methods=["test-counting", "face-ik"], params={"face-ik": {"sigmaa": 1.0}})
+    assert counting.prepared == 0
+
+
+def test_cli_bad_parameter_exit_2_nothing_written(face_case, counting, tmp_path, capsys):
+    from igl_face.cli import main
+    from igl_face.mesh import save_mesh
+
+    mesh, handles = face_case
+    save_mesh(Mesh(mesh.V, mesh.F), tmp_path / "m.obj")
+    from igl_face.deform import handles_io
+
+    handles_io.write(tmp_path / "h.json", handles)
+    out = tmp_path / "report"
+    code = main(["compare", str(tmp_path / "m.obj"), "--handles", str(tmp_path / "h.json"), "--out", str(out),
+                 "--methods", "test-counting,arap", "--param", "arap.iterationz=3"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("igl-face: error: ") and err.count("\n") == 1
+    assert not out.exists() and counting.prepared == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["h.json", "m.obj"]
+
+
+def test_cli_crashing_method_complete_report_nonzero_exit(face_case, extra_plugins, tmp_path, capsys):
+    from igl_face.cli import main
+    from igl_face.deform import handles_io
+    from igl_face.mesh import save_mesh
+
+    mesh, handles = face_case
+    save_mesh(Mesh(mesh.V, mesh.F), tmp_path / "m.obj")
+    handles_io.write(tmp_path / "h.json", handles)
+    out = tmp_path / "report"
+    code = main(["compare", str(tmp_path / "m.obj"), "--handles", str(tmp_path / "h.json"), "--out", str(out),
+                 "--methods", "biharmonic,test-broken,face-ik"])
+    cap = capsys.readouterr()
+    assert code == 1
+    last = cap.err.strip().splitlines()[-1]
+    assert last.startswith("igl-face: error: compare: 1 method(s) failed: test-broken")
+    doc = json.loads((out / "report.json").read_text())
+    assert set(doc["methods"]) == {"biharmonic"} and set(doc["failed"]) == {"test-broken"}
+    assert "morphable-model instance" in doc["skipped"]["face-ik"]  # the only skip: does not apply
+    assert sorted(p.name for p in out.iterdir()) == ["report.json", "report.md", "report.png"]

@@ -8,6 +8,7 @@ exits with status 2; no traceback reaches the user for a mistake of theirs.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
 import sys
@@ -71,6 +72,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from igl_face.files import Terminated, display_path, install_signal_handlers
 
     install_signal_handlers()
+    with contextlib.suppress(AttributeError, ValueError):  # file names that are not UTF-8 print as bytes
+        sys.stdout.reconfigure(errors="surrogateescape")  # type: ignore[union-attr]
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

@@ -32,7 +32,7 @@ import numpy as np
 from igl_face.cli.options import count
 from igl_face.deform.handles import Handles
 from igl_face.errors import HandleError, IglFaceError, PluginError
-from igl_face.files import refuse_overwrite, write_text
+from igl_face.files import display_path, refuse_overwrite, write_text
 from igl_face.mesh import Mesh
 
 
@@ -214,7 +214,7 @@ def run_compare(args: argparse.Namespace) -> int:
         if i and os.path.exists(i):
             refuse_overwrite(out, i)
     mesh, handles, inputs, case = load_case(args.mesh, args.handles, args.move)
-    report = compare(mesh, handles, methods=methods, params=params, case=case)
+    report = compare(mesh, handles, methods=methods, params=params, case=display_path(case))
     paths = write_report(report, out, inputs=inputs, max_faces=args.max_faces, view=args.view)
     for name, r in report.results.items():
         m = {k: format_number(r.metrics[k]) for k in ("solve_seconds", "handle_error", "arap_energy")}
@@ -222,5 +222,10 @@ def run_compare(args: argparse.Namespace) -> int:
               f"ARAP energy {m['arap_energy']}")
     for name, why in report.skipped.items():
         print(f"{name}: skipped: {why}", file=sys.stderr)
-    print("wrote " + ", ".join(str(p) for p in paths.values()))
+    print("wrote " + ", ".join(display_path(p) for p in paths.values()))
+    if report.failed:
+        print(f"igl-face: error: compare: {len(report.failed)} method(s) failed: "
+              + "; ".join(f"{n}: {why}" for n, why in report.failed.items()) + " (the report lists them)",
+              file=sys.stderr)
+        return 1
     return 0

@@ -144,7 +144,7 @@ def run_multi(args: argparse.Namespace) -> int:
     d = r.to_dict()
     for k, v in enumerate(d["views"]):
         v["image_path"], v["landmarks_path"] = _text_path(args.image[k]), _text_path(args.landmarks[k])
-    with StagedOutputs(out) as stage:  # every file or none
+    with StagedOutputs(out, owns=("mesh_*.obj", "overlay_*.png")) as stage:  # every file or none
         save_mesh(model.mesh(r.identity), stage.path(paths[0].name))
         write_text(stage.path(paths[1].name), json.dumps(d, indent=1))
         views = zip(imgs, r.views, strict=True)

@@ -1,9 +1,13 @@
 """Run every registered deformer on the same case and compare them.
 
-``compare(mesh, handles)`` prepares and solves each deformer in the registry (or the ones named),
-skipping, with the reason, those that cannot apply (a method that needs a morphable-model
-instance on a plain mesh, surface-point or soft handles for a method that does not declare them,
-a ``DeformError`` from ``prepare``). For each method it records::
+``compare(mesh, handles)`` prepares and solves each deformer in the registry (or the ones named).
+Every method is created first, so that a bad parameter is refused (``PluginError``) before any
+work. A method that does not apply is skipped, with the reason: its declared capabilities exclude
+the case (a method that needs a morphable-model instance on a plain mesh, surface-point or soft
+handles for a method that does not declare them), or its ``prepare`` refuses the case with a
+``DeformError`` or ``HandleError``. A method that crashes (any other exception, or a solve that
+returns no finite result) is recorded as failed, with the error, and the report stays complete;
+``report.failed`` lists them (the CLI then exits with status 1). For each method it records::
 
     prepare_seconds, solve_seconds          wall-clock, after a warm-up on a tiny mesh (so that JIT
                                             compilation is not counted); solve: the fastest of up to 5
@@ -41,7 +45,7 @@ import numpy as np
 from igl_face.deform import arap, metrics
 from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError, HandleError, IglFaceError, MeshError, PluginError
-from igl_face.files import refuse_overwrite, write_text
+from igl_face.files import write_text
 from igl_face.jsonable import jsonable
 from igl_face.mesh import Mesh
 from igl_face.registry import registry
@@ -59,6 +63,9 @@ METRICS = (
 """The numbers recorded for every method that ran, in report order."""
 
 REPORT_FILES = ("report.json", "report.md", "report.png")
+
+PROGRESS_VERTICES = 50_000
+"""Meshes with at least this many vertices get a progress bar over the methods (on a terminal)."""
 
 
 @dataclass
@@ -87,6 +94,7 @@ class ComparisonReport:
     results: dict[str, MethodResult]
     skipped: dict[str, str]
     case: str = ""
+    failed: dict[str, str] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         h = self.handles
@@ -100,6 +108,7 @@ class ComparisonReport:
             "metrics": list(METRICS),
             "methods": {n: r.to_json() for n, r in self.results.items()},
             "skipped": dict(self.skipped),
+            "failed": dict(self.failed),
         }
 
     def to_markdown(self) -> str:
@@ -132,8 +141,10 @@ def compare(
 
     Returns
     -------
-    A ``ComparisonReport``; methods that cannot apply are in ``report.skipped`` with the reason.
+    A ``ComparisonReport``; methods that do not apply are in ``report.skipped`` with the reason,
+    methods that crashed in ``report.failed`` with the error.
     """
+    from igl_face.progress import progress
     if not isinstance(mesh, Mesh):
         raise MeshError(f"compare: mesh must be an igl_face.Mesh, got {type(mesh).__name__}")
     handles.check(mesh.n_vertices)
@@ -145,27 +156,37 @@ def compare(
         raise PluginError(f"compare: parameters given for methods not compared: {', '.join(unknown)}")
     results: dict[str, MethodResult] = {}
     skipped: dict[str, str] = {}
-    for name in names:
+    failed: dict[str, str] = {}
+    deformers: dict[str, Any] = {}
+    for name in names:  # every method and parameter checked before any work
+        cls = registry.get("deformer", name)
+        try:
+            deformers[name] = registry.create("deformer", name, **dict(params.get(name, {})))
+        except PluginError as exc:
+            raise PluginError(f"compare: {exc}") from None
+    large = mesh.n_vertices >= PROGRESS_VERTICES
+    for name in progress(names, total=len(names), desc="compare", quiet=not large, unit="method"):
         cls = registry.get("deformer", name)
         reason = cannot_apply(cls.capabilities, mesh, handles)
         if reason:
             skipped[name] = reason
             continue
-        try:
-            deformer = registry.create("deformer", name, **dict(params.get(name, {})))
-        except PluginError as exc:
-            raise PluginError(f"compare: {exc}") from None
+        deformer = deformers[name]
         _warm_up(deformer, "needs_model" in cls.capabilities)
         try:
             t0 = time.perf_counter()
             prepared = deformer.prepare(mesh, handles)
             t_prepare = time.perf_counter() - t0
-            V, t_solve = _timed_solve(prepared, t)
-        except (DeformError, HandleError) as exc:
+        except (DeformError, HandleError) as exc:  # the method says it does not apply here
             skipped[name] = str(exc)
             continue
         except Exception as exc:  # a broken plugin must not take the comparison down
-            skipped[name] = f"failed: {type(exc).__name__}: {exc}"
+            failed[name] = f"{type(exc).__name__} in prepare: {exc}"
+            continue
+        try:
+            V, t_solve = _timed_solve(prepared, t)
+        except Exception as exc:  # a crash, or no finite result: the method failed
+            failed[name] = f"{type(exc).__name__} in solve: {exc}"
             continue
         results[name] = MethodResult(
             name=name,
@@ -176,7 +197,7 @@ def compare(
                      **measure(mesh, handles, t, V)},
             info=prepared.info,
         )
-    return ComparisonReport(mesh, handles, np.array(t), results, skipped, case)
+    return ComparisonReport(mesh, handles, np.array(t), results, skipped, case, failed)
 
 
 def measure(mesh: Mesh, handles: Handles, targets: np.ndarray, V: np.ndarray) -> dict[str, float | None]:
@@ -267,8 +288,11 @@ def report_markdown(report: ComparisonReport) -> str:
     if not report.results:
         lines.append("| (no method applied) |" + " |" * (len(head) - 1))
     if report.skipped:
-        lines += ["", "Skipped:", ""]
+        lines += ["", "Skipped (does not apply):", ""]
         lines += [f"- `{n}`: {why}" for n, why in report.skipped.items()]
+    if report.failed:
+        lines += ["", "Failed:", ""]
+        lines += [f"- `{n}`: {why}" for n, why in report.failed.items()]
     lines += ["", "Times follow a warm-up on a tiny mesh (JIT compilation excluded); solve time is the "
               "fastest of up to five solves; energies are of the deformation from "
               "the rest mesh (ARAP: spokes and rims; Dirichlet: of the displacement); area change is "
@@ -297,16 +321,13 @@ def write_report(
     faces and looks from world axis ``view`` (``"+z"``, ...; default: chosen from the mesh's
     shape, ``figures.auto_camera``). Returns ``{file name: path}``.
     """
+    from igl_face.files import StagedOutputs, check_outputs, display_path
+
     out = Path(out_dir).expanduser()
     if out.exists() and not out.is_dir():
-        raise IglFaceError(f"output folder {os.fspath(out_dir)!r} is an existing file; refusing to use it")
+        raise IglFaceError(f"output folder {display_path(out_dir)} is an existing file; refusing to use it")
     paths = {f: out / f for f in REPORT_FILES}
-    for p in paths.values():
-        refuse_overwrite(p, *inputs)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise IglFaceError(f"cannot create output folder {os.fspath(out_dir)!r}: {exc}") from None
+    check_outputs(list(paths.values()), list(inputs))
     from igl_face.deform.render import axis_camera, draw_meshes
 
     camera = axis_camera(view) if view else None
@@ -318,11 +339,13 @@ def write_report(
         arap = format_number(r.metrics["arap_energy"])
         panels.append((name, r.V, f"handle error {format_number(err)} of diag, ARAP {arap}"))
     panels += [(name, None, f"skipped: {why}") for name, why in report.skipped.items()]
-    draw_meshes(paths["report.png"], report.mesh.V, report.mesh.F, panels,
-                rest_points=h.points(report.mesh.V), targets=report.targets, groups=h.groups,
-                max_faces=max_faces, camera=camera, title=report.case)
-    write_text(paths["report.json"], json.dumps(report.to_json(), indent=2, allow_nan=False) + "\n")
-    write_text(paths["report.md"], report.to_markdown())
+    panels += [(name, None, f"failed: {why}") for name, why in report.failed.items()]
+    with StagedOutputs(out) as stage:  # the three files, or none
+        draw_meshes(stage.path("report.png"), report.mesh.V, report.mesh.F, panels,
+                    rest_points=h.points(report.mesh.V), targets=report.targets, groups=h.groups,
+                    max_faces=max_faces, camera=camera, title=display_path(report.case))
+        write_text(stage.path("report.json"), json.dumps(report.to_json(), indent=2, allow_nan=False) + "\n")
+        write_text(stage.path("report.md"), display_path(report.to_markdown()))
     return paths
 
 
