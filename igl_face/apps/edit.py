@@ -86,6 +86,22 @@ class EditResult:
         }
 
 
+def check_drags_in_photo(drags: Any, img: np.ndarray) -> np.ndarray:
+    """``(k,4)`` drags, after checking that each starts and ends on the photo ``img (h,w[,c])``.
+
+    A drag to a point off the photo would move the face out of the picture: an unusable photo,
+    so it is an error (``HandleError`` naming the drag), as is a drag starting off it.
+    """
+    D = _as_drags(drags)
+    h, w = np.asarray(img).shape[:2]
+    for i, (x0, y0, x1, y1) in enumerate(D):
+        for what, x, y in (("starts", x0, y0), ("ends", x1, y1)):
+            if not (0 <= x <= w and 0 <= y <= h):
+                raise HandleError(f"drag {i + 1} {what} at ({x:g}, {y:g}), off the {w}x{h} photo; "
+                                  "drags must start and end on the photo")
+    return D
+
+
 def _as_drags(drags: Any) -> np.ndarray:
     try:
         D = np.asarray(drags, np.float64)
@@ -147,8 +163,8 @@ def edit_photo(
 
     Raises ``DeformError`` when a drag or anchor starts off the face, or the deformer cannot apply.
     """
-    D = _as_drags(drags)
     col, _ = colour_layout(img, "image")
+    D = check_drags_in_photo(drags, col)
     h, w = col.shape[:2]
     if fit is None:
         fit = fit_photo(img, landmarks, model, "landmarks", **(fit_params or {}))

@@ -13,7 +13,7 @@ import numpy as np
 
 from igl_face.cli.options import number
 from igl_face.errors import HandleError, IglFaceError, PluginError
-from igl_face.files import refuse_overwrite, write_text
+from igl_face.files import IMAGE_EXTENSIONS, StagedOutputs, check_outputs, display_path, write_text
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -80,23 +80,23 @@ def run_swap_mouth(args: argparse.Namespace) -> int:
 
     inputs = (args.source, args.source_landmarks, args.target, args.target_landmarks)
     outs = [args.out, side_file(args.out)] + ([args.preview] if args.preview else [])
-    for o in outs:
-        refuse_overwrite(o, *inputs)
+    check_outputs(outs, inputs, extensions={args.out: IMAGE_EXTENSIONS, args.preview: IMAGE_EXTENSIONS})
     src, src_lm = _load_inputs(args.source, args.source_landmarks)
     tgt, tgt_lm = _load_inputs(args.target, args.target_landmarks)
     model = load_model(args.model)
     res = swap_mouth(src, src_lm, tgt, tgt_lm, model=model, carry_expression=not args.no_expression,
                      blend=args.blend, margin=args.margin)
-    info = {"source": os.fspath(args.source), "target": os.fspath(args.target), "output": os.fspath(args.out),
-            **res.info}
-    write_image(args.out, res.image)
-    write_text(side_file(args.out), json.dumps(info, indent=1) + "\n")
-    if args.preview:
-        write_image(args.preview, _crop_preview(tgt, res.image, res.mask))
+    info = {"source": display_path(args.source), "target": display_path(args.target),
+            "output": display_path(args.out), **res.info}
+    with StagedOutputs() as stage:  # the photo, its description and the preview: all or none
+        write_image(stage.path_for(args.out), res.image)
+        write_text(stage.path_for(side_file(args.out)), json.dumps(info, indent=1) + "\n")
+        if args.preview:
+            write_image(stage.path_for(args.preview), _crop_preview(tgt, res.image, res.mask))
     if res.info["pixels"] == 0:
-        print(f"igl-face: warning: the target's mouth region is not visible; {args.out} equals the target",
-              file=sys.stderr)
-    print(f"{args.out}: replaced {res.info['pixels']} pixels (bbox {res.info['bbox']}); "
+        print(f"igl-face: warning: the target's mouth region is not visible; {display_path(args.out)} "
+              "equals the target", file=sys.stderr)
+    print(f"{display_path(args.out)}: replaced {res.info['pixels']} pixels (bbox {res.info['bbox']}); "
           f"region described in {side_file(args.out)}")
     return 0
 
@@ -172,32 +172,39 @@ def run_edit(args: argparse.Namespace) -> int:
     if args.method == "all" and params:
         raise PluginError("--param is for one method; drop it with --method all")
     outs = method_outputs(args.out, methods)
-    for o in [*outs.values(), *([args.preview] if args.preview else [])]:
-        refuse_overwrite(o, args.image, args.landmarks)
+    all_outs = [*outs.values(), *([args.preview] if args.preview else [])]
+    check_outputs(all_outs, [args.image, args.landmarks],
+                  extensions={os.fspath(o): IMAGE_EXTENSIONS for o in all_outs})
     img, lm = _load_inputs(args.image, args.landmarks)
+    from igl_face.apps.edit import check_drags_in_photo
+
+    check_drags_in_photo(drags, img)
     model = load_model(args.model)
     fit = fit_photo(img, lm, model)
     results = {}
-    for m in methods:
-        try:
-            res = edit_photo(img, lm, drags, method=m, anchors=anchors, params=params, fit=fit)
-        except IglFaceError as exc:
-            if args.method != "all":
-                raise
-            print(f"igl-face: warning: {m}: {exc}", file=sys.stderr)
-            continue
-        write_image(outs[m], res.image)
-        results[m] = res
+    with StagedOutputs() as stage:  # every edited photo and the preview, or none
+        for m in methods:
+            try:
+                res = edit_photo(img, lm, drags, method=m, anchors=anchors, params=params, fit=fit)
+            except IglFaceError as exc:
+                if args.method != "all":
+                    raise
+                print(f"igl-face: warning: {m}: {exc}", file=sys.stderr)
+                continue
+            write_image(stage.path_for(outs[m]), res.image)
+            results[m] = res
+        if not results:
+            raise IglFaceError("no deformer could apply these drags")
+        if args.preview:
+            tiles = [r.image for r in results.values()]
+            x0, y0, x1, y1 = _crop_box(img, tiles)
+            pics = [img, *tiles, _handles_picture(img, next(iter(results.values())))]
+            labels = ("original", *results, f"drags (red), reached by {next(iter(results))} (green)")
+            picture = preview(*(t[y0:y1, x0:x1] for t in pics), labels=labels)
+            write_image(stage.path_for(args.preview), picture)
+    for m, res in results.items():
         errs = ", ".join(f"{e:.2f}" for e in res.errors)
-        print(f"{outs[m]}: {m}, drag end reached to {errs} px")
-    if not results:
-        raise IglFaceError("no deformer could apply these drags")
-    if args.preview:
-        tiles = [r.image for r in results.values()]
-        x0, y0, x1, y1 = _crop_box(img, tiles)
-        pics = [img, *tiles, _handles_picture(img, next(iter(results.values())))]
-        labels = ("original", *results, f"drags (red), reached by {next(iter(results))} (green)")
-        write_image(args.preview, preview(*(t[y0:y1, x0:x1] for t in pics), labels=labels))
+        print(f"{display_path(outs[m])}: {m}, drag end reached to {errs} px")
     return 0
 
 

@@ -153,18 +153,23 @@ def translate_case(mesh: Mesh, handles: Handles, moves: list[str], inputs: list[
     from igl_face.deform.compare import translate_groups
 
     if moves:
+        from igl_face.deform.handles import check_reach
+
         handles = translate_groups(handles, parse_moves(moves))
+        check_reach(mesh.V, handles.targets, "--move")
     return mesh, handles, inputs, spec
 
 
 def run_deform(args: argparse.Namespace) -> int:
     from igl_face.deform.compare import measure
+    from igl_face.files import MESH_EXTENSIONS, StagedOutputs, check_outputs
     from igl_face.mesh import save_mesh
     from igl_face.registry import registry
 
-    refuse_overwrite(args.out, args.mesh if os.path.exists(args.mesh) else None, args.handles)
-    if args.info:
-        refuse_overwrite(args.info, args.mesh if os.path.exists(args.mesh) else None, args.handles, args.out)
+    mesh_input = args.mesh if os.path.exists(args.mesh) else None
+    outs = [args.out, *([args.info] if args.info else [])]
+    check_outputs(outs, [mesh_input, args.handles], extensions={args.out: MESH_EXTENSIONS,
+                                                                args.info: (".json",)})
     params = parse_params(args.param)
     deformer = registry.create("deformer", args.method, **params)
     mesh, handles, inputs, _ = load_case(args.mesh, args.handles, args.move)
@@ -175,18 +180,23 @@ def run_deform(args: argparse.Namespace) -> int:
     t1 = time.perf_counter()
     V = prepared.solve(handles.targets)
     t2 = time.perf_counter()
-    save_mesh(mesh.with_vertices(V), args.out)
+    V = np.asarray(V, np.float64)
+    if V.shape != (mesh.n_vertices, 3) or not np.isfinite(V).all():
+        raise IglFaceError(f"{args.method}: the solve gave no finite result for these handles "
+                           f"(targets too far away?); nothing was written")
     m = measure(mesh, handles, handles.targets, V)
     info = prepared.info
-    if args.info:
-        from igl_face.jsonable import jsonable
+    with StagedOutputs() as stage:  # the mesh and its diagnostics: both or neither
+        save_mesh(mesh.with_vertices(V), stage.path_for(args.out))
+        if args.info:
+            from igl_face.jsonable import jsonable
 
-        doc = {"method": args.method, "params": jsonable(deformer.get_params()),
-               "prepare_seconds": t1 - t0, "solve_seconds": t2 - t1, **m, "info": jsonable(info)}
-        write_text(args.info, json.dumps(doc, indent=2) + "\n")
+            doc = {"method": args.method, "params": jsonable(deformer.get_params()),
+                   "prepare_seconds": t1 - t0, "solve_seconds": t2 - t1, **m, "info": jsonable(info)}
+            write_text(stage.path_for(args.info), json.dumps(doc, indent=2) + "\n")
     print(f"{args.method}: {mesh.n_vertices} vertices, {handles.k} handles; prepare {t1 - t0:.3g} s, "
           f"solve {t2 - t1:.3g} s; largest handle error {m['handle_error']:.3g} "
-          f"({m['handle_error_relative']:.3g} of the diagonal); wrote {args.out}")
+          f"({m['handle_error_relative']:.3g} of the diagonal); wrote {display_path(args.out)}")
     if "identity" in info and "expression" in info:
         print("identity coefficients: " + " ".join(f"{x:.3f}" for x in np.asarray(info["identity"])))
         print("expression coefficients: " + " ".join(f"{x:.3f}" for x in np.asarray(info["expression"])))

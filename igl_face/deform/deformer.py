@@ -69,3 +69,6 @@ def check_inputs(name: str, mesh: object, handles: object) -> None:
     if not isinstance(handles, Handles):
         raise HandleError(f"{name}: handles must be igl_face.Handles, got {type(handles).__name__}")
     handles.check(mesh.n_vertices)
+    from igl_face.deform.handles import check_reach
+
+    check_reach(mesh.V, handles.targets, f"{name}: handles")

@@ -187,6 +187,25 @@ class Handles:
         return _as_float(targets, (self.k, 3), "targets")
 
 
+MAX_REACH = 1000.0
+"""Targets farther than this many bounding-box diagonals from the mesh are refused (a typo, not a drag)."""
+
+
+def check_reach(V: np.ndarray, targets: np.ndarray, source: str = "handles") -> None:
+    """Raise ``HandleError`` if a target ``(k,3)`` lies more than ``MAX_REACH`` bounding-box
+    diagonals of ``V (n,3)`` from the box's centre: such a target (1e300, a unit mix-up) gives an
+    infinite or meaningless mesh rather than a deformation."""
+    V = np.asarray(V, np.float64)
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    diag = float(np.linalg.norm(hi - lo)) or 1.0
+    d = np.linalg.norm(np.asarray(targets, np.float64) - (lo + hi) / 2, axis=1)
+    far = np.flatnonzero(~(d <= MAX_REACH * diag))
+    if far.size:
+        i = int(far[0])
+        raise HandleError(f"{source}: target {i} is {d[i]:.3g} from the mesh, more than {MAX_REACH:g} "
+                          f"times its size ({diag:.3g}); targets must be near the mesh")
+
+
 def _as_float(a: object, shape: tuple[int, ...], what: str) -> np.ndarray:
     try:
         x = np.asarray(a, dtype=np.float64)

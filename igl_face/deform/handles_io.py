@@ -55,7 +55,12 @@ def read(path: str | os.PathLike[str], V: np.ndarray, F: np.ndarray) -> Handles:
     except UnicodeDecodeError:
         raise HandleError(f"{p}: not a text file (not UTF-8)") from None
     try:
-        return _read_dmat(text, V) if ext == ".dmat" else _read_json(text, V, F)
+        handles = _read_dmat(text, V) if ext == ".dmat" else _read_json(text, V, F)
+        if len(V):
+            from igl_face.deform.handles import check_reach
+
+            check_reach(V, handles.targets, "targets")
+        return handles
     except HandleError as exc:
         raise HandleError(f"{p}: {exc}") from None
 
