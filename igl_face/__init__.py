@@ -8,6 +8,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from igl_face import registry
 from igl_face.deform.handles import Handles
 from igl_face.errors import (
     DeformError,
@@ -21,23 +22,38 @@ from igl_face.errors import (
     PluginError,
 )
 from igl_face.mesh import Mesh, load_mesh, save_mesh
-from igl_face.registry import registry
+from igl_face.plugin import Param, Plugin
 
 __version__ = "0.1.0"
 
 _LAZY = {
-    "MorphableModel": "igl_face.fitting.model",
-    "ModelInstance": "igl_face.fitting.model",
-    "Camera": "igl_face.fitting.camera",
+    # meshes
     "clean_mesh": "igl_face.mesh.cleanup",
     "simplify_mesh": "igl_face.mesh.simplify",
     "mesh_info": "igl_face.mesh.topology",
+    # deformation
+    "Deformer": "igl_face.deform.deformer",
+    "PreparedDeformation": "igl_face.deform.deformer",
+    "compare": "igl_face.deform.compare",
+    # fitting
+    "MorphableModel": "igl_face.fitting.model",
+    "ModelInstance": "igl_face.fitting.model",
+    "ModelLoader": "igl_face.fitting.model",
+    "Camera": "igl_face.fitting.camera",
     "load_model": "igl_face.fitting.model_io",
     "load_landmarks": "igl_face.fitting.landmarks",
+    "save_landmarks": "igl_face.fitting.landmarks",
     "fit": "igl_face.fitting.api",
     "fit_multi": "igl_face.fitting.api",
     "FitResult": "igl_face.fitting.result",
-    "compare": "igl_face.deform.compare",
+    "MultiFitResult": "igl_face.fitting.result",
+    "FitState": "igl_face.fitting.state",
+    "CameraStage": "igl_face.fitting.stages",
+    "ContourStage": "igl_face.fitting.stages",
+    "ExpressionStage": "igl_face.fitting.stages",
+    "IdentityStage": "igl_face.fitting.stages",
+    "RefineStage": "igl_face.fitting.stages",
+    # photo applications
     "swap_mouth": "igl_face.apps.mouth",
     "edit_photo": "igl_face.apps.edit",
 }
@@ -46,13 +62,15 @@ __all__ = [
     "DeformError",
     "FitError",
     "HandleError",
+    "Handles",
     "IglFaceError",
     "ImageError",
     "LandmarkError",
-    "Handles",
     "Mesh",
     "MeshError",
     "ModelError",
+    "Param",
+    "Plugin",
     "PluginError",
     "load_mesh",
     "registry",
@@ -65,3 +83,7 @@ def __getattr__(name: str) -> Any:
     if name in _LAZY:
         return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'igl_face' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

@@ -1,5 +1,9 @@
 """The plugin registry: every deformer, fitter stage and model loader, found by kind and name.
 
+``igl_face.registry`` is this module; its functions (``names``, ``get``, ``create``, ``describe``,
+``register`` ...) are the methods of the process-wide ``Registry``, so ``igl_face.registry.KINDS``
+and ``igl_face.registry.create("deformer", "arap")`` both work.
+
 Plugins are discovered through ``importlib.metadata`` entry points, one group per kind
 (``igl_face.deformer``, ``igl_face.camera``, ...). The built-in plugins register through the
 same groups as any third-party package; this module never imports a plugin by name. A plugin
@@ -124,7 +128,8 @@ class Registry:
         )
 
     def create(self, kind: str, name: str, **params: Any) -> Plugin:
-        """An instance of plugin ``name`` of ``kind`` built with ``params``."""
+        """An instance of plugin ``name`` of ``kind`` built with ``params``, each checked against the
+        plugin's schema here (``PluginError``), not later where it is used."""
         cls = self.get(kind, name)
         unknown = sorted(set(params) - set(cls.param_names()))
         if unknown:
@@ -138,17 +143,20 @@ class Registry:
             raise PluginError(f"{kind} plugin '{name}': bad parameters: {exc}") from exc
 
     def describe(self, kind: str, name: str) -> dict[str, Any]:
-        """``{"name", "kind", "summary", "params": {name: default}, "capabilities"}``."""
+        """``{"name", "kind", "summary", "params": {name: default}, "schema": {name: Param.as_dict()},
+        "capabilities"}``."""
         cls = self.get(kind, name)
         params = {
             k: (None if v is inspect.Parameter.empty else jsonable(v))
             for k, v in cls.param_defaults().items()
         }
+        schema = {k: cls.schema[k].as_dict() for k in cls.param_names() if k in cls.schema}
         return {
             "name": name,
             "kind": kind,
             "summary": cls.summary(),
             "params": params,
+            "schema": schema,
             "capabilities": sorted(cls.capabilities),
         }
 
@@ -168,4 +176,14 @@ def _check_plugin_class(cls: object, kind: str, name: str) -> None:
 
 
 registry = Registry()
-"""The process-wide registry."""
+"""The process-wide registry; this module's functions below are its methods."""
+
+kinds = registry.kinds
+names = registry.names
+get = registry.get
+create = registry.create
+describe = registry.describe
+failures = registry.failures
+register = registry.register
+unregister = registry.unregister
+reload = registry.reload

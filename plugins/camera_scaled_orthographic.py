@@ -8,15 +8,21 @@ Geometry, 2nd ed., Alg. 7.2) with the orthogonality constraint imposed afterward
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 from igl_face.fitting.camera import FLIP, Camera, affine_camera, nearest_scaled_rotation
 from igl_face.fitting.stages import CameraStage
 from igl_face.fitting.state import FitState, fit_cache
+from igl_face.plugin import Param
 
 
 class ScaledOrthographic(CameraStage):
     """Scaled orthographic camera: linear affine fit, then the nearest scaled rotation (SVD)."""
 
     name = "scaled-orthographic"
+    schema: ClassVar[dict[str, Param]] = {
+        "refit_scale": Param(bool, "refit the scale by least squares after projecting onto a rotation"),
+    }
     capabilities = frozenset({"rotation"})
 
     def __init__(self, *, refit_scale: bool = True) -> None:

@@ -9,12 +9,15 @@ that can be extreme in the current viewing direction are projected
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import cv2
 import numpy as np
 
 from igl_face.fitting.outline import contour_landmarks, outline_rows
 from igl_face.fitting.stages import ContourStage
 from igl_face.fitting.state import FitState, fit_cache
+from igl_face.plugin import Param
 
 
 class ConvexHull(ContourStage):
@@ -25,6 +28,11 @@ class ConvexHull(ContourStage):
     """
 
     name = "convex-hull"
+    schema: ClassVar[dict[str, Param]] = {
+        "weight": Param(float, "weight of the outline landmarks relative to the fixed ones", low=0.0),
+        "hysteresis": Param(float, "keep last iteration's vertex while at most this much farther "
+                            "(fraction of the eye-corner distance)", low=0.0, high=1.0),
+    }
     capabilities = frozenset({"both_sides"})
 
     def __init__(self, *, weight: float = 1.0, hysteresis: float = 0.05) -> None:

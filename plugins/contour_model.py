@@ -8,6 +8,8 @@ Morphable Face Model and Fitting Framework", VISAPP 2016.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
 from igl_face.errors import PluginError
@@ -15,6 +17,7 @@ from igl_face.fitting.model import CONTOUR_LEFT, CONTOUR_RIGHT
 from igl_face.fitting.outline import contour_landmarks
 from igl_face.fitting.stages import ContourStage
 from igl_face.fitting.state import FitState, fit_cache
+from igl_face.plugin import Param
 
 
 class ModelContour(ContourStage):
@@ -25,6 +28,12 @@ class ModelContour(ContourStage):
     """
 
     name = "model-contour"
+    schema: ClassVar[dict[str, Param]] = {
+        "sides": Param(str, "outline side(s) used: the one the yaw shows (as eos), or both",
+                       choices=("yaw", "both")),
+        "frontal": Param(float, "use both sides while |yaw| is below this (degrees)", low=0.0, high=90.0),
+        "weight": Param(float, "weight of the outline landmarks relative to the fixed ones", low=0.0),
+    }
     capabilities = frozenset({"needs_contour_candidates"})
 
     def __init__(self, *, sides: str = "yaw", frontal: float = 0.0, weight: float = 1.0) -> None:

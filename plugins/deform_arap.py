@@ -13,7 +13,7 @@ bounding-box diagonal after 10 iterations).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -25,6 +25,10 @@ from igl_face.deform.quadratic import ConstrainedQuadratic, single_blas_thread
 from igl_face.deform.rotations import METHODS, fit_rotations_sparse, fit_rotations_svd, scatter_rotations
 from igl_face.errors import DeformError, PluginError
 from igl_face.mesh import Mesh
+from igl_face.plugin import Param
+
+MAX_ITERATIONS = 100_000
+"""The most local/global iterations one solve may be asked for."""
 
 
 class Arap(Deformer):
@@ -47,6 +51,16 @@ class Arap(Deformer):
     """
 
     name = "arap"
+    schema: ClassVar[dict[str, Param]] = {
+        "energy": Param(str, "ARAP energy: one-ring spokes, spokes and rims, or per-triangle elements",
+                        choices=ARAP_ENERGIES),
+        "iterations": Param(int, "local/global iterations (with tolerance: the most to run)",
+                            low=1, high=MAX_ITERATIONS),
+        "tolerance": Param(float, "stop once no vertex moves farther than this times the diagonal (none: "
+                           "always run iterations)", low=0.0, low_open=True, optional=True),
+        "rotation_fit": Param(str, "rotation fit: compiled closed form (horn) or numpy SVD (the reference)",
+                              choices=METHODS),
+    }
     capabilities = frozenset({"soft_handles", "surface_handles", "rigid_invariant", "iterative"})
 
     def __init__(

@@ -21,6 +21,7 @@ from igl_face.deform.laplacian import cotangent_operators, kharmonic_operator
 from igl_face.deform.quadratic import ConstrainedQuadratic, check_constrained
 from igl_face.errors import PluginError
 from igl_face.mesh import Mesh
+from igl_face.plugin import Param
 
 
 class Biharmonic(Deformer):
@@ -37,6 +38,9 @@ class Biharmonic(Deformer):
     """
 
     name: ClassVar[str] = "biharmonic"
+    schema: ClassVar[dict[str, Param]] = {
+        "k": Param(int, "order: 1 harmonic, 2 biharmonic, 3 triharmonic", low=1, high=3),
+    }
     capabilities: ClassVar[frozenset[str]] = frozenset({"soft_handles", "surface_handles", "rigid_invariant"})
 
     def __init__(self, *, k: int = 2) -> None:

@@ -36,6 +36,7 @@ from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError
 from igl_face.mesh import Mesh
+from igl_face.plugin import Param
 
 
 class FaceIK(Deformer):
@@ -59,6 +60,14 @@ class FaceIK(Deformer):
     """
 
     name: ClassVar[str] = "face-ik"
+    schema: ClassVar[dict[str, Param]] = {
+        "sigma": Param(float, "handle noise in model units (mm for the SFM): smaller follows the handles "
+                       "more closely", low=0.0, low_open=True),
+        "identity": Param(bool, "solve the identity coefficients (otherwise keep the mesh's)"),
+        "expression": Param(bool, "solve the expression coefficients (otherwise keep the mesh's)"),
+        "relative": Param(bool, "centre the prior on the mesh's coefficients (untouched parts stay still) "
+                          "instead of the model mean"),
+    }
     capabilities: ClassVar[frozenset[str]] = frozenset(
         {"needs_model", "surface_handles", "soft_handles", "approximate_handles"}
     )

@@ -66,6 +66,7 @@ from igl_face.deform.quadratic import ConstrainedQuadratic, check_constrained, s
 from igl_face.deform.rotations import fit_rotations
 from igl_face.errors import DeformError, PluginError
 from igl_face.mesh import Mesh
+from igl_face.plugin import Param
 
 WEIGHTS = ("cotangent", "uniform")
 ROTATIONS = ("auto", "project", "blend")
@@ -105,6 +106,13 @@ class Laplacian(Deformer):
     """
 
     name: ClassVar[str] = "laplacian"
+    schema: ClassVar[dict[str, Param]] = {
+        "rotate": Param(bool, "turn the differential coordinates with the deformation (false: linear form)"),
+        "weights": Param(str, "Laplacian weights", choices=WEIGHTS),
+        "iterations": Param(int, "rounds of per-vertex rotation refits (rotated form)", low=0, high=1000),
+        "rotations": Param(str, "how the first solve spreads group rotations (see the class doc)",
+                           choices=ROTATIONS),
+    }
     capabilities: ClassVar[frozenset[str]] = frozenset(
         {"soft_handles", "surface_handles", "rigid_invariant", "iterative"}
     )

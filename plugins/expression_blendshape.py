@@ -7,17 +7,25 @@ nearly dependent blendshapes from cancelling. Solved exactly by a primal active 
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
 from igl_face.fitting.solvers import bounded_least_squares, coefficient_system
 from igl_face.fitting.stages import ExpressionStage
-from igl_face.fitting.state import DEFAULT_NOISE, FitState, noise_pixels
+from igl_face.fitting.state import DEFAULT_NOISE, NOISE_SCHEMA, FitState, noise_pixels
+from igl_face.plugin import Param
 
 
 class Blendshapes(ExpressionStage):
     """Blendshape weights by bounded least squares (camera and identity fixed)."""
 
     name = "blendshapes"
+    schema: ClassVar[dict[str, Param]] = {
+        "regularisation": Param(float, "penalty on the blendshape weights (one unit = one prior standard "
+                                "deviation)", low=0.0),
+        **NOISE_SCHEMA,
+    }
     capabilities = frozenset({"bounded"})
 
     def __init__(

@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
 from igl_face.fitting.solvers import coefficient_system
 from igl_face.fitting.stages import ExpressionStage
-from igl_face.fitting.state import DEFAULT_NOISE, FitState, noise_pixels
+from igl_face.fitting.state import DEFAULT_NOISE, NOISE_SCHEMA, FitState, noise_pixels
+from igl_face.plugin import Param
 
 
 class PCAExpression(ExpressionStage):
     """PCA expression by least squares with its Gaussian prior (camera and identity fixed)."""
 
     name = "pca"
+    schema: ClassVar[dict[str, Param]] = dict(NOISE_SCHEMA)
     capabilities = frozenset({"prior"})
 
     def __init__(self, *, noise: float = DEFAULT_NOISE, noise_px: float | None = None) -> None:

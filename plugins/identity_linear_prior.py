@@ -9,12 +9,14 @@ Morphable Model", PAMI 2013), with every view of one person adding its own term 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import ClassVar
 
 import numpy as np
 
 from igl_face.fitting.solvers import coefficient_system
 from igl_face.fitting.stages import IdentityStage
-from igl_face.fitting.state import DEFAULT_NOISE, FitState, noise_pixels
+from igl_face.fitting.state import DEFAULT_NOISE, NOISE_SCHEMA, FitState, noise_pixels
+from igl_face.plugin import Param
 
 
 class LinearPrior(IdentityStage):
@@ -25,6 +27,7 @@ class LinearPrior(IdentityStage):
     """
 
     name = "linear-prior"
+    schema: ClassVar[dict[str, Param]] = dict(NOISE_SCHEMA)
     capabilities = frozenset({"multi_view", "prior"})
 
     def __init__(self, *, noise: float = DEFAULT_NOISE, noise_px: float | None = None) -> None:

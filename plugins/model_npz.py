@@ -42,6 +42,7 @@ import numpy as np
 
 from igl_face.errors import ModelError
 from igl_face.fitting.model import ModelLoader, MorphableModel
+from igl_face.plugin import Param
 
 FORMAT = "igl-face-model"
 SUPPORTED_VERSIONS = (1,)
@@ -122,6 +123,9 @@ class NpzModel(ModelLoader):
     """
 
     name: ClassVar[str] = "npz"
+    schema: ClassVar[dict[str, Param]] = {
+        "path": Param(str, "the .npz file", optional=True),
+    }
     capabilities: ClassVar[frozenset[str]] = frozenset({"ibug68"})
 
     def __init__(self, *, path: str | None = None) -> None:

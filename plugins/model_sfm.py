@@ -43,6 +43,7 @@ import numpy as np
 from igl_face.errors import ModelError
 from igl_face.files import read_input
 from igl_face.fitting.model import N_LANDMARKS, ModelLoader, MorphableModel
+from igl_face.plugin import Param
 
 SHAPE_FILE = "sfm_shape_3448.bin"
 BLENDSHAPES_FILE = "expression_blendshapes_3448.bin"
@@ -357,6 +358,11 @@ class SurreyFaceModel(ModelLoader):
     """
 
     name: ClassVar[str] = "sfm"
+    schema: ClassVar[dict[str, Param]] = {
+        "path": Param(str, "folder of the eos SFM files (none: IGL_FACE_DATA's sfm/, then the cache)",
+                      optional=True),
+        "expressions": Param(bool, "include the expression blendshapes"),
+    }
     capabilities: ClassVar[frozenset[str]] = frozenset({"blendshapes", "contours", "ibug68"})
 
     def __init__(self, *, path: str | None = None, expressions: bool = True) -> None:

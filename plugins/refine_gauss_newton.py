@@ -13,13 +13,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import ClassVar
 
 import numpy as np
 
 from igl_face.fitting.camera import Camera, nearest_scaled_rotation
 from igl_face.fitting.solvers import bounded_least_squares, spd_solve
 from igl_face.fitting.stages import RefineStage
-from igl_face.fitting.state import DEFAULT_NOISE, FitState, fit_cache, noise_pixels
+from igl_face.fitting.state import DEFAULT_NOISE, NOISE_SCHEMA, FitState, fit_cache, noise_pixels
+from igl_face.plugin import Param
 
 
 def rotation_vector_matrix(w: np.ndarray) -> np.ndarray:
@@ -105,6 +107,12 @@ class GaussNewton(RefineStage):
     """Joint Gauss-Newton refinement of cameras, identity and expressions under the prior."""
 
     name = "gauss-newton"
+    schema: ClassVar[dict[str, Param]] = {
+        "max_steps": Param(int, "most Gauss-Newton steps per call (0: evaluate only)", low=0, high=1000),
+        "tolerance": Param(float, "stop when the relative energy decrease falls below this", low=0.0),
+        **NOISE_SCHEMA,
+        "blendshape_regularisation": Param(float, "penalty on the blendshape weights", low=0.0),
+    }
     capabilities = frozenset({"multi_view", "prior", "joint"})
 
     def __init__(

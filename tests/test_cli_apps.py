@@ -10,7 +10,8 @@ import pytest
 from conftest import data_path
 
 from igl_face.cli import main
-from igl_face.cli.apps import method_outputs, parse_drag, parse_params
+from igl_face.cli.apps import method_outputs, parse_drag
+from igl_face.cli.params import plugin_params
 from igl_face.errors import HandleError
 from igl_face.fitting.landmarks import load_landmarks
 from igl_face.image import read_image
@@ -159,7 +160,7 @@ def test_argument_parsers():
     assert parse_drag("1,2:3.5,4") == (1.0, 2.0, 3.5, 4.0)
     with pytest.raises(HandleError):
         parse_drag("1,2,3,4")
-    assert parse_params(["sigma=0.5", "relative=true", "energy=elements"]) == {
-        "sigma": 0.5, "relative": True, "energy": "elements"}
+    assert plugin_params("deformer", "face-ik", ["sigma=0.5", "relative=true"]) == {
+        "sigma": 0.5, "relative": True}
     assert method_outputs("a/b.png", ["x"]) == {"x": __import__("pathlib").Path("a/b.png")}
     assert method_outputs("a/b.png", ["x", "y"])["y"].name == "b-y.png"

@@ -11,7 +11,6 @@ from test_deform_face_ik import toy_model
 
 from igl_face import Handles, load_mesh, save_mesh
 from igl_face.cli import main
-from igl_face.cli.deform import parse_params, parse_value
 from igl_face.deform.handles_io import write as write_handles
 from igl_face.fitting.model_io import save_model_npz
 
@@ -31,12 +30,6 @@ def case(tmp_path):
     npz = tmp_path / "toy.npz"
     save_model_npz(model, npz)
     return tmp_path, mesh_path, handles_path, t, npz
-
-
-def test_parse_values():
-    assert parse_value("10") == 10 and parse_value("1e-3") == 1e-3 and parse_value("True") is True
-    assert parse_value("'spokes'") == "spokes" and parse_value("spokes") == "spokes"
-    assert parse_params(["a=1", "b = x"]) == {"a": 1, "b": "x"}
 
 
 def test_deform_meets_handles(case, capsys):
@@ -86,7 +79,7 @@ def test_face_ik_on_a_plain_mesh_says_so(case, capsys):
     "extra, message",
     [
         (["--method", "no-such"], "no deformer plugin named"),
-        (["--method", "biharmonic", "--param", "nonsense"], "KEY=VALUE"),
+        (["--method", "biharmonic", "--param", "nonsense"], "NAME=VALUE"),
         (["--method", "biharmonic", "--param", "bogus=1"], "no parameter"),
         (["--method", "biharmonic", "--move", "0=1,2"], "GROUP=DX,DY,DZ"),
     ],
@@ -137,7 +130,7 @@ def test_compare_refuses_a_file_as_folder(case, capsys):
     assert rc == 2 and mesh_path.read_bytes() == before
     rc = main(["compare", str(mesh_path), "--handles", str(handles_path), "--out", str(tmp / "r"),
                "--param", "sigma=1"])
-    assert rc == 2 and "METHOD.KEY=VALUE" in capsys.readouterr().err
+    assert rc == 2 and "OWNER.NAME=VALUE" in capsys.readouterr().err
     rc = main(["compare", str(mesh_path), "--handles", str(handles_path), "--out", str(tmp / "r"),
                "--view", "sideways"])
     assert rc == 2 and "+x, -x" in capsys.readouterr().err and not (tmp / "r").exists()

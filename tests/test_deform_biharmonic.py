@@ -133,7 +133,7 @@ def test_soft_handles_tend_to_hard_ones(knight):
 def test_bad_parameters_and_meshes():
     V, F = tube()
     h = Handles.at_rest(V, np.arange(12))
-    with pytest.raises(PluginError, match="k must be"):
+    with pytest.raises(PluginError, match="parameter k="):
         Biharmonic(k=4).prepare(Mesh(V, F), h)
     # a second, separate tube without handles
     V2 = np.r_[V, V + np.array([5.0, 0, 0])]

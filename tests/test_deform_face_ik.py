@@ -10,7 +10,7 @@ from conftest import data_path
 from igl_face_plugins.deform_face_ik import FaceIK, box_qp
 from scipy.optimize import lsq_linear
 
-from igl_face import DeformError, Handles, Mesh, registry
+from igl_face import DeformError, Handles, Mesh, PluginError, registry
 from igl_face.fitting.model import MorphableModel
 
 
@@ -269,7 +269,7 @@ def test_surrey_face_model_ten_handles():
 @pytest.mark.parametrize("params", [{"sigma": 0.0}, {"sigma": "oops"}, {"sigma": True}, {"identity": "yes"}])
 def test_bad_parameters_are_named(toy, params):
     mesh = toy.mesh()
-    with pytest.raises(DeformError, match=next(iter(params))):
+    with pytest.raises(PluginError, match=f"parameter {next(iter(params))}="):
         FaceIK(**params).prepare(mesh, Handles.at_rest(mesh.V, [0]))
 
 

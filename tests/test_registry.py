@@ -107,7 +107,7 @@ def test_create_and_describe(fake_dist):
     assert d == {
         "name": "mean-shift", "kind": "deformer",
         "summary": "Translate the whole mesh by the mean handle displacement (a toy).",
-        "params": {"scale": 1.0}, "capabilities": ["rigid_invariant", "surface_handles"],
+        "params": {"scale": 1.0}, "schema": {}, "capabilities": ["rigid_invariant", "surface_handles"],
     }
     json.dumps(d)
     obj = fake_dist.create("deformer", "mean-shift", scale=2.0)

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from igl_face.cli.params import plugin_params
 from igl_face.errors import HandleError, IglFaceError, PluginError
 from igl_face.files import refuse_overwrite, write_text
 
@@ -51,7 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--method", default="face-ik",
                    help="deformer plugin (igl-face plugins --kind deformer), or 'all' for one output each")
     e.add_argument("--param", action="append", default=[], metavar="K=V",
-                   help="deformer parameter (JSON value or string); repeatable")
+                   help="deformer parameter, by its schema (igl-face plugins --kind deformer); repeatable")
     e.add_argument("--out", required=True, metavar="OUT.png",
                    help="the edited photo; with --method all, OUT-<method>.png per deformer")
     e.add_argument("--preview", metavar="PATH", help="also write original, edited and handles side by side")
@@ -132,20 +133,6 @@ def parse_point(text: str) -> tuple[float, float]:
     return x, y
 
 
-def parse_params(items: list[str]) -> dict[str, Any]:
-    """``["k=v", ...]`` -> ``{k: v}``, each value read as JSON when it is JSON, else a string."""
-    out: dict[str, Any] = {}
-    for it in items:
-        if "=" not in it:
-            raise PluginError(f"--param {it!r}: expected NAME=VALUE")
-        k, v = it.split("=", 1)
-        try:
-            out[k.strip()] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k.strip()] = v
-    return out
-
-
 def method_outputs(out: str, methods: list[str]) -> dict[str, Path]:
     """Output path per method: ``OUT`` for one, ``OUT-<method>.ext`` for several."""
     p = Path(out)
@@ -163,12 +150,10 @@ def run_edit(args: argparse.Namespace) -> int:
 
     drags = [parse_drag(d) for d in args.drag]
     anchors = [parse_point(a) for a in args.anchor] or None
-    params = parse_params(args.param)
     methods = registry.names("deformer") if args.method == "all" else [args.method]
-    if args.method != "all":
-        registry.get("deformer", args.method)
-    if args.method == "all" and params:
+    if args.method == "all" and args.param:
         raise PluginError("--param is for one method; drop it with --method all")
+    params = plugin_params("deformer", args.method, args.param) if args.method != "all" else {}
     outs = method_outputs(args.out, methods)
     for o in [*outs.values(), *([args.preview] if args.preview else [])]:
         refuse_overwrite(o, args.image, args.landmarks)

@@ -20,17 +20,16 @@ group not moved otherwise). Parameter values are Python literals (``10``, ``1e-3
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import os
 import sys
 import time
-from typing import Any
 
 import numpy as np
 
+from igl_face.cli.params import grouped_params, plugin_params
 from igl_face.deform.handles import Handles
-from igl_face.errors import HandleError, IglFaceError, PluginError
+from igl_face.errors import HandleError, IglFaceError
 from igl_face.files import refuse_overwrite, write_text
 from igl_face.mesh import Mesh
 
@@ -68,25 +67,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "-x, -y, -z "
                    "(default: chosen from the mesh's shape)")
     c.set_defaults(func=run_compare)
-
-
-def parse_value(text: str) -> Any:
-    """A Python literal if ``text`` is one, else the string itself."""
-    try:
-        return ast.literal_eval(text)
-    except (ValueError, SyntaxError):
-        return text
-
-
-def parse_params(items: list[str]) -> dict[str, Any]:
-    """``["k=v", ...]`` -> ``{k: parse_value(v)}``."""
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise PluginError(f"--param {item!r}: expected KEY=VALUE")
-        out[key.strip()] = parse_value(value.strip())
-    return out
 
 
 def parse_moves(items: list[str]) -> dict[int, np.ndarray]:
@@ -163,7 +143,7 @@ def run_deform(args: argparse.Namespace) -> int:
     refuse_overwrite(args.out, args.mesh if os.path.exists(args.mesh) else None, args.handles)
     if args.info:
         refuse_overwrite(args.info, args.mesh if os.path.exists(args.mesh) else None, args.handles, args.out)
-    params = parse_params(args.param)
+    params = plugin_params("deformer", args.method, args.param)
     deformer = registry.create("deformer", args.method, **params)
     mesh, handles, inputs, _ = load_case(args.mesh, args.handles, args.move)
     for i in inputs:
@@ -195,12 +175,9 @@ def run_compare(args: argparse.Namespace) -> int:
     from igl_face.deform.compare import compare, format_number, write_report
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else None
-    params: dict[str, dict[str, Any]] = {}
-    for key, value in parse_params(args.param).items():
-        method, dot, name = key.partition(".")
-        if not dot or not name:
-            raise PluginError(f"--param {key}=...: expected METHOD.KEY=VALUE")
-        params.setdefault(method, {})[name] = value
+    from igl_face.registry import registry
+
+    params = {m: registry.get("deformer", m).parse_params(t) for m, t in grouped_params(args.param).items()}
     if args.max_faces < 4:
         raise IglFaceError("--max-faces must be at least 4")
     if args.view:

@@ -18,10 +18,19 @@ import numpy as np
 from igl_face.fitting.camera import Camera
 from igl_face.fitting.model import N_LANDMARKS, MorphableModel
 from igl_face.fitting.outline import contour_landmarks, outline_candidates_by_view
+from igl_face.plugin import Param
 
 DEFAULT_NOISE = 0.03
 """Landmark noise (standard deviation, per image axis) as a fraction of the model's outer
 eye-corner distance: about 2.8 mm on the Surrey Face Model, 4 px when the eyes are 130 px apart."""
+
+NOISE_SCHEMA = {
+    "noise": Param(float, "landmark noise (standard deviation) as a fraction of the outer eye-corner "
+                   "distance", low=0.0, low_open=True, high=1.0),
+    "noise_px": Param(float, "landmark noise in pixels, instead of noise (none: from noise)",
+                      low=0.0, low_open=True, optional=True),
+}
+"""The landmark-noise parameters of the stages that weigh landmarks against the prior."""
 
 EYE_CORNERS = (36, 45)
 """0-based ibug indices of the outer eye corners (ibug 37 and 46)."""

@@ -56,11 +56,7 @@ def _load_kind_checks() -> None:
     import importlib
 
     for mod in ("igl_face.testing.deformer", "igl_face.testing.fitting"):
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as exc:
-            if exc.name != mod:
-                raise
+        importlib.import_module(mod)
 
 
 # ---- checks for every plugin --------------------------------------------------------------
@@ -73,10 +69,27 @@ def check_class_contract(kind: str, name: str) -> None:
     assert cls.name == name, f"declares name {cls.name!r}, registered as {name!r}"
     assert cls.summary(), "has no docstring summary"
     assert name == name.lower() and " " not in name and "_" not in name, "name must be lower-case-dashed"
+    if cls.__init__ is object.__init__:
+        return  # no constructor: no parameters
     sig = inspect.signature(cls.__init__)
     for p in list(sig.parameters.values())[1:]:
         assert p.kind == p.KEYWORD_ONLY, f"parameter {p.name!r} must be keyword-only"
         assert p.default is not p.empty, f"parameter {p.name!r} needs a default"
+
+
+@check()
+def check_params_declared(kind: str, name: str) -> None:
+    """Every parameter is declared in the schema (with a doc), and its default fits the schema."""
+    cls = registry.get(kind, name)
+    names = cls.param_names()
+    missing = [n for n in names if n not in cls.schema]
+    assert not missing, f"parameters {missing} are not declared in {cls.__name__}.schema"
+    extra = [n for n in cls.schema if n not in names]
+    assert not extra, f"schema declares {extra}, which the constructor does not take"
+    for n, default in cls.param_defaults().items():
+        spec = cls.schema[n]
+        assert spec.doc, f"parameter {n!r} has no doc in the schema"
+        spec.check(default, n, cls.label())
 
 
 @check()

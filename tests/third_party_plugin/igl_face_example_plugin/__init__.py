@@ -16,6 +16,7 @@ from igl_face.deform import Deformer, PreparedDeformation
 from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError, HandleError
 from igl_face.mesh import Mesh
+from igl_face.plugin import Param
 
 KERNELS = {"cubic": lambda r: r**3, "linear": lambda r: r}
 
@@ -39,6 +40,9 @@ class RadialBasis(Deformer):
 
     name: ClassVar[str] = "rbf"
     capabilities: ClassVar[frozenset[str]] = frozenset({"surface_handles", "rigid_invariant"})
+    schema: ClassVar[dict[str, Param]] = {
+        "kernel": Param(str, "radial kernel: |r|^3 (cubic) or |r| (linear)", choices=("cubic", "linear")),
+    }
 
     def __init__(self, *, kernel: str = "cubic") -> None:
         self.kernel = kernel
