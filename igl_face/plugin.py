@@ -126,10 +126,11 @@ class Param:
         else:
             text = self.type.__name__
             if self.low is not None or self.high is not None:
-                lo = "(" if self.low_open else "["
+                lo = "(" if self.low_open or self.low is None else "["
                 hi = ")" if self.high_open else "]"
                 a = "-inf" if self.low is None else _num(self.low)
                 b = "inf" if self.high is None else _num(self.high)
+                hi = ")" if self.high is None else hi
                 text += f" in {lo}{a}, {b}{hi}"
         return text + (" or none" if self.optional else "")
 

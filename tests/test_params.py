@@ -86,7 +86,7 @@ def test_param_syntax():
 
 def test_same_value_syntax_in_deform_and_edit_help(capsys):
     text = schema_help("deformer", "arap")
-    assert "iterations=10" in text and "int in [1, 100000]" in text
+    assert "iterations=10" in text and "[int in [1, 100000]]" in text
 
 
 def test_describe_carries_the_schema():
@@ -143,3 +143,30 @@ def test_cli_refuses_bad_param_before_work(tmp_path, capsys):
     assert code == 2 and not out.exists()
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "iterations=0" in err
+
+
+def test_fit_help_shows_the_default_stages_and_their_parameters(capsys):
+    with pytest.raises(SystemExit):
+        main(["fit", "--help"])
+    out = capsys.readouterr().out
+    assert "--refine gauss-newton" in out and "max_steps=8" in out and "--param KIND.NAME=VALUE" in out
+
+
+def test_plugins_table_lists_parameters(capsys):
+    assert main(["plugins", "--kind", "deformer"]) == 0
+    out = capsys.readouterr().out
+    assert "iterations=10" in out and "relative=false" in out
+    assert main(["plugins", "--kind", "deformer", "--brief"]) == 0
+    assert "iterations=10" not in capsys.readouterr().out
+
+
+def test_default_stages_are_defined_once():
+    import inspect
+
+    from igl_face.fitting.api import fit, fit_multi
+    from igl_face.fitting.driver import DEFAULT_STAGES, make_fitter
+
+    for fn in (fit, fit_multi, make_fitter):
+        sig = inspect.signature(fn)
+        for kind, name in DEFAULT_STAGES.items():
+            assert sig.parameters[kind].default == name, (fn.__name__, kind)

@@ -23,12 +23,36 @@ from pathlib import Path
 from igl_face.errors import IglFaceError
 from igl_face.files import refuse_overwrite, write_text
 
+STAGE_KINDS = ("camera", "contour", "expression", "identity", "refine")
+
+
+def _stage_epilog() -> str:
+    """The default stages and their parameters, for ``--help``."""
+    from igl_face.cli.params import schema_help
+    from igl_face.fitting.driver import DEFAULT_STAGES, EXPRESSION_STAGES
+    from igl_face.registry import registry
+
+    lines = ["default stages and their parameters (change one with --param KIND.NAME=VALUE,",
+             "e.g. --param refine.max_steps=4; every stage: igl-face plugins):"]
+    for kind in STAGE_KINDS:
+        names = [DEFAULT_STAGES[kind]] if DEFAULT_STAGES[kind] else sorted(set(EXPRESSION_STAGES.values()))
+        for name in names:
+            if name not in registry.names(kind):
+                continue
+            note = " (for a model with this kind of expressions)" if kind == "expression" else ""
+            lines.append(f"  --{kind} {name}{note}")
+            lines.append(schema_help(kind, name, indent="      "))
+    return "\n".join(lines)
+
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from igl_face.fitting.driver import DEFAULT_STAGES
+
+    epilog = _stage_epilog()
     for name, multi in (("fit", False), ("fit-multi", True)):
         help_ = ("fit one identity to several photos of one person" if multi
                  else "fit the face model to the landmarks of a photo")
-        p = sub.add_parser(name, help=help_, description=__doc__,
+        p = sub.add_parser(name, help=help_, description=__doc__, epilog=epilog,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         action = "append" if multi else "store"
         p.add_argument("--image", required=True, action=action, metavar="IMG", help="photo")
@@ -36,25 +60,41 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="its 68 ibug landmarks (.pts, .ljson, .json, .csv)")
         p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
         p.add_argument("--model", default="sfm", help="model name or .npz path (default: sfm)")
-        p.add_argument("--camera", default="scaled-orthographic", help="camera stage")
-        p.add_argument("--contour", default="model-contour", help="contour stage")
-        p.add_argument("--expression", default=None, help="expression stage (default: the model's kind)")
-        p.add_argument("--identity", default="linear-prior", help="identity stage")
-        p.add_argument("--refine", default="gauss-newton", help="refine stage, or 'none'")
-        p.add_argument("--max-iterations", type=int, default=10)
+        for kind in STAGE_KINDS:
+            default = DEFAULT_STAGES[kind]
+            what = "the model's kind of expressions" if default is None else default
+            extra = ", or 'none'" if kind == "refine" else ""
+            p.add_argument(f"--{kind}", default=default, help=f"{kind} stage (default: {what}{extra})")
+        p.add_argument("--param", action="append", default=[], metavar="KIND.NAME=VALUE",
+                       help="a stage parameter, e.g. refine.max_steps=4 (repeatable; see below)")
+        p.add_argument("--max-iterations", type=int, default=10, help="most fitter iterations (default: 10)")
         p.add_argument("--tolerance", type=float, default=1e-2,
-                       help="stop when the coefficients change by less than this (relative)")
+                       help="stop when the coefficients change by less than this (relative; default 1e-2)")
         p.add_argument("--noise", type=float, default=None,
-                       help="landmark noise as a fraction of the model's eye-corner distance")
+                       help="landmark noise as a fraction of the model's eye-corner distance, for every "
+                       "stage that has it (default: each stage's own)")
         p.set_defaults(func=run_multi if multi else run_fit)
 
 
-def _options(args: argparse.Namespace) -> dict:
-    return {
-        "camera": args.camera, "contour": args.contour, "expression": args.expression,
-        "identity": args.identity, "refine": None if args.refine == "none" else args.refine,
-        "max_iterations": args.max_iterations, "tolerance": args.tolerance, "noise": args.noise,
-    }
+def _options(args: argparse.Namespace, model: object) -> dict:
+    from igl_face.cli.params import grouped_params
+    from igl_face.errors import PluginError
+    from igl_face.fitting.driver import expression_stage
+    from igl_face.registry import registry
+
+    stages: dict[str, object] = {k: getattr(args, k) for k in STAGE_KINDS}
+    if stages["refine"] == "none":
+        stages["refine"] = None
+    if stages["expression"] is None:
+        stages["expression"] = expression_stage(model)
+    for kind, texts in grouped_params(args.param).items():
+        if kind not in STAGE_KINDS:
+            raise PluginError(f"--param {kind}.…: {kind!r} is not a stage kind ({', '.join(STAGE_KINDS)})")
+        if stages[kind] is None:
+            raise PluginError(f"--param {kind}.…: the {kind} stage is off")
+        name = str(stages[kind])
+        stages[kind] = (name, registry.get(kind, name).parse_params(texts))
+    return {**stages, "max_iterations": args.max_iterations, "tolerance": args.tolerance, "noise": args.noise}
 
 
 def _prepare(args: argparse.Namespace, images: list[str], landmarks: list[str]) -> tuple[Path, list, list]:
@@ -101,7 +141,7 @@ def run_fit(args: argparse.Namespace) -> int:
     mesh_p, json_p, over_p = _outputs(out, ["mesh.obj", "fit.json", "overlay.png"],
                                       [args.image, args.landmarks])
     model = _load_model(args.model)
-    r = fit(lm, image_size(img), model=model, **_options(args))
+    r = fit(lm, image_size(img), model=model, **_options(args, model))
     save_mesh(r.mesh, mesh_p)
     d = {"image_path": os.fspath(args.image), "landmarks_path": os.fspath(args.landmarks), **r.to_dict()}
     write_text(json_p, json.dumps(d, indent=1))
@@ -123,7 +163,7 @@ def run_multi(args: argparse.Namespace) -> int:
              *(f"overlay_{k}.png" for k in range(n))]
     paths = _outputs(out, names, [*args.image, *args.landmarks])
     model = _load_model(args.model)
-    r = fit_multi(lms, [image_size(i) for i in imgs], model=model, **_options(args))
+    r = fit_multi(lms, [image_size(i) for i in imgs], model=model, **_options(args, model))
     save_mesh(model.mesh(r.identity), paths[0])
     d = r.to_dict()
     for k, v in enumerate(d["views"]):

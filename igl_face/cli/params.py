@@ -51,9 +51,8 @@ def schema_help(kind: str, name: str, indent: str = "  ") -> str:
     lines = []
     for key, default in d["params"].items():
         spec = d["schema"].get(key)
-        what = f"{spec['accepts']}: {spec['doc']}" if spec else ""
         head = f"{indent}{key}={_text(default)}"
-        lines.append(f"{head}  ({what})" if what else head)
+        lines.append(f"{head}  {spec['doc']} [{spec['accepts']}]" if spec else head)
     return "\n".join(lines) or f"{indent}(no parameters)"
 
 

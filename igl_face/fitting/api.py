@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from igl_face.errors import LandmarkError, ModelError
-from igl_face.fitting.driver import StageSpec, _projected, _single_thread, make_fitter
+from igl_face.fitting.driver import DEFAULT_STAGES, StageSpec, _projected, _single_thread, make_fitter
 from igl_face.fitting.model import MorphableModel
 from igl_face.fitting.outline import contour_landmarks, fixed_correspondences
 from igl_face.fitting.result import FitResult, MultiFitResult
@@ -126,11 +126,11 @@ def fit(
     image_size: tuple[int, int] | None = None,
     *,
     model: MorphableModel | str | None = None,
-    camera: StageSpec = "scaled-orthographic",
-    contour: StageSpec = "model-contour",
+    camera: StageSpec = DEFAULT_STAGES["camera"],
+    contour: StageSpec = DEFAULT_STAGES["contour"],
     expression: StageSpec = None,
-    identity: StageSpec = "linear-prior",
-    refine: StageSpec = "gauss-newton",
+    identity: StageSpec = DEFAULT_STAGES["identity"],
+    refine: StageSpec = DEFAULT_STAGES["refine"],
     max_iterations: int = 10,
     tolerance: float = 1e-2,
     noise: float | None = None,
@@ -176,11 +176,11 @@ def fit_multi(
     image_sizes: Sequence[tuple[int, int] | None] | None = None,
     *,
     model: MorphableModel | str | None = None,
-    camera: StageSpec = "scaled-orthographic",
-    contour: StageSpec = "model-contour",
+    camera: StageSpec = DEFAULT_STAGES["camera"],
+    contour: StageSpec = DEFAULT_STAGES["contour"],
     expression: StageSpec = None,
-    identity: StageSpec = "linear-prior",
-    refine: StageSpec = "gauss-newton",
+    identity: StageSpec = DEFAULT_STAGES["identity"],
+    refine: StageSpec = DEFAULT_STAGES["refine"],
     max_iterations: int = 10,
     tolerance: float = 1e-2,
     noise: float | None = None,

@@ -22,7 +22,25 @@ from igl_face.registry import registry
 
 StageSpec = str | Plugin | tuple[str, Mapping[str, Any]] | None
 
+DEFAULT_STAGES: dict[str, str | None] = {
+    "camera": "scaled-orthographic",
+    "contour": "model-contour",
+    "expression": None,
+    "identity": "linear-prior",
+    "refine": "gauss-newton",
+}
+"""The default plugin of each stage kind (``expression``: ``expression_stage(model)``), defined once
+here for ``fit``, ``fit_multi`` and the command line."""
+
+EXPRESSION_STAGES = {"blendshapes": "blendshapes", "pca": "pca"}
+"""The expression stage that fits each kind of expression basis a model can have."""
+
 _CONTROLLER: Any = None
+
+
+def expression_stage(model: MorphableModel) -> str:
+    """The default expression stage for ``model``'s kind of expression basis."""
+    return EXPRESSION_STAGES[model.expression_kind]
 
 
 def _single_thread() -> contextlib.AbstractContextManager:
@@ -198,11 +216,11 @@ def make_stage(kind: str, spec: StageSpec, **overrides: Any) -> Plugin | None:
 def make_fitter(
     model: MorphableModel,
     *,
-    camera: StageSpec = "scaled-orthographic",
-    contour: StageSpec = "model-contour",
+    camera: StageSpec = DEFAULT_STAGES["camera"],
+    contour: StageSpec = DEFAULT_STAGES["contour"],
     expression: StageSpec = None,
-    identity: StageSpec = "linear-prior",
-    refine: StageSpec = "gauss-newton",
+    identity: StageSpec = DEFAULT_STAGES["identity"],
+    refine: StageSpec = DEFAULT_STAGES["refine"],
     max_iterations: int = 10,
     tolerance: float = 1e-2,
     noise: float | None = None,
@@ -217,7 +235,7 @@ def make_fitter(
     if not (isinstance(tolerance, (int, float)) and tolerance > 0):
         raise PluginError(f"fit: tolerance must be a positive number, got {tolerance!r}")
     if expression is None:
-        expression = model.expression_kind
+        expression = expression_stage(model)
     key = (camera, contour, expression, identity, refine, max_iterations, tolerance, noise, noise_px)
     try:
         hash(key)
