@@ -124,16 +124,16 @@ class PreparedArap(PreparedDeformation):
         h = self.handles
         vi = self._vertex
         if vi.any():
-            U[h.vertices[vi, 0]] = targets[vi]
+            U[h.vertex_ids[vi, 0]] = targets[vi]
         if not vi.all():
             surf = ~vi
             disp = targets[surf] - h.points(self._V0)[surf]
-            idx = h.vertices[surf].ravel()
+            idx = h.vertex_ids[surf].ravel()
             wsum = np.bincount(idx, minlength=len(U)).astype(float)
             moved = np.zeros_like(U)
             np.add.at(moved, idx, np.repeat(disp, 3, axis=0))
             keep = np.ones(len(U), bool)
-            keep[h.vertices[vi, 0]] = False
+            keep[h.vertex_ids[vi, 0]] = False
             sel = (wsum > 0) & keep
             U[sel] += moved[sel] / wsum[sel, None]
         return U

@@ -216,7 +216,7 @@ class PreparedFaceIK(PreparedDeformation):
 def _handle_rows(B: np.ndarray, handles: Handles) -> np.ndarray:
     """``(3k, d)``: the rows ``S B`` giving each handle point's coordinates from ``B (3N, d)``."""
     d = B.shape[1]
-    Bv = B.reshape(-1, 3, d)[handles.vertices]  # (k, 3 corners, 3 coords, d)
+    Bv = B.reshape(-1, 3, d)[handles.vertex_ids]  # (k, 3 corners, 3 coords, d)
     return np.einsum("kj,kjcd->kcd", handles.bary, Bv).reshape(-1, d)
 
 

@@ -95,7 +95,7 @@ def toy_face_case() -> tuple[Mesh, Handles]:
     verts = np.array([0, 10, 110, 120])
     vh = Handles.at_rest(mesh.V, verts)
     sh = Handles.from_surface_points(mesh.F, [96], [[0.2, 0.5, 0.3]], np.zeros((1, 3)))
-    vertices = np.r_[vh.vertices, sh.vertices]
+    vertices = np.r_[vh.vertex_ids, sh.vertex_ids]
     bary = np.r_[vh.bary, sh.bary]
     rest = Handles(vertices, bary, np.zeros((5, 3))).points(mesh.V)
     moves = np.array([[0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [4.0, 5.0, 3.0]])

@@ -102,7 +102,7 @@ def test_surface_handles_move_that_point():
     faces = np.array([100, 140, 170])
     bary = rng.dirichlet([1, 1, 1], size=3)
     hs = Handles.from_surface_points(F, faces, bary, np.zeros((3, 3)))
-    vertices = np.r_[np.repeat(fixed[:, None], 3, 1), hs.vertices]
+    vertices = np.r_[np.repeat(fixed[:, None], 3, 1), hs.vertex_ids]
     bb = np.r_[np.tile([1.0, 0, 0], (12, 1)), hs.bary]
     h = Handles(vertices, bb, np.zeros((15, 3)))
     T = h.points(V)

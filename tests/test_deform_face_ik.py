@@ -102,7 +102,7 @@ def test_matches_brute_force_with_bounds_soft_and_surface_handles(toy, sigma):
     bary = rng.dirichlet(np.ones(3), size=3)
     surf = Handles.from_surface_points(mesh.F, fid, bary, np.zeros((3, 3)))
     verts = rng.choice(toy.n_vertices, 4, replace=False)
-    vertices = np.r_[surf.vertices, np.repeat(verts[:, None], 3, axis=1)]
+    vertices = np.r_[surf.vertex_ids, np.repeat(verts[:, None], 3, axis=1)]
     b = np.r_[surf.bary, np.tile([1.0, 0, 0], (4, 1))]
     handles = Handles(vertices, b, np.zeros((7, 3)), weights=rng.uniform(0.5, 2.0, 7))
     for trial in range(5):

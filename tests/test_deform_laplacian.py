@@ -139,7 +139,7 @@ def test_groups_too_small_to_turn(bar):
     mesh, h = bar
     # the fixed ring and single-vertex groups: no group turns, so the first solve is the linear one
     groups = np.where(h.groups == 0, 0, 1 + np.arange(h.k) % 8)
-    hh = Handles(h.vertices, h.bary, h.targets, None, groups)
+    hh = Handles(h.vertex_ids, h.bary, h.targets, None, groups)
     T = twist(h, 1.0)
     X = Laplacian(iterations=0).prepare(mesh, hh).solve(T)
     assert np.abs(X - Laplacian(rotate=False).prepare(mesh, hh).solve(T)).max() <= 1e-9 * mesh.bbox_diagonal
@@ -147,11 +147,11 @@ def test_groups_too_small_to_turn(bar):
 
 def test_many_groups_share_one_rotation_and_stay_rigid_invariant(bar):
     mesh, h = bar
-    hh = Handles(h.vertices, h.bary, h.targets, None, np.arange(h.k))  # more groups than MAX_GROUPS
+    hh = Handles(h.vertex_ids, h.bary, h.targets, None, np.arange(h.k))  # more groups than MAX_GROUPS
     T = twist(h, 1.0)
     R = rotation([0.3, 1.0, 0.0], 0.9)
     mesh2 = Mesh(mesh.V @ R.T, mesh.F)
-    h2 = Handles(hh.vertices, hh.bary, hh.targets @ R.T, None, hh.groups)
+    h2 = Handles(hh.vertex_ids, hh.bary, hh.targets @ R.T, None, hh.groups)
     X = Laplacian(iterations=2).prepare(mesh, hh).solve(T)
     X2 = Laplacian(iterations=2).prepare(mesh2, h2).solve(T @ R.T)
     assert np.abs(X2 - X @ R.T).max() <= 1e-9 * mesh.bbox_diagonal
@@ -174,7 +174,7 @@ def test_surface_and_soft_handles(bar):
     V, F = mesh.V, mesh.F
     fixed = np.flatnonzero(h.groups == 0)
     hs = Handles.from_surface_points(F, [200, 300], [[0.2, 0.3, 0.5], [0.6, 0.2, 0.2]], np.zeros((2, 3)))
-    hh = Handles(np.r_[h.vertices[fixed], hs.vertices], np.r_[h.bary[fixed], hs.bary], np.zeros((18, 3)))
+    hh = Handles(np.r_[h.vertex_ids[fixed], hs.vertex_ids], np.r_[h.bary[fixed], hs.bary], np.zeros((18, 3)))
     T = hh.points(V)
     T[16:] += [[0.5, 0.0, 0.2], [-0.3, 0.4, 0.0]]
     for rotate in (False, True):

@@ -67,7 +67,7 @@ def test_json_list_form(tmp_path):
     ]}
     h = hio.read(_json(tmp_path, doc), V, F)
     assert h.k == 3 and h.hard
-    assert np.array_equal(h.vertices, [[4, 4, 4], [1, 3, 2], [0, 0, 0]])
+    assert np.array_equal(h.vertex_ids, [[4, 4, 4], [1, 3, 2], [0, 0, 0]])
     assert np.array_equal(h.targets, [[2, 0, 1], [0.5, 0.5, 1.0], [0, 0, 0]])
     assert np.array_equal(h.groups, [2, 1, 0])
     assert np.allclose(h.points(V)[1], 0.25 * V[1] + 0.25 * V[3] + 0.5 * V[2])
@@ -92,7 +92,7 @@ def test_json_round_trip(tmp_path):
         hio.write(p, h, Fw)
         assert form in p.read_text()
         back = hio.read(p, V, F)
-        for a in ("vertices", "bary", "targets", "weights", "groups"):
+        for a in ("vertex_ids", "bary", "targets", "weights", "groups"):
             assert np.array_equal(getattr(back, a), getattr(h, a)), a
 
 

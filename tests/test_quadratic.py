@@ -56,7 +56,7 @@ def test_surface_handles_match_kkt_and_are_met(mesh):
     fixed = np.arange(0, 12)  # one border row, some shared with no surface handle
     hs = Handles.from_surface_points(F, faces, bary, rng.normal(size=(6, 3)))
     hv = Handles.from_vertices(fixed, V[fixed])
-    h = Handles(np.r_[hv.vertices, hs.vertices], np.r_[hv.bary, hs.bary], np.r_[hv.targets, hs.targets])
+    h = Handles(np.r_[hv.vertex_ids, hs.vertex_ids], np.r_[hv.bary, hs.bary], np.r_[hv.targets, hs.targets])
     C = h.constraint_matrix(len(V))
     cq = ConstrainedQuadratic(Q, h, len(V))
     x = cq.solve(h.targets)

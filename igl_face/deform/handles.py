@@ -4,10 +4,11 @@ A handle is a point of the mesh, either a vertex or a surface point (a face and 
 coordinates), with a target position and an optional weight. One ``Handles`` value describes the
 whole set in array form, so that every deformer reads the same input:
 
-- ``vertices : (k,3) int64``: the three mesh vertices of each handle's point; a vertex handle
-  repeats its vertex, ``(i, i, i)``.
-- ``bary : (k,3) float64``: barycentric weights over ``vertices``, each row summing to 1; a vertex
-  handle has ``(1, 0, 0)``. The handle's point on a mesh ``V`` is ``sum_j bary[:, j] V[vertices[:, j]]``.
+- ``vertex_ids : (k,3) int64``: the indices of the three mesh vertices of each handle's point; a
+  vertex handle repeats its vertex, ``(i, i, i)`` (positions are ``points(V)``; the handle JSON
+  files keep their ``vertices`` key for these indices).
+- ``bary : (k,3) float64``: barycentric weights over ``vertex_ids``, each row summing to 1; a vertex
+  handle has ``(1, 0, 0)``. The handle's point on a mesh ``V`` is ``sum_j bary[:, j] V[vertex_ids[:, j]]``.
 - ``targets : (k,3) float64``: where the points should go (the rest positions by default).
 - ``weights : (k,) float64`` or ``None``: ``None`` means hard constraints; otherwise each handle is a
   soft constraint with that weight (methods declare the ``soft_handles`` capability).
@@ -36,14 +37,14 @@ def _ro(a: np.ndarray) -> np.ndarray:
 class Handles:
     """A set of vertex or surface-point handles with targets, weights and group labels."""
 
-    vertices: np.ndarray
+    vertex_ids: np.ndarray
     bary: np.ndarray
     targets: np.ndarray
     weights: np.ndarray | None = None
     groups: np.ndarray = field(default=None)  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
-        v = np.asarray(self.vertices)
+        v = np.asarray(self.vertex_ids)
         if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0:
             raise HandleError(f"handle vertices must have shape (k,3) with k >= 1, got {v.shape}")
         if not np.issubdtype(v.dtype, np.integer):
@@ -61,12 +62,12 @@ class Handles:
         g = np.zeros(k, np.int64) if self.groups is None else np.asarray(self.groups)
         if g.shape != (k,) or not np.issubdtype(g.dtype, np.integer):
             raise HandleError(f"handle groups must be (k,) integers, got shape {g.shape}")
-        object.__setattr__(self, "vertices", _ro(v.astype(np.int64)))
+        object.__setattr__(self, "vertex_ids", _ro(v.astype(np.int64)))
         object.__setattr__(self, "bary", _ro(b))
         object.__setattr__(self, "targets", _ro(t))
         object.__setattr__(self, "weights", None if w is None else _ro(w))
         object.__setattr__(self, "groups", _ro(g.astype(np.int64)))
-        pts = [tuple(r) for r in np.where(self.bary > 0, self.vertices, -1).tolist()]
+        pts = [tuple(r) for r in np.where(self.bary > 0, self.vertex_ids, -1).tolist()]
         keyed = [(tuple(r), tuple(np.round(bb, 12))) for r, bb in zip(pts, self.bary.tolist(), strict=False)]
         if len(set(keyed)) != k:
             raise HandleError("duplicated handles: the same point is constrained twice")
@@ -129,8 +130,17 @@ class Handles:
 
     # ---- derived ------------------------------------------------------------------------
     @property
+    def vertices(self) -> np.ndarray:
+        """Deprecated name of ``vertex_ids`` (vertex indices, not positions), kept for one release."""
+        import warnings
+
+        warnings.warn("Handles.vertices is deprecated: it holds vertex indices; use Handles.vertex_ids",
+                      DeprecationWarning, stacklevel=2)
+        return self.vertex_ids
+
+    @property
     def k(self) -> int:
-        return int(self.vertices.shape[0])
+        return int(self.vertex_ids.shape[0])
 
     def __len__(self) -> int:
         return self.k
@@ -138,9 +148,8 @@ class Handles:
     @property
     def is_vertex(self) -> np.ndarray:
         """``(k,) bool``: which handles sit exactly on one vertex."""
-        return (self.bary[:, 0] == 1.0) | (
-            (self.vertices[:, 0] == self.vertices[:, 1]) & (self.vertices[:, 1] == self.vertices[:, 2])
-        )
+        v = self.vertex_ids
+        return (self.bary[:, 0] == 1.0) | ((v[:, 0] == v[:, 1]) & (v[:, 1] == v[:, 2]))
 
     @property
     def all_vertices(self) -> bool:
@@ -151,7 +160,7 @@ class Handles:
         """``(k,) int64`` vertex index of each handle; only for vertex handles."""
         if not self.all_vertices:
             raise HandleError("these handles include surface points; they have no vertex indices")
-        return self.vertices[:, 0]
+        return self.vertex_ids[:, 0]
 
     @property
     def hard(self) -> bool:
@@ -159,28 +168,28 @@ class Handles:
 
     def check(self, n_vertices: int, source: str = "handles") -> None:
         """Raise ``HandleError`` unless every handle vertex lies in ``[0, n_vertices)``."""
-        _check_range(self.vertices, n_vertices, source)
+        _check_range(self.vertex_ids, n_vertices, source)
 
     def points(self, V: np.ndarray) -> np.ndarray:
         """``(k,3)``: where the handle points are on a mesh with vertices ``V (n,3)``."""
         V = np.asarray(V)
-        return np.einsum("kj,kjd->kd", self.bary, V[self.vertices])
+        return np.einsum("kj,kjd->kd", self.bary, V[self.vertex_ids])
 
     def constraint_matrix(self, n_vertices: int) -> sp.csr_matrix:
         """``C (k,n)`` sparse, with ``C @ V == points(V)``."""
         self.check(n_vertices)
         rows = np.repeat(np.arange(self.k), 3)
         return sp.csr_matrix(
-            (self.bary.ravel(), (rows, self.vertices.ravel())), shape=(self.k, n_vertices)
+            (self.bary.ravel(), (rows, self.vertex_ids.ravel())), shape=(self.k, n_vertices)
         )
 
     def with_targets(self, targets: object) -> Handles:
         """The same handles with new targets ``(k,3)``."""
-        return Handles(self.vertices, self.bary, targets, self.weights, self.groups)
+        return Handles(self.vertex_ids, self.bary, targets, self.weights, self.groups)
 
     def with_weights(self, weights: object | None) -> Handles:
         """The same handles with new weights (``None``: hard)."""
-        return Handles(self.vertices, self.bary, self.targets, weights, self.groups)
+        return Handles(self.vertex_ids, self.bary, self.targets, weights, self.groups)
 
     def check_targets(self, targets: object) -> np.ndarray:
         """Validate a ``(k,3)`` target array for a solve; returns it as float64."""

@@ -73,7 +73,7 @@ def write(path: str | os.PathLike[str], handles: Handles, F: np.ndarray | None =
     items = []
     for i in range(handles.k):
         item: dict[str, Any]
-        verts = handles.vertices[i].tolist()
+        verts = handles.vertex_ids[i].tolist()
         if handles.is_vertex[i]:
             item = {"vertex": verts[0]}
         elif tuple(verts) in face_of:

@@ -372,7 +372,7 @@ def _check_B(B: np.ndarray, n: int) -> np.ndarray:
 def check_constrained(Q: sp.spmatrix, handles: Handles, n: int) -> None:
     """Raise ``DeformError`` if a connected part of the mesh holds no handle (its shape is free)."""
     constrained = np.zeros(n, bool)
-    constrained[handles.vertices[handles.bary > 0]] = True
+    constrained[handles.vertex_ids[handles.bary > 0]] = True
     free = unconstrained_components(Q, constrained)
     if free.size:
         raise DeformError(

@@ -226,7 +226,7 @@ def carry_handles(handles: Handles, vertex_map: np.ndarray, *, merge: str = "err
     Surface-point handles keep their barycentric weights over the mapped vertices.
     """
     vm = np.asarray(vertex_map)
-    idx = handles.vertices
+    idx = handles.vertex_ids
     if idx.size and idx.max() >= len(vm):
         raise HandleError(f"handles reach vertex {int(idx.max())}, the vertex map has {len(vm)} entries")
     new = vm[idx]

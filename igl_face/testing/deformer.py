@@ -182,7 +182,7 @@ def check_deformer_inputs_unchanged(kind: str, name: str) -> None:
     c = case_for(name)
     mesh = c.mesh
     h = c.handles
-    saved = [a.copy() for a in (mesh.V, mesh.F, h.vertices, h.bary, h.targets, h.groups)]
+    saved = [a.copy() for a in (mesh.V, mesh.F, h.vertex_ids, h.bary, h.targets, h.groups)]
     targets = np.array(c.moved, copy=True)
     targets_saved = targets.copy()
     p = _deformer(name).prepare(mesh, h)
@@ -190,7 +190,7 @@ def check_deformer_inputs_unchanged(kind: str, name: str) -> None:
     initial = np.array(X, copy=True)
     initial_saved = initial.copy()
     p.solve(targets, initial=initial)
-    now = (mesh.V, mesh.F, h.vertices, h.bary, h.targets, h.groups)
+    now = (mesh.V, mesh.F, h.vertex_ids, h.bary, h.targets, h.groups)
     for label, a, b in zip(("V", "F", "vertices", "bary", "targets", "groups"), saved, now, strict=True):
         assert np.array_equal(a, b), f"the {label} array was modified"
     assert np.array_equal(targets, targets_saved), "the caller's targets array was modified"
@@ -223,7 +223,7 @@ def check_deformer_rigid_invariance(kind: str, name: str) -> None:
     t = np.array([3.0, -1.0, 2.0])
     X = _deformer(name).prepare(c.mesh, c.handles).solve(c.moved)
     mesh2 = Mesh(c.mesh.V @ R.T + t, c.mesh.F)
-    h2 = Handles(c.handles.vertices, c.handles.bary, c.handles.targets @ R.T + t, None, c.handles.groups)
+    h2 = Handles(c.handles.vertex_ids, c.handles.bary, c.handles.targets @ R.T + t, None, c.handles.groups)
     X2 = _deformer(name).prepare(mesh2, h2).solve(c.moved @ R.T + t)
     err = float(np.abs(X2 - (X @ R.T + t)).max())
     assert err <= RIGID_TOL * c.diag, f"a rigid motion of the inputs changed the result by {err / c.diag:.3g}"
@@ -260,12 +260,12 @@ def check_deformer_surface_handles(kind: str, name: str) -> None:
     F = c.mesh.F
     rng = np.random.default_rng(5)
     fixed = np.flatnonzero(c.handles.groups == 0)
-    used = set(c.handles.vertices[fixed, 0].tolist())
+    used = set(c.handles.vertex_ids[fixed, 0].tolist())
     free_faces = [f for f in range(len(F)) if not used.intersection(F[f].tolist())]
     faces = rng.choice(free_faces, 4, replace=False)
     bary = rng.dirichlet([2.0, 2.0, 2.0], size=4)
     sv = Handles.from_surface_points(F, faces, bary, np.zeros((4, 3)))
-    vertices = np.r_[c.handles.vertices[fixed], sv.vertices]
+    vertices = np.r_[c.handles.vertex_ids[fixed], sv.vertex_ids]
     bb = np.r_[c.handles.bary[fixed], sv.bary]
     rest = Handles(vertices, bb, np.zeros((len(bb), 3)))
     rest = rest.with_targets(rest.points(c.mesh.V))
