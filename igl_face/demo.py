@@ -261,7 +261,8 @@ def _fit(ctx: DemoContext) -> list[Path]:
     write_text(paths[1], json.dumps(result.to_dict(), indent=1))
     write_image(paths[2], draw_fit(img, result))
     ctx.state["fit"] = result
-    ctx.log(f"[fit] image_0010: {result.iterations} iterations, rms residual {result.rms_residual:.2f} px, "
+    ctx.log(f"[fit] image_0010: {result.iterations} iterations, "
+            f"rms residual {result.rms_residual_px:.2f} px, "
             f"{result.timings['total'] * 1e3:.1f} ms -> {_rel(ctx, out)}/")
     return paths
 

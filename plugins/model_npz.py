@@ -1,8 +1,8 @@
 """Morphable models in igl-face's own ``.npz`` format; any model converts to it.
 
-``igl_face.fitting.model_io.save_model_npz(model, path)`` writes the format (``igl-face convert-model sfm
-out.npz`` on the command line); this loader reads it. A NumPy ``.npz`` archive (no pickled
-objects) with these arrays, ``N`` vertices, ``p`` identity and ``q`` expression components:
+``NpzModel.save(model, path)`` writes the format (``igl_face.fitting.model_io.save_model_npz``;
+``igl-face convert-model sfm out.npz`` on the command line); ``NpzModel(path=...).load()`` reads it.
+A NumPy ``.npz`` archive (no pickled objects) with these arrays, ``N`` vertices, ``p`` identity and ``q`` expression components:
 
 ==================== ============ =========================================================
 key                  shape        contents
@@ -24,6 +24,7 @@ landmark_vertices    (68,) int    vertex of each ibug-68 landmark, -1 where none
 contour_right        (c,) int     candidate vertices of the face's right outline (ibug 1-8)
 contour_left         (c,) int     candidate vertices of the face's left outline (ibug 10-17)
 symmetry             (N,) int     optional: each vertex's mirror vertex
+licence              ()  str      optional: the model's terms of use, in one line
 ==================== ============ =========================================================
 
 Floats may be stored as float32 or float64 and integers as any integer type; they are read as
@@ -108,10 +109,49 @@ def read_model_npz(path: str | os.PathLike[str]) -> MorphableModel:
             expression_names=tuple(str(s) for s in names), faces=arrays["faces"],
             landmark_vertices=arrays["landmark_vertices"], contour_right=arrays["contour_right"],
             contour_left=arrays["contour_left"], name=str(arrays["name"]), units=str(arrays["units"]),
-            symmetry=arrays.get("symmetry"),
+            symmetry=arrays.get("symmetry"), licence=str(arrays["licence"]) if "licence" in arrays else "",
         )
     except ModelError as exc:
         raise ModelError(f"{p}: {exc}") from None
+
+
+def model_arrays(model: MorphableModel) -> dict[str, np.ndarray]:
+    """The arrays of the ``.npz`` format (the table above) for ``model``."""
+    out = {
+        "format": np.array(FORMAT),
+        "format_version": np.array(SUPPORTED_VERSIONS[-1], np.int64),
+        "name": np.array(model.name),
+        "units": np.array(model.units),
+        "licence": np.array(model.licence),
+        "mean": np.asarray(model.mean, np.float64),
+        "identity_basis": np.asarray(model.identity_basis, np.float64),
+        "identity_std": np.asarray(model.identity_std, np.float64),
+        "expression_basis": np.asarray(model.expression_basis, np.float64),
+        "expression_kind": np.array(model.expression_kind),
+        "expression_bounds": np.asarray(model.expression_bounds, np.float64),
+        "expression_names": np.array(list(model.expression_names), dtype=np.str_).reshape(-1),
+        "faces": np.asarray(model.faces, np.int64),
+        "landmark_vertices": np.asarray(model.landmark_vertices, np.int64),
+        "contour_right": np.asarray(model.contour_right, np.int64),
+        "contour_left": np.asarray(model.contour_left, np.int64),
+    }
+    if model.symmetry is not None:
+        out["symmetry"] = np.asarray(model.symmetry, np.int64)
+    return out
+
+
+def write_model_npz(model: MorphableModel, path: str | os.PathLike[str]) -> Path:
+    """Write ``model`` to ``path`` in the igl-face ``.npz`` model format, atomically."""
+    from igl_face.files import atomic_path
+
+    if not isinstance(model, MorphableModel):
+        raise ModelError(f"save_model_npz: expected a MorphableModel, got {type(model).__name__}")
+    target = Path(path).expanduser()
+    if target.suffix.lower() != ".npz":
+        raise ModelError(f"{os.fspath(path)}: a model file must end in .npz")
+    with atomic_path(target) as tmp, open(tmp, "wb") as f:
+        np.savez(f, **model_arrays(model))
+    return target
 
 
 class NpzModel(ModelLoader):
@@ -119,10 +159,11 @@ class NpzModel(ModelLoader):
 
     Parameters
     ----------
-    path : the ``.npz`` file (written by ``igl_face.fitting.model_io.save_model_npz``).
+    path : the ``.npz`` file (written by ``NpzModel.save``).
     """
 
     name: ClassVar[str] = "npz"
+    suffixes: ClassVar[tuple[str, ...]] = (".npz",)
     schema: ClassVar[dict[str, Param]] = {
         "path": Param(str, "the .npz file", optional=True),
     }
@@ -134,6 +175,11 @@ class NpzModel(ModelLoader):
     def source_files(self) -> list[Path]:
         """The file ``load`` reads (its size and time key the per-process model cache)."""
         return [] if self.path is None else [Path(self.path).expanduser()]
+
+    @classmethod
+    def save(cls, model: MorphableModel, path: str | os.PathLike[str]) -> Path:
+        """Write ``model`` to ``path`` (``.npz``) in this format, atomically."""
+        return write_model_npz(model, path)
 
     def load(self) -> MorphableModel:
         if self.path is None:

@@ -343,8 +343,12 @@ def load_sfm(path: str | os.PathLike[str] | None = None, *, expressions: bool = 
     return MorphableModel(
         mean=mean.reshape(n, 3), identity_basis=basis, identity_std=std, expression_basis=E,
         expression_kind=kind, expression_names=names, faces=F, landmark_vertices=lm,
-        contour_right=right, contour_left=left, name="sfm", units="mm",
+        contour_right=right, contour_left=left, name="sfm", units="mm", licence=LICENCE,
     )
+
+
+LICENCE = "Surrey Face Model: free for non-commercial use only (University of Surrey; see the eos repository)"
+"""The terms the model's outputs carry."""
 
 
 class SurreyFaceModel(ModelLoader):

@@ -28,7 +28,7 @@ def test_identity_and_pose_recovered_from_noise_free_landmarks(model):
     np.testing.assert_allclose(r.identity, a, atol=1e-3)
     np.testing.assert_allclose(r.camera.rotation, cam.rotation, atol=1e-4)
     np.testing.assert_allclose(r.vertices, model.shape(a), atol=1e-2)
-    assert r.converged and r.rms_residual < 1e-3
+    assert r.converged and r.rms_residual_px < 1e-3
 
 
 def test_expression_recovered(model):

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import data_path
-from igl_face_plugins.model_npz import read_model_npz
+from igl_face_plugins.model_npz import model_arrays, read_model_npz
 
 from igl_face.cli import main
 from igl_face.errors import ModelError
 from igl_face.fitting.model import MorphableModel
-from igl_face.fitting.model_io import clear_model_cache, load_model, model_arrays, save_model_npz
+from igl_face.fitting.model_io import clear_model_cache, load_model, save_model_npz
 
 FIELDS = ("mean", "identity_basis", "identity_std", "expression_basis", "expression_bounds", "faces",
           "landmark_vertices", "contour_right", "contour_left")

@@ -147,7 +147,7 @@ def run_fit(args: argparse.Namespace) -> int:
     write_text(json_p, json.dumps(d, indent=1))
     write_image(over_p, draw_fit(img, r))
     print(f"fit {args.image}: {r.iterations} iterations ({'converged' if r.converged else 'not converged'}), "
-          f"rms residual {r.rms_residual:.2f} px, {1e3 * r.timings['total']:.1f} ms -> {out}")
+          f"rms residual {r.rms_residual_px:.2f} px, {1e3 * r.timings['total']:.1f} ms -> {out}")
     return 0
 
 
@@ -172,6 +172,6 @@ def run_multi(args: argparse.Namespace) -> int:
     for k, (img, v) in enumerate(zip(imgs, r.views, strict=True)):
         save_mesh(v.mesh, paths[2 + k])
         write_image(paths[2 + n + k], draw_fit(img, v))
-    rms = ", ".join(f"{v.rms_residual:.2f}" for v in r.views)
+    rms = ", ".join(f"{v.rms_residual_px:.2f}" for v in r.views)
     print(f"fit-multi {n} photos: {r.iterations} iterations, rms residuals {rms} px -> {out}")
     return 0

@@ -128,6 +128,13 @@ class Handles:
 
         return handles_io.read(os.fspath(path), V, F)
 
+    def __repr__(self) -> str:
+        n_vertex = int(self.is_vertex.sum())
+        groups = np.unique(self.groups).tolist()
+        kind = "hard" if self.weights is None else "soft"
+        return (f"Handles(k={self.k}: {n_vertex} vertex, {self.k - n_vertex} surface-point; {kind}; "
+                f"groups {groups[:8]}{'...' if len(groups) > 8 else ''})")
+
     # ---- derived ------------------------------------------------------------------------
     @property
     def vertices(self) -> np.ndarray:

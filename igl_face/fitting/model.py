@@ -14,8 +14,10 @@ landmarks (ibug 1-8 on the face's right, 10-17 on its left) take vertices among
 
 from __future__ import annotations
 
+import os
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import ClassVar, Literal
 
 import numpy as np
@@ -52,6 +54,8 @@ class MorphableModel:
     contour_right, contour_left : (c,) int64 candidate vertices of each side's outline
     expression_names : names of the expression components
     name, units : descriptive
+    licence : the model's terms of use in one line ("" when unknown); outputs made from the model
+        (fit.json, batch results) carry it, since most face models are non-commercial
     """
 
     mean: np.ndarray
@@ -68,6 +72,7 @@ class MorphableModel:
     name: str = "model"
     units: str = "mm"
     symmetry: np.ndarray | None = field(default=None, repr=False)
+    licence: str = ""
 
     def __post_init__(self) -> None:
         mean = _ro(self.mean, np.float64)
@@ -119,16 +124,24 @@ class MorphableModel:
         if self.symmetry is not None:
             object.__setattr__(self, "symmetry", _ro(self.symmetry, np.int64))
 
+    def __repr__(self) -> str:
+        return (f"MorphableModel(name={self.name!r}, {self.n_vertices} vertices, {len(self.faces)} faces, "
+                f"{self.n_identity} identity components, {self.n_expression} {self.expression_kind} "
+                f"expressions, units={self.units!r})")
+
     @property
     def n_vertices(self) -> int:
+        """Number of vertices ``N``."""
         return int(self.mean.shape[0])
 
     @property
     def n_identity(self) -> int:
+        """Number of identity components ``p``."""
         return int(self.identity_basis.shape[1])
 
     @property
     def n_expression(self) -> int:
+        """Number of expression components ``q``."""
         return int(self.expression_basis.shape[1])
 
     def coefficients(
@@ -187,7 +200,17 @@ class ModelLoader(Plugin, ABC):
     """Base class of model loader plugins (kind ``model``)."""
 
     kind: ClassVar[str] = "model"
+    suffixes: ClassVar[tuple[str, ...]] = ()
+    """File name endings this loader reads (and writes, where it has ``save``), e.g. ``(".npz",)``."""
 
     @abstractmethod
     def load(self) -> MorphableModel:
         """Read the model; raise ``ModelError`` naming the file and the problem if it cannot."""
+
+    @classmethod
+    def save(cls, model: MorphableModel, path: str | os.PathLike[str]) -> Path:
+        """Write ``model`` in this loader's format (the loader that reads a format also writes it).
+
+        Loaders of formats igl-face does not write (a vendor's files) keep this default.
+        """
+        raise ModelError(f"model plugin '{cls.name}' reads its format but cannot write it")

@@ -23,12 +23,9 @@ import urllib.request
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from igl_face.errors import ModelError
 from igl_face.fitting.model import MorphableModel
-
-NPZ_FORMAT_VERSION = 1
+from igl_face.registry import registry
 
 ENV_MODEL_URL = "IGL_FACE_MODEL_URL"
 
@@ -69,8 +66,6 @@ def load_model(name_or_path: str | os.PathLike[str] = "sfm", **params: Any) -> M
     ``params`` go to the loader plugin (for example ``load_model("sfm", expressions=False)``).
     Raises ``ModelError`` when the model's files are missing, corrupted or inconsistent.
     """
-    from igl_face.registry import registry
-
     s = os.fspath(name_or_path)
     if s.lower().endswith(".npz"):
         if "path" in params:
@@ -105,8 +100,6 @@ def _stamp(p: Path) -> tuple[str, int, int]:
 
 @functools.lru_cache(maxsize=8)
 def _load_cached(name: str, key: tuple, stamp: tuple) -> MorphableModel:
-    from igl_face.registry import registry
-
     return registry.create("model", name, **dict(key)).load()  # type: ignore[attr-defined]
 
 
@@ -115,42 +108,9 @@ def clear_model_cache() -> None:
     _load_cached.cache_clear()
 
 
-def model_arrays(model: MorphableModel) -> dict[str, np.ndarray]:
-    """The arrays of the ``.npz`` format (see ``igl_face_plugins.model_npz``) for ``model``."""
-    out = {
-        "format": np.array("igl-face-model"),
-        "format_version": np.array(NPZ_FORMAT_VERSION, np.int64),
-        "name": np.array(model.name),
-        "units": np.array(model.units),
-        "mean": np.asarray(model.mean, np.float64),
-        "identity_basis": np.asarray(model.identity_basis, np.float64),
-        "identity_std": np.asarray(model.identity_std, np.float64),
-        "expression_basis": np.asarray(model.expression_basis, np.float64),
-        "expression_kind": np.array(model.expression_kind),
-        "expression_bounds": np.asarray(model.expression_bounds, np.float64),
-        "expression_names": np.array(list(model.expression_names), dtype=np.str_).reshape(-1),
-        "faces": np.asarray(model.faces, np.int64),
-        "landmark_vertices": np.asarray(model.landmark_vertices, np.int64),
-        "contour_right": np.asarray(model.contour_right, np.int64),
-        "contour_left": np.asarray(model.contour_left, np.int64),
-    }
-    if model.symmetry is not None:
-        out["symmetry"] = np.asarray(model.symmetry, np.int64)
-    return out
-
-
 def save_model_npz(model: MorphableModel, path: str | os.PathLike[str]) -> Path:
-    """Write ``model`` to ``path`` in the igl-face ``.npz`` model format, atomically."""
-    from igl_face.files import atomic_path
-
-    if not isinstance(model, MorphableModel):
-        raise ModelError(f"save_model_npz: expected a MorphableModel, got {type(model).__name__}")
-    target = Path(path).expanduser()
-    if target.suffix.lower() != ".npz":
-        raise ModelError(f"{os.fspath(path)}: a model file must end in .npz")
-    with atomic_path(target) as tmp, open(tmp, "wb") as f:
-        np.savez(f, **model_arrays(model))
-    return target
+    """Write ``model`` in igl-face's ``.npz`` format (the ``npz`` model plugin's writer), atomically."""
+    return registry.get("model", "npz").save(model, path)
 
 
 # ---- fetching -----------------------------------------------------------------------------------
@@ -232,11 +192,9 @@ def _download(url: str, target: Path, sha: str, timeout: float) -> None:
 
 __all__ = [
     "EOS_COMMIT",
-    "NPZ_FORMAT_VERSION",
     "SOURCES",
     "clear_model_cache",
     "fetch_model",
     "load_model",
-    "model_arrays",
     "save_model_npz",
 ]

@@ -13,6 +13,11 @@ from igl_face.fitting.camera import Camera
 from igl_face.fitting.model import MorphableModel
 from igl_face.plugin import Plugin
 
+FIT_FORMAT = "igl-face-fit"
+"""The ``format`` of ``fit.json`` (``fit``) and of ``fit-multi``'s ``fit.json``."""
+FIT_VERSION = 1
+"""Its ``version``; a reader refuses another."""
+
 
 @dataclass(frozen=True, eq=False)
 class FitResult:
@@ -67,10 +72,25 @@ class FitResult:
         return self.model.instance(self.identity, self.expression)
 
     @property
-    def rms_residual(self) -> float:
-        """Root mean square of the finite residuals, in pixels."""
+    def rms_residual_px(self) -> float:
+        """Root mean square of the finite residuals, in pixels (``fit.json``'s ``rms_residual_px``)."""
         r = self.residuals[np.isfinite(self.residuals)]
         return float(np.sqrt(np.mean(r * r))) if r.size else float("nan")
+
+    @property
+    def rms_residual(self) -> float:
+        """Deprecated name of ``rms_residual_px``, kept for one release."""
+        import warnings
+
+        warnings.warn("FitResult.rms_residual is deprecated; use rms_residual_px", DeprecationWarning,
+                      stacklevel=2)
+        return self.rms_residual_px
+
+    def __repr__(self) -> str:
+        state = "converged" if self.converged else "not converged"
+        stages = ", ".join(f"{k}={s.name}" for k, s in self.stages.items() if s is not None)
+        return (f"FitResult(model={self.model.name!r}, {self.iterations} iterations, {state}, "
+                f"rms_residual_px={self.rms_residual_px:.3g}, stages: {stages or 'none'})")
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready description (camera, coefficients, residuals, history, timings)."""
@@ -80,7 +100,10 @@ class FitResult:
             return [None if not np.isfinite(x) else float(x) for x in np.ravel(a)]
 
         return {
+            "format": FIT_FORMAT,
+            "version": FIT_VERSION,
             "model": self.model.name,
+            "model_licence": self.model.licence,
             "image_size": list(self.image_size) if self.image_size else None,
             "camera": {**self.camera.to_dict(), "yaw": yaw, "pitch": pitch, "roll": roll},
             "identity": self.identity.tolist(),
@@ -89,7 +112,7 @@ class FitResult:
             "correspondences": self.correspondences.tolist(),
             "projected": [nan_list(p) for p in self.projected],
             "residuals": nan_list(self.residuals),
-            "rms_residual_px": self.rms_residual,
+            "rms_residual_px": self.rms_residual_px,
             "iterations": self.iterations,
             "converged": self.converged,
             "history": list(self.history),
@@ -117,18 +140,28 @@ class MultiFitResult:
 
     @property
     def model(self) -> MorphableModel:
+        """The morphable model of every view."""
         return self.views[0].model
+
+    def __repr__(self) -> str:
+        state = "converged" if self.converged else "not converged"
+        rms = ", ".join(f"{v.rms_residual_px:.3g}" for v in self.views)
+        return (f"MultiFitResult(model={self.model.name!r}, {len(self.views)} views, {self.iterations} "
+                f"iterations, {state}, rms_residual_px=[{rms}])")
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready description: the shared identity and each view's fit."""
         views = []
         for v in self.views:
             d = v.to_dict()
-            d.pop("identity")
-            d.pop("history")
+            for k in ("identity", "history", "format", "version", "model_licence"):
+                d.pop(k)
             views.append(d)
         return {
+            "format": FIT_FORMAT,
+            "version": FIT_VERSION,
             "model": self.model.name,
+            "model_licence": self.model.licence,
             "identity": self.identity.tolist(),
             "views": views,
             "iterations": self.iterations,
