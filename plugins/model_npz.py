@@ -2,7 +2,8 @@
 
 ``NpzModel.save(model, path)`` writes the format (``igl_face.fitting.model_io.save_model_npz``;
 ``igl-face convert-model sfm out.npz`` on the command line); ``NpzModel(path=...).load()`` reads it.
-A NumPy ``.npz`` archive (no pickled objects) with these arrays, ``N`` vertices, ``p`` identity and ``q`` expression components:
+A NumPy ``.npz`` archive (no pickled objects) with these arrays, ``N`` vertices, ``p`` identity and
+``q`` expression components:
 
 ==================== ============ =========================================================
 key                  shape        contents
