@@ -21,17 +21,8 @@ from igl_face.fitting.camera import Camera, nearest_scaled_rotation
 from igl_face.fitting.solvers import bounded_least_squares, spd_solve
 from igl_face.fitting.stages import RefineStage
 from igl_face.fitting.state import DEFAULT_NOISE, NOISE_SCHEMA, FitState, fit_cache, noise_pixels
+from igl_face.mesh.transform import rotation_vector_matrix
 from igl_face.plugin import Param
-
-
-def rotation_vector_matrix(w: np.ndarray) -> np.ndarray:
-    """``(3,3)`` rotation ``exp([w]x)`` of a rotation vector ``w (3,)`` (Rodrigues)."""
-    th = float(np.sqrt(w @ w))
-    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    if th < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + (np.sin(th) / th) * K + ((1.0 - np.cos(th)) / th**2) * (K @ K)
-
 
 _FLIP_ROW = np.array([1.0, -1.0])
 _FLIP_COL = _FLIP_ROW[:, None]
@@ -55,21 +46,6 @@ def _bounded_step(H: np.ndarray, g: np.ndarray, nu: int, lo: np.ndarray, hi: np.
     r = g[nu:] - Hue.T @ x0
     db = bounded_least_squares(S, -r, lo, hi, np.zeros(r.size))
     return np.concatenate([-x0 - XC @ db, db])
-
-
-def _rotation(w0: float, w1: float, w2: float) -> np.ndarray:
-    """``rotation_vector_matrix`` on Python floats (a 3x3 in numpy calls costs more)."""
-    th2 = w0 * w0 + w1 * w1 + w2 * w2
-    th = math.sqrt(th2)
-    if th < 1e-12:
-        a, b = 1.0, 0.0
-    else:
-        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
-    return np.array([
-        [1.0 - b * (w1 * w1 + w2 * w2), -a * w2 + b * w0 * w1, a * w1 + b * w0 * w2],
-        [a * w2 + b * w0 * w1, 1.0 - b * (w0 * w0 + w2 * w2), -a * w0 + b * w1 * w2],
-        [-a * w1 + b * w0 * w2, a * w0 + b * w1 * w2, 1.0 - b * (w0 * w0 + w1 * w1)],
-    ])
 
 
 class _View:
@@ -223,7 +199,7 @@ class GaussNewton(RefineStage):
             d = _bounded_step(Hd, g, p6, lo - x[p:], hi - x[p:], bounded)
             x1 = np.concatenate([x[:p] + d[:p], np.clip(x[p:] + d[p6:], lo, hi)])
             dw = d[p:p6].tolist()
-            R1 = _rotation(*dw[:3]) @ R
+            R1 = rotation_vector_matrix(dw[:3]) @ R
             s1 = s * math.exp(dw[3])
             t1 = t + d[p + 4 : p6]
             sq1, proj1, r1 = residual(x1, R1, s1, t1)

@@ -19,7 +19,6 @@ from igl_face.deform.compare import (
     compare,
     libigl_setup,
     model_face_setup,
-    translate_groups,
     write_report,
 )
 from igl_face.deform.metrics import max_displacement
@@ -31,7 +30,7 @@ def face_case():
     model = toy_model()
     mesh = model.mesh()
     handles = Handles.at_rest(mesh.V, [0, 6, 24, 42, 48], groups=[0, 0, 1, 0, 0])
-    return mesh, translate_groups(handles, {1: (0.0, 0.0, 8.0)})
+    return mesh, handles.translated({1: (0.0, 0.0, 8.0)})
 
 
 class Refuses(Deformer):
@@ -159,15 +158,6 @@ def test_large_meshes_are_decimated_for_the_picture_only(tmp_path):
     V = mesh.V + 1.0
     size = draw_meshes(tmp_path / "x.png", mesh.V, mesh.F, [("moved", V, "")], max_faces=40)
     assert imread(tmp_path / "x.png").shape[:2] == size[::-1]
-
-
-def test_translate_groups():
-    V = np.arange(12.0).reshape(4, 3)
-    h = Handles.at_rest(V, [0, 1, 2, 3], groups=[0, 1, 2, 2])
-    moved = translate_groups(h, {1: (1.0, 0, 0), -1: (0, 0, 2.0)})
-    np.testing.assert_array_equal(moved.targets - V, [[0, 0, 2], [1, 0, 0], [0, 0, 2], [0, 0, 2]])
-    with pytest.raises(IglFaceError, match="group 7"):
-        translate_groups(h, {7: (1.0, 0, 0)})
 
 
 def test_model_face_setup_on_a_toy_model():

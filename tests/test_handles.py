@@ -11,6 +11,7 @@ from conftest import data_path
 from igl_face import Handles, load_mesh
 from igl_face.deform import handles_io as hio
 from igl_face.errors import HandleError
+from igl_face.mesh.transform import rigid_transform, rotation_vector_matrix
 
 V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [2, 0, 0]], float)
 F = np.array([[0, 1, 2], [1, 3, 2], [1, 4, 3]])
@@ -129,17 +130,42 @@ def test_json_errors_name_the_file(tmp_path):
 
 def test_move_groups_rigidly():
     h = Handles.at_rest(V, [0, 1, 3, 4], groups=[0, 1, 1, 2])
-    T = hio.rigid_transform(axis=(0, 0, 1), angle=np.pi / 2, center=(1, 0, 0), translation=(0, 0, 1))
-    moved = hio.move_groups(h, V, {1: T})
+    T = rigid_transform(axis=(0, 0, 1), angle=np.pi / 2, center=(1, 0, 0), translation=(0, 0, 1))
+    moved = h.transformed(V, {1: T})
     assert np.array_equal(h.targets, V[[0, 1, 3, 4]])  # the input is unchanged
     assert np.allclose(moved.targets[[0, 3]], V[[0, 4]])
     assert np.allclose(moved.targets[1], [1, 0, 1])  # the rotation centre stays, then translates
     assert np.allclose(moved.targets[2], [0, 0, 1])  # (1,1,0) turned 90 degrees about (1,0,0), lifted
     d0 = np.linalg.norm(h.targets[1] - h.targets[2])
     assert np.isclose(np.linalg.norm(moved.targets[1] - moved.targets[2]), d0)
-    again = hio.move_groups(moved, V, {1: T}, from_targets=True)
+    again = moved.transformed(V, {1: T}, from_targets=True)
     assert np.allclose(again.targets[2], [1, -1, 2])
-    with pytest.raises(HandleError, match="no handle has group 7"):
-        hio.move_groups(h, V, {7: T})
+    with pytest.raises(HandleError, match="no handle is in group 7"):
+        h.transformed(V, {7: T})
     with pytest.raises(HandleError, match=r"\(4,4\)"):
-        hio.move_groups(h, V, {1: np.eye(3)})
+        h.transformed(V, {1: np.eye(3)})
+
+
+def test_translate_groups_and_save(tmp_path):
+    h = Handles.at_rest(V, [0, 1, 3, 4], groups=[0, 1, 1, 2])
+    moved = h.translated({1: [0, 0, 2], -1: [1, 0, 0]})
+    assert np.allclose(moved.targets - h.targets, [[1, 0, 0], [0, 0, 2], [0, 0, 2], [1, 0, 0]])
+    with pytest.raises(HandleError, match="no handle is in group 5"):
+        h.translated({5: [0, 0, 1]})
+    moved.save(tmp_path / "h.json")
+    back = Handles.load(tmp_path / "h.json", V, F)
+    assert np.array_equal(back.targets, moved.targets) and np.array_equal(back.groups, moved.groups)
+    assert "Handles(k=4" in repr(back) and len(repr(back)) < 120
+
+
+def test_rotation_vector_matrix_is_rodrigues():
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        w = rng.normal(size=3)
+        R = rotation_vector_matrix(w)
+        assert np.allclose(R @ R.T, np.eye(3), atol=1e-14) and np.isclose(np.linalg.det(R), 1)
+        assert np.allclose(R @ w, w)  # the axis stays
+        u = np.cross(w, [1.0, 0.0, 0.0])
+        cos = (R @ u) @ u / (u @ u)
+        assert np.isclose(cos, np.cos(np.linalg.norm(w)))
+    assert np.allclose(rotation_vector_matrix([1e-14, 0, 0]), np.eye(3))

@@ -128,10 +128,8 @@ def load_case(spec: str, handles_path: str | None, moves: list[str]) -> tuple[Me
 
 def translate_case(mesh: Mesh, handles: Handles, moves: list[str], inputs: list[str],
                    spec: str) -> tuple[Mesh, Handles, list[str], str]:
-    from igl_face.deform.compare import translate_groups
-
     if moves:
-        handles = translate_groups(handles, parse_moves(moves))
+        handles = handles.translated(parse_moves(moves))
     return mesh, handles, inputs, spec
 
 

@@ -357,24 +357,6 @@ def libigl_group_moves(name: str, V: np.ndarray) -> dict[int, np.ndarray]:
     raise IglFaceError(f"no libigl set-up named {name!r}; known: {', '.join(LIBIGL_SETUPS)}")
 
 
-def translate_groups(handles: Handles, moves: Mapping[int, object]) -> Handles:
-    """The handles with each group's targets translated by ``moves[group] (3,)``.
-
-    The key ``-1`` moves every group not named otherwise.
-    """
-    t = np.array(handles.targets)
-    named = {int(g) for g in moves if int(g) != -1}
-    for g, d in moves.items():
-        d = np.asarray(d, np.float64)
-        if d.shape != (3,) or not np.isfinite(d).all():
-            raise HandleError(f"the move of group {g} must be 3 finite numbers, got {d!r}")
-        sel = ~np.isin(handles.groups, list(named)) if int(g) == -1 else handles.groups == int(g)
-        if int(g) != -1 and not sel.any():
-            raise HandleError(f"no handle is in group {g}; groups are {sorted(set(handles.groups.tolist()))}")
-        t[sel] += d
-    return handles.with_targets(t)
-
-
 def libigl_setup(name: str) -> tuple[Mesh, Handles]:
     """The mesh and moved handles of a libigl tutorial set-up (``"knight"``, ``"bust"``).
 
@@ -391,7 +373,7 @@ def libigl_setup(name: str) -> tuple[Mesh, Handles]:
         raise IglFaceError(f"libigl set-up {name!r} needs {mesh_rel} and {sel_rel} under IGL_FACE_DATA")
     mesh = load_mesh(mp)
     handles = Handles.load(sp_, mesh.V, mesh.F)
-    return mesh, translate_groups(handles, libigl_group_moves(name, mesh.V))
+    return mesh, handles.translated(libigl_group_moves(name, mesh.V))
 
 
 def _jsonable_info(info: Mapping[str, Any]) -> dict[str, Any]:

@@ -19,6 +19,7 @@ whole set in array form, so that every deformer reads the same input:
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -189,6 +190,53 @@ class Handles:
         return sp.csr_matrix(
             (self.bary.ravel(), (rows, self.vertex_ids.ravel())), shape=(self.k, n_vertices)
         )
+
+    def save(self, path: str | os.PathLike[str], F: np.ndarray | None = None) -> None:
+        """Write these handles as JSON (``igl-face-handles`` version 1), atomically; ``load`` reads it.
+
+        With ``F (m,3)``, surface points on its faces are written as ``{"face", "bary"}``.
+        """
+        from igl_face.deform import handles_io
+
+        handles_io.write(os.fspath(path), self, F)
+
+    def transformed(self, V: np.ndarray, transforms: Mapping[int, object], *,
+                    from_targets: bool = False) -> Handles:
+        """New handles whose groups' targets are moved by ``{group: (4,4)}`` affine transforms.
+
+        The transforms apply to the rest positions ``points(V)`` (``V (n,3)``), or with
+        ``from_targets`` to the current targets; groups not named keep their targets.
+        """
+        P = np.array(self.targets if from_targets else self.points(V), dtype=np.float64)
+        T = np.array(self.targets, dtype=np.float64)
+        for g, M in transforms.items():
+            sel = self._group(g)
+            M = np.asarray(M, dtype=np.float64)
+            if M.shape != (4, 4) or not np.isfinite(M).all():
+                raise HandleError(f"group {g}'s transform must be a finite (4,4) matrix, got shape {M.shape}")
+            T[sel] = P[sel] @ M[:3, :3].T + M[:3, 3]
+        return self.with_targets(T)
+
+    def translated(self, moves: Mapping[int, object]) -> Handles:
+        """New handles with each group's targets translated by ``moves[group] (3,)``.
+
+        The key ``-1`` moves every group not named otherwise (the command line's ``--move``).
+        """
+        t = np.array(self.targets)
+        named = {int(g) for g in moves if int(g) != -1}
+        for g, d in moves.items():
+            d = np.asarray(d, np.float64)
+            if d.shape != (3,) or not np.isfinite(d).all():
+                raise HandleError(f"the move of group {g} must be 3 finite numbers, got {d!r}")
+            sel = ~np.isin(self.groups, list(named)) if int(g) == -1 else self._group(g)
+            t[sel] += d
+        return self.with_targets(t)
+
+    def _group(self, g: object) -> np.ndarray:
+        sel = self.groups == int(g)  # type: ignore[call-overload]
+        if not sel.any():
+            raise HandleError(f"no handle is in group {g}; groups are {sorted(set(self.groups.tolist()))}")
+        return sel
 
     def with_targets(self, targets: object) -> Handles:
         """The same handles with new targets ``(k,3)``."""

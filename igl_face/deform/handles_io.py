@@ -1,4 +1,4 @@
-"""Handle files: JSON and libigl ``.dmat`` selections in, JSON out; moving handle groups.
+"""Handle files: JSON and libigl ``.dmat`` selections in, JSON out (``Handles.load`` / ``Handles.save``).
 
 JSON (``.json``), either a list of handles::
 
@@ -20,7 +20,8 @@ Optional top-level keys ``format`` (``"igl-face-handles"``) and ``version`` (1) 
 
 libigl selection (``.dmat``): a text header ``cols rows`` then the values column by column, one
 label per vertex: ``-1`` free, ``0`` fixed, ``1..k`` handle groups that move together. Every
-labelled vertex becomes a handle at rest with ``group`` = its label; move groups with ``move_groups``.
+labelled vertex becomes a handle at rest with ``group`` = its label; move groups with
+``Handles.transformed`` or ``Handles.translated``.
 """
 
 from __future__ import annotations
@@ -249,53 +250,3 @@ def _vec(x: object, size: int, what: str) -> list[float]:
     if not all(_is_number(v) for v in vals):
         raise HandleError(f"{what} must be {size} finite numbers, got {vals!r}"[:200])
     return [float(v) for v in vals]
-
-
-# ---- moving groups --------------------------------------------------------------------------
-def rigid_transform(
-    axis: object = (0.0, 0.0, 1.0),
-    angle: float = 0.0,
-    center: object = (0.0, 0.0, 0.0),
-    translation: object = (0.0, 0.0, 0.0),
-) -> np.ndarray:
-    """``(4,4) float64``: rotate by ``angle`` radians about ``axis`` through ``center``, then translate."""
-    a = np.asarray(axis, dtype=np.float64)
-    if a.shape != (3,) or not np.linalg.norm(a) > 0:
-        raise HandleError(f"rotation axis must be a non-zero 3-vector, got {axis!r}")
-    a = a / np.linalg.norm(a)
-    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    R = np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * (K @ K)
-    c = np.asarray(center, dtype=np.float64)
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = c - R @ c + np.asarray(translation, dtype=np.float64)
-    return T
-
-
-def move_groups(
-    handles: Handles, V: np.ndarray, transforms: dict[int, np.ndarray], *, from_targets: bool = False
-) -> Handles:
-    """Handles whose groups are moved by affine transforms.
-
-    Parameters
-    ----------
-    handles : the handles (``groups`` label which move together)
-    V : (n,3) float64 rest vertices of the mesh
-    transforms : ``{group: (4,4) float64}`` applied to homogeneous points; groups not listed keep
-        their targets
-    from_targets : apply the transforms to the current targets instead of the rest positions
-
-    Returns new ``Handles``; ``handles`` is unchanged.
-    """
-    P = np.array(handles.targets if from_targets else handles.points(V), dtype=np.float64)
-    T = np.array(handles.targets, dtype=np.float64)
-    known = set(np.unique(handles.groups).tolist())
-    for g, M in transforms.items():
-        if g not in known:
-            raise HandleError(f"no handle has group {g}; groups are {sorted(known)}")
-        M = np.asarray(M, dtype=np.float64)
-        if M.shape != (4, 4) or not np.isfinite(M).all():
-            raise HandleError(f"group {g}'s transform must be a finite (4,4) matrix, got shape {M.shape}")
-        sel = handles.groups == g
-        T[sel] = P[sel] @ M[:3, :3].T + M[:3, 3]
-    return handles.with_targets(T)

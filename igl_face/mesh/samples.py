@@ -23,9 +23,9 @@ import numpy as np
 
 from igl_face.data import cache_dir
 from igl_face.deform.handles import Handles
-from igl_face.deform.handles_io import move_groups, rigid_transform
 from igl_face.errors import IglFaceError
 from igl_face.mesh import Mesh
+from igl_face.mesh.transform import rigid_transform
 
 NAMES = ("bar", "plane", "sphere", "bumpy")
 
@@ -100,7 +100,7 @@ def bar() -> tuple[Mesh, Handles]:
     h = Handles.at_rest(V, idx, groups=hi[idx].astype(np.int64))
     twist = rigid_transform(axis=(1, 0, 0), angle=math.radians(45), center=(2, 0, 0))
     bend = rigid_transform(axis=(0, 1, 0), angle=math.radians(20), center=(-2, 0, 0))
-    return mesh, move_groups(h, V, {1: bend @ twist})
+    return mesh, h.transformed(V, {1: bend @ twist})
 
 
 def plane() -> tuple[Mesh, Handles]:
@@ -112,7 +112,7 @@ def plane() -> tuple[Mesh, Handles]:
     centre = int(np.argmin(np.linalg.norm(V, axis=1)))
     idx = np.concatenate([border, [centre]])
     h = Handles.at_rest(V, idx, groups=(idx == centre).astype(np.int64))
-    return mesh, move_groups(h, V, {1: rigid_transform(translation=(0, 0, 0.5))})
+    return mesh, h.transformed(V, {1: rigid_transform(translation=(0, 0, 0.5))})
 
 
 def sphere() -> tuple[Mesh, Handles]:
@@ -122,7 +122,7 @@ def sphere() -> tuple[Mesh, Handles]:
     bottom, top = V[:, 2] < -0.85, V[:, 2] > 0.85
     idx = np.flatnonzero(bottom | top)
     h = Handles.at_rest(V, idx, groups=top[idx].astype(np.int64))
-    return mesh, move_groups(h, V, {1: rigid_transform(translation=(0.3, 0, 0.4))})
+    return mesh, h.transformed(V, {1: rigid_transform(translation=(0.3, 0, 0.4))})
 
 
 def bumpy() -> tuple[Mesh, Handles]:
@@ -137,7 +137,7 @@ def bumpy() -> tuple[Mesh, Handles]:
     top = np.flatnonzero(np.linalg.norm(V[:, :2] - centres[3, :2], axis=1) < 0.08)
     idx = np.concatenate([border, top])
     h = Handles.at_rest(V, idx, groups=np.r_[np.zeros(len(border)), np.ones(len(top))].astype(np.int64))
-    return mesh, move_groups(h, V, {1: rigid_transform(translation=(-0.25, -0.15, 0.1))})
+    return mesh, h.transformed(V, {1: rigid_transform(translation=(-0.25, -0.15, 0.1))})
 
 
 GENERATORS: dict[str, Callable[[], tuple[Mesh, Handles]]] = {

@@ -27,6 +27,7 @@ from igl_face.deform import Deformer
 from igl_face.deform.handles import Handles
 from igl_face.errors import IglFaceError
 from igl_face.mesh import Mesh
+from igl_face.mesh.transform import axis_angle_matrix
 from igl_face.registry import registry
 from igl_face.testing import check
 
@@ -51,12 +52,6 @@ def tube(n_around: int = 12, n_along: int = 9) -> tuple[np.ndarray, np.ndarray]:
     v3 = v1 + n_around
     F = np.r_[np.c_[v0, v1, v3], np.c_[v0, v3, v2]]
     return V, F
-
-
-def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    u = np.asarray(axis, float) / np.linalg.norm(axis)
-    K = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
 @functools.cache
@@ -123,7 +118,7 @@ def case_for(name: str) -> Case:
     moved = h.targets.copy()
     top = h.groups == 1
     c = moved[top].mean(axis=0)
-    moved[top] = (moved[top] - c) @ _rotation([0.3, 0.2, 1.0], 0.7).T + c + [0.4, -0.2, 0.3]
+    moved[top] = (moved[top] - c) @ axis_angle_matrix([0.3, 0.2, 1.0], 0.7).T + c + [0.4, -0.2, 0.3]
     return Case(mesh, h, moved)
 
 
@@ -219,7 +214,7 @@ def check_deformer_rigid_invariance(kind: str, name: str) -> None:
     if "rigid_invariant" not in _caps(name):
         return
     c = case_for(name)
-    R = _rotation([1.0, -2.0, 0.5], 1.1)
+    R = axis_angle_matrix([1.0, -2.0, 0.5], 1.1)
     t = np.array([3.0, -1.0, 2.0])
     X = _deformer(name).prepare(c.mesh, c.handles).solve(c.moved)
     mesh2 = Mesh(c.mesh.V @ R.T + t, c.mesh.F)
