@@ -404,7 +404,7 @@ def _fit(ctx: DemoContext) -> list[Path]:
         write_text(stage.path("fit.json"), json.dumps(result.to_dict(), indent=1))
         write_image(stage.path("overlay.png"), draw_fit(img, result))
     ctx.state["fit"] = result
-    ctx.log(f"[fit] {SAMPLE}: {result.iterations} iterations, rms residual {result.rms_residual:.2f} px, "
+    ctx.log(f"[fit] {SAMPLE}: {result.iterations} iterations, rms residual {result.rms_residual_px:.2f} px, "
             f"{result.timings['total'] * 1e3:.1f} ms -> {_rel(ctx, out)}/ (mesh.obj, fit.json, overlay.png)")
     return stage.written
 

@@ -82,16 +82,16 @@ def check_input_file(path: str | os.PathLike[str], error: type[IglFaceError] = I
     try:
         st = os.stat(path)
     except FileNotFoundError:
-        raise error(f"{p}: no such file") from None
+        raise error(f"{p}: cannot read: no such file") from None
     except OSError as exc:
         raise error(f"{p}: cannot read: {exc.strerror or exc}") from None
     if stat.S_ISDIR(st.st_mode):
-        raise error(f"{p}: is a folder, not a file")
+        raise error(f"{p}: cannot read: it is a folder, not a file")
     if not stat.S_ISREG(st.st_mode):
         kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode) else
                 "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else
                 "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
-        raise error(f"{p}: is {kind}, not a regular file")
+        raise error(f"{p}: cannot read: it is {kind}, not a regular file")
     limit = max_input_bytes()
     if st.st_size > limit:
         raise error(f"{p}: {st.st_size} bytes is larger than the input limit of {limit} bytes "

@@ -9,6 +9,7 @@ import pytest
 
 from igl_face.errors import ModelError
 from igl_face.fitting.model import ModelLoader
+from igl_face.plugin import Param
 from igl_face.registry import registry
 from igl_face.testing import check_plugin, checks_for
 from igl_face.testing import model as model_checks
@@ -35,8 +36,9 @@ def _loader(name, make, with_path=True):
         def load(self):
             return make(None)
     doc = f"A test loader ({name})."
+    schema = {"path": Param(str, "the model file", optional=True)} if with_path else {}
     return type(name.title().replace("-", ""), (ModelLoader,),
-                {"name": name, "__doc__": doc, "__init__": __init__, "load": load})
+                {"name": name, "__doc__": doc, "__init__": __init__, "load": load, "schema": schema})
 
 
 @pytest.fixture
@@ -117,7 +119,8 @@ def test_a_loader_that_ignores_a_bad_path_fails(registered):
         self.path = path
 
     cls = type("Lenient", (ModelLoader,), {"name": "broken-lenient", "__doc__": "Loads whatever.",
-                                           "__init__": lenient_init, "load": lambda self: _good()})
+                                           "__init__": lenient_init, "load": lambda self: _good(),
+                                           "schema": {"path": Param(str, "the model file", optional=True)}})
     name = registered(cls)
     with pytest.raises(AssertionError, match=r"check_clear_errors: path=missing loaded without an error"):
         check_plugin("model", name)

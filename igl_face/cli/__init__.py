@@ -75,10 +75,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     with contextlib.suppress(AttributeError, ValueError):  # file names that are not UTF-8 print as bytes
         sys.stdout.reconfigure(errors="surrogateescape")  # type: ignore[union-attr]
     parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0) if isinstance(exc.code, int) or exc.code is None else 2
+    args = parser.parse_args(argv)  # a usage error: one line, SystemExit(2)
     try:
         from igl_face.progress import set_quiet
 
