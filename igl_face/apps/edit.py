@@ -163,8 +163,16 @@ def edit_photo(
 
     Raises ``DeformError`` when a drag or anchor starts off the face, or the deformer cannot apply.
     """
+    from igl_face.checks import check_number
+
     col, _ = colour_layout(img, "image")
     D = check_drags_in_photo(drags, col)
+    fade = check_number(fade, "edit_photo: fade", lo=0, hi=1, lo_open=True, error=HandleError)
+    anchor_weight = check_number(anchor_weight, "edit_photo: anchor_weight", lo=0, hi=1e6, lo_open=True,
+                                 error=HandleError)
+    if anchor_radius is not None:
+        anchor_radius = check_number(anchor_radius, "edit_photo: anchor_radius", lo=0, hi=100, lo_open=True,
+                                     error=HandleError)
     h, w = col.shape[:2]
     if fit is None:
         fit = fit_photo(img, landmarks, model, "landmarks", **(fit_params or {}))

@@ -242,6 +242,11 @@ def swap_mouth(
     """
     if blend not in BLENDS:
         raise IglFaceError(f"blend must be one of {', '.join(BLENDS)}, got {blend!r}")
+    from igl_face.checks import check_count, check_number
+
+    margin = check_number(margin, "swap_mouth: margin", lo=0, hi=5)
+    depth_tolerance = check_number(depth_tolerance, "swap_mouth: depth_tolerance", lo=0, hi=1e6)
+    erode = check_count(erode, "swap_mouth: erode (pixels)", lo=0, hi=1000)
     fp = fit_params or {}
     if source_fit is None:
         source_fit = fit_photo(source_img, source_lm, model, "source landmarks", **fp)

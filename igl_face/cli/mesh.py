@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="merge vertices closer than D (default 0: exact duplicates)")
     p.add_argument("--close-holes", type=count(3, MAX_COUNT), metavar="N",
                    help="close holes of at most N edges")
-    p.add_argument("--min-component", type=count(0, MAX_COUNT), metavar="N",
+    p.add_argument("--min-component", type=count(1, MAX_COUNT), metavar="N",
                    help="remove components with fewer than N faces")
     p.add_argument("--handles", metavar="FILE", help="handles (.json or .dmat) to carry to the repaired mesh")
     p.add_argument("--handles-out", metavar="FILE", help="where to write the carried handles (JSON)")

@@ -20,6 +20,17 @@ import numpy as np
 
 from igl_face.errors import FitError
 
+
+def _points(points: object, dim: int, what: str) -> np.ndarray:
+    """``points`` as ``(k,dim) float64``; anything else (a tuple of two numbers, text) is a ``FitError``."""
+    try:
+        P = np.asarray(points, np.float64)
+    except (TypeError, ValueError):
+        raise FitError(f"{what} must be a (k,{dim}) array of numbers, got {type(points).__name__}") from None
+    if P.ndim != 2 or P.shape[1] != dim:
+        raise FitError(f"{what} must be a (k,{dim}) array, got shape {P.shape}")
+    return P
+
 FLIP = np.diag([1.0, -1.0])
 
 
@@ -56,7 +67,7 @@ class Camera:
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """``points (k,3)`` model space -> ``(k,2)`` pixels (x right, y down)."""
-        P = np.asarray(points, np.float64)
+        P = _points(points, 3, "Camera.project: points")
         return P @ self.matrix.T + self.translation
 
     @property
@@ -78,9 +89,12 @@ class Camera:
     def unproject(self, xy: np.ndarray, depth: np.ndarray) -> np.ndarray:
         """Model-space points ``(k,3)`` whose image is ``xy (k,2)`` at ``depth (k,)``."""
         M = np.vstack([self.matrix, self.depth_scale * self.depth_axis])
-        rhs = np.column_stack(
-            [np.asarray(xy, np.float64) - self.translation, np.asarray(depth, np.float64)]
-        )
+        xy = _points(xy, 2, "Camera.unproject: xy")
+        try:
+            d = np.broadcast_to(np.asarray(depth, np.float64), (len(xy),))
+        except (TypeError, ValueError):
+            raise FitError(f"Camera.unproject: depth must be ({len(xy)},) numbers") from None
+        rhs = np.column_stack([xy - self.translation, d])
         return np.linalg.solve(M, rhs.T).T
 
     @property

@@ -132,12 +132,17 @@ def clean_mesh(
     """
     import pymeshlab
 
-    if merge_tolerance < 0:
-        raise MeshError(f"merge_tolerance must be >= 0, got {merge_tolerance}")
-    if close_holes is not None and close_holes < 3:
-        raise MeshError(f"close_holes must be at least 3 edges, got {close_holes}")
-    if min_component_faces is not None and min_component_faces < 1:
-        raise MeshError(f"min_component_faces must be at least 1, got {min_component_faces}")
+    from igl_face.checks import check_count, check_number
+    from igl_face.mesh import Mesh
+
+    if not isinstance(mesh, Mesh):
+        raise MeshError(f"clean_mesh: mesh must be an igl_face.Mesh, got {type(mesh).__name__}")
+    merge_tolerance = check_number(merge_tolerance, "clean_mesh: merge_tolerance", lo=0, error=MeshError)
+    if close_holes is not None:
+        close_holes = check_count(close_holes, "clean_mesh: close_holes (edges)", lo=3, error=MeshError)
+    if min_component_faces is not None:
+        min_component_faces = check_count(min_component_faces, "clean_mesh: min_component_faces", lo=1,
+                                          error=MeshError)
     before = mesh_info(mesh) if summarize else {}
     n0, m0 = mesh.n_vertices, mesh.n_faces
     steps: list[CleanStep] = []

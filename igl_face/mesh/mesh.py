@@ -123,6 +123,8 @@ def load_mesh(path: str | os.PathLike[str]) -> Mesh:
     """
     from igl_face.mesh import io as meshio
 
+    if path is None or not isinstance(path, (str, os.PathLike)):
+        raise MeshError(f"load_mesh: expected a file path, got {type(path).__name__}")
     V, F = meshio.read(os.fspath(path))
     return Mesh(*validate_arrays(V, F, source=os.fspath(path)))
 
@@ -131,4 +133,9 @@ def save_mesh(mesh: Mesh, path: str | os.PathLike[str]) -> None:
     """Write ``mesh`` to OBJ, OFF, PLY or STL (by extension), atomically."""
     from igl_face.mesh import io as meshio
 
+    if not isinstance(mesh, Mesh):
+        raise MeshError(f"save_mesh: mesh must be an igl_face.Mesh (Mesh(V, F) for arrays), "
+                        f"got {type(mesh).__name__}")
+    if path is None or not isinstance(path, (str, os.PathLike)):
+        raise MeshError(f"save_mesh: expected a file path, got {type(path).__name__}")
     meshio.write(os.fspath(path), mesh.V, mesh.F)

@@ -53,17 +53,21 @@ def simplify_mesh(
     """
     import fast_simplification
 
+    from igl_face.checks import check_count, check_number
+    from igl_face.mesh import Mesh
+
+    if not isinstance(mesh, Mesh):
+        raise MeshError(f"simplify_mesh: mesh must be an igl_face.Mesh, got {type(mesh).__name__}")
     if (target_faces is None) == (ratio is None):
         raise MeshError("give exactly one of target_faces and ratio")
+    aggressiveness = check_number(aggressiveness, "simplify_mesh: aggressiveness", lo=0, hi=100,
+                                  error=MeshError)
     m = mesh.n_faces
     if ratio is not None:
-        if not 0 < ratio <= 1:
-            raise MeshError(f"ratio must lie in (0, 1], got {ratio}")
+        ratio = check_number(ratio, "simplify_mesh: ratio", lo=0, hi=1, lo_open=True, error=MeshError)
         target = max(round(ratio * m), 1)
     else:
-        if int(target_faces) < 1:  # type: ignore[arg-type]
-            raise MeshError(f"target_faces must be at least 1, got {target_faces}")
-        target = int(target_faces)  # type: ignore[arg-type]
+        target = check_count(target_faces, "simplify_mesh: target_faces", lo=1, error=MeshError)
     if target >= m:
         return SimplifyResult(mesh, np.arange(mesh.n_vertices, dtype=np.int64), 0)
     V = np.array(mesh.V, dtype=np.float64)
