@@ -189,12 +189,14 @@ def write_text(path: str | os.PathLike[str], text: str) -> None:
 # ---- checking outputs before any work --------------------------------------------------------
 def check_outputs(outputs: Sequence[str | os.PathLike[str]],
                   inputs: Sequence[str | os.PathLike[str] | None] = (), *,
-                  extensions: dict[str | None, Sequence[str]] | None = None) -> None:
+                  extensions: dict[str | None, Sequence[str]] | None = None,
+                  create_folders: bool = False) -> None:
     """Raise ``IglFaceError`` for outputs that cannot be written, before any work starts.
 
     Refused: two outputs naming the same file, an output that is an input, an output that is an
-    existing folder, an output whose folder is missing or not writable, and (with ``extensions``,
-    ``{output: allowed suffixes}``) an output with an extension its writer does not know.
+    existing folder, an output whose folder is missing (unless ``create_folders``: the command
+    creates its output folder) or not writable, and (with ``extensions``, ``{output: allowed
+    suffixes}``) an output with an extension its writer does not know.
     """
     seen: dict[Path, str] = {}
     for out in outputs:
@@ -211,7 +213,10 @@ def check_outputs(outputs: Sequence[str | os.PathLike[str]],
         if allowed is not None and target.suffix.lower() not in allowed:
             raise IglFaceError(f"{label}: unknown output extension {target.suffix or '(none)'!r}; "
                                f"use {', '.join(allowed)}")
-        check_writable_folder(target.parent if str(target.parent) else Path("."), label)
+        parent = target.parent if str(target.parent) else Path(".")
+        if not create_folders and not parent.is_dir():
+            raise IglFaceError(f"{label}: cannot write: folder {display_path(parent)} does not exist")
+        check_writable_folder(parent, label)
 
 
 def check_writable_folder(folder: str | os.PathLike[str], label: str | None = None) -> None:
@@ -322,7 +327,6 @@ class StagedOutputs:
                 self.folder.mkdir(parents=True, exist_ok=True)
             with _folder_lock(self.folder):
                 for target, staged in self._staged.items():
-                    target.parent.mkdir(parents=True, exist_ok=True)
                     if target.is_dir():
                         raise IglFaceError(f"{display_path(target)}: cannot write: a folder is in the way")
                     os.replace(staged, target)

@@ -57,7 +57,12 @@ _REQUIRED = ("format", "format_version", *_TEXT, *_FLOAT, *_INT, "expression_nam
 
 def read_model_npz(path: str | os.PathLike[str]) -> MorphableModel:
     """Read a model in the igl-face ``.npz`` format; ``ModelError`` naming the file if it is bad."""
+    from igl_face.files import check_input_file
+
     p = os.fspath(path)
+    if not os.path.lexists(p):
+        raise ModelError(f"{p}: model file not found")
+    check_input_file(p, ModelError)  # a FIFO or a device would block np.load; a huge file is refused
     try:
         with np.load(p, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}

@@ -130,7 +130,7 @@ def _prepare(args: argparse.Namespace, images: list[str], landmarks: list[str]) 
 
 def _outputs(out: Path, names: list[str], inputs: list[str]) -> list[Path]:
     paths = [out / n for n in names]
-    check_outputs(paths, inputs)
+    check_outputs(paths, inputs, create_folders=True)
     return paths
 
 

@@ -327,7 +327,7 @@ def write_report(
     if out.exists() and not out.is_dir():
         raise IglFaceError(f"output folder {display_path(out_dir)} is an existing file; refusing to use it")
     paths = {f: out / f for f in REPORT_FILES}
-    check_outputs(list(paths.values()), list(inputs))
+    check_outputs(list(paths.values()), list(inputs), create_folders=True)
     from igl_face.deform.render import axis_camera, draw_meshes
 
     camera = axis_camera(view) if view else None

@@ -1,0 +1,381 @@
+"""A generated corpus of hostile inputs: every command against every kind of bad input.
+
+Each case runs one ``igl-face`` command (in this process, under an alarm so that a hang fails the
+case instead of the run) with exactly one thing wrong, and asserts the rules of the project's
+developer guide: exit status 2, one line ``igl-face: error: ...`` on stderr, no traceback, and no
+new file anywhere under the case's folder (no output, no empty output folder, no temporary left),
+with every input unchanged. The kinds of bad input:
+
+- input files: missing, a folder, a symlink to ``/dev/zero``, a FIFO, larger than the input limit
+  (``IGL_FACE_MAX_INPUT_BYTES``), empty, garbage bytes, JSON nested 100,000 deep (handles, landmarks);
+- outputs: a folder (or, for folder outputs, a file) in the way, an unknown extension, an input as
+  the output, two outputs naming one file (``--preview`` = ``--out``), a parent that is a file, a
+  missing parent folder;
+- numeric options: NaN, infinities, negatives, zero where meaningless, absurd sizes, text, and
+  iteration counts beyond their documented bound;
+- values: handle targets of 1e300 (in a file and through ``--move``), drags off the photo,
+  landmarks of another image.
+
+Every command's unchanged base case is run first and must succeed (exit 0), so that each hostile
+case fails because of its one change. The photo commands need the shared data (the model and the
+sample photo) and skip without it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import shutil
+import signal
+import stat
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from igl_face.cli import main
+from igl_face.fitting.model_io import clear_model_cache
+
+TIMEOUT = 60  # seconds per case: a case that takes longer hangs
+
+
+# ---- the inputs ---------------------------------------------------------------------------------
+def _have_data() -> bool:
+    d = os.environ.get("IGL_FACE_DATA")
+    return bool(d) and (Path(d) / "sfm" / "sfm_shape_3448.bin").is_file() and (
+        Path(d) / "faces" / "image_0010.png").is_file()
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory) -> Path:
+    """Valid inputs for every command: sample meshes with handles, a photo and landmarks, a model."""
+    from igl_face.fitting.model_io import save_model_npz
+    from igl_face.mesh.samples import write_samples
+    from igl_face.testing.model import synthetic_model
+
+    d = tmp_path_factory.mktemp("inputs")
+    write_samples(d)
+    save_model_npz(synthetic_model(), d / "model.npz")
+    if _have_data():
+        faces = Path(os.environ["IGL_FACE_DATA"]) / "faces"
+        for name in ("image_0010.png", "image_0010.pts"):
+            shutil.copy(faces / name, d / name)
+        for p in (d / "image_0010.png", d / "image_0010.pts"):
+            p.chmod(0o644)
+    return d
+
+
+@dataclass
+class Command:
+    """A command line with named slots: ``{name}`` is replaced by the case's value of that slot."""
+
+    name: str
+    argv: list[str]
+    inputs: dict[str, str]  # slot -> file name in the inputs folder
+    outputs: dict[str, str] = field(default_factory=dict)  # slot -> output name (file or folder/)
+    numbers: dict[str, list[str]] = field(default_factory=dict)  # option -> bad values
+    needs_data: bool = False
+
+
+FLOATS = ["nan", "inf", "-inf", "-5", "1e300", "abc"]
+COUNTS = ["-1", "1000000000000", "2.5", "abc", "nan"]
+NOSE = "672,360"  # a point on image_0010's face (the nose)
+DRAG = f"{NOSE}:680,360"
+
+COMMANDS = [
+    Command("info", ["info", "{mesh}"], {"mesh": "bar.obj"}),
+    Command("clean", ["clean", "{mesh}", "{out}", "--handles", "{handles}", "--handles-out", "{hout}"],
+            {"mesh": "bumpy.obj", "handles": "bumpy-handles.json"},
+            {"out": "clean.obj", "hout": "h.json"},
+            {"--merge-tolerance": [*FLOATS[:4], "abc"], "--close-holes": [*COUNTS, "0", "2"],
+             "--min-component": [*COUNTS, "0"]}),
+    Command("simplify", ["simplify", "{mesh}", "{out}", "--ratio", "0.5"], {"mesh": "bar.obj"},
+            {"out": "coarse.obj"},
+            {"--ratio": [*FLOATS, "0", "1.5"], "--aggressiveness": FLOATS, "--faces": [*COUNTS, "0"]}),
+    Command("deform", ["deform", "{mesh}", "--method", "biharmonic", "--handles", "{handles}",
+                       "--out", "{out}", "--info", "{info}"],
+            {"mesh": "bar.obj", "handles": "bar-handles.json"}, {"out": "deformed.obj", "info": "info.json"},
+            {"--move": ["1=1e300,0,0", "1=nan,0,0", "1=1,2", "x=1,2,3"]}),
+    Command("compare", ["compare", "{mesh}", "--handles", "{handles}", "--out", "{out}", "--methods",
+                        "biharmonic,laplacian"],
+            {"mesh": "plane.obj", "handles": "plane-handles.json"}, {"out": "report/"},
+            {"--max-faces": [*COUNTS, "0", "3"], "--move": ["1=1e300,0,0", "1=inf,0,0"]}),
+    Command("model-info", ["model-info", "{model}"], {"model": "model.npz"}),
+    Command("convert-model", ["convert-model", "{model}", "{out}"], {"model": "model.npz"},
+            {"out": "copy.npz"}),
+    Command("demo", ["demo", "--out", "{out}", "--steps", "samples", "--offline"], {}, {"out": "demo/"},
+            {"--timeout": [*FLOATS, "0", "100000"]}),
+    Command("fit", ["fit", "--image", "{image}", "--landmarks", "{pts}", "--out", "{out}"],
+            {"image": "image_0010.png", "pts": "image_0010.pts"}, {"out": "fit/"},
+            {"--max-iterations": [*COUNTS, "0", "100000"], "--tolerance": [*FLOATS, "0", "2"],
+             "--noise": [*FLOATS, "0"]}, needs_data=True),
+    Command("fit-multi", ["fit-multi", "--image", "{image}", "--landmarks", "{pts}", "--image", "{image}",
+                          "--landmarks", "{pts}", "--out", "{out}"],
+            {"image": "image_0010.png", "pts": "image_0010.pts"}, {"out": "multi/"},
+            {"--max-iterations": ["0", "1000000000"], "--noise": ["nan", "-1", "0"]}, needs_data=True),
+    Command("swap-mouth", ["swap-mouth", "--source", "{image}", "--source-landmarks", "{pts}",
+                           "--target", "{image}", "--target-landmarks", "{pts}", "--out", "{out}",
+                           "--preview", "{preview}"],
+            {"image": "image_0010.png", "pts": "image_0010.pts"}, {"out": "swap.png", "preview": "prev.png"},
+            {"--margin": [*FLOATS, "100"]}, needs_data=True),
+    Command("edit", ["edit", "--image", "{image}", "--landmarks", "{pts}", "--drag", DRAG,
+                     "--out", "{out}", "--preview", "{preview}", "--method", "face-ik"],
+            {"image": "image_0010.png", "pts": "image_0010.pts"},
+            {"out": "edited.png", "preview": "prev.png"},
+            {"--drag": ["100000,380:420,380", f"{NOSE}:5000,380", f"{NOSE}:420,-3000", "nan,1:2,3", "1,2"]},
+            needs_data=True),
+]
+
+INPUT_KINDS = ("missing", "folder", "dev-zero", "fifo", "oversized", "empty", "garbage", "deep-json")
+OUTPUT_KINDS = ("in-the-way", "unknown-extension", "is-an-input", "parent-is-a-file", "no-parent-folder",
+                "same-as-other-output")
+
+
+@dataclass
+class Case:
+    command: Command
+    slot: str
+    kind: str
+    value: str = ""
+
+    @property
+    def id(self) -> str:
+        v = f"={self.value}" if self.value else ""
+        return f"{self.command.name}-{self.slot}-{self.kind}{v}"
+
+
+def _cases() -> list[Case]:
+    out: list[Case] = []
+    for c in COMMANDS:
+        for slot, name in c.inputs.items():
+            for kind in INPUT_KINDS:
+                if kind == "deep-json" and not name.endswith((".json", ".pts")):
+                    continue
+                out.append(Case(c, slot, kind))
+        for slot, name in c.outputs.items():
+            for kind in OUTPUT_KINDS:
+                if kind == "unknown-extension" and name.endswith("/"):
+                    continue
+                if kind == "same-as-other-output" and len(c.outputs) < 2:
+                    continue
+                if kind == "is-an-input" and not c.inputs:
+                    continue
+                out.append(Case(c, slot, kind))
+        for option, values in c.numbers.items():
+            out += [Case(c, option, "value", v) for v in values]
+    # values that are numbers in files, not options
+    clean = next(c for c in COMMANDS if c.name == "deform")
+    out.append(Case(clean, "handles", "target-1e300"))
+    fit = next(c for c in COMMANDS if c.name == "fit")
+    out.append(Case(fit, "pts", "landmarks-of-another-image"))
+    return out
+
+
+CASES = _cases()
+
+
+# ---- running a case -------------------------------------------------------------------------------
+def _snapshot(root: Path) -> dict[str, bytes | None]:
+    snap: dict[str, bytes | None] = {}
+    for dirpath, dirnames, filenames in os.walk(root):
+        for n in dirnames + filenames:
+            p = Path(dirpath) / n
+            rel = os.fspath(p.relative_to(root))
+            st = os.lstat(p)
+            snap[rel] = p.read_bytes() if stat.S_ISREG(st.st_mode) else None
+    return snap
+
+
+class _Hang(Exception):
+    pass
+
+
+def _alarm(signum, frame):
+    raise _Hang()
+
+
+def run_cli(argv: list[str]) -> tuple[int, str, str]:
+    """``(exit status, stdout, stderr)`` of ``igl-face argv`` in this process; a hang raises."""
+    out, err = io.StringIO(), io.StringIO()
+    old = signal.signal(signal.SIGALRM, _alarm)
+    signal.alarm(TIMEOUT)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(argv)
+            except SystemExit as exc:
+                code = exc.code if isinstance(exc.code, int) else 2
+            except _Hang:
+                raise
+            except BaseException as exc:  # a traceback: the case does not hold
+                import traceback
+
+                err.write("Traceback (most recent call last):\n" + "".join(traceback.format_exception(exc)))
+                code = -1
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    return code, out.getvalue(), err.getvalue()
+
+
+def _setup(case: Case, inputs: Path, root: Path, monkeypatch) -> list[str]:
+    """Prepare the case's folder and return its command line."""
+    c = case.command
+    inp = root / "in"
+    inp.mkdir()
+    values: dict[str, str] = {}
+    for slot, name in c.inputs.items():
+        shutil.copy(inputs / name, inp / name)
+        values[slot] = os.fspath(inp / name)
+    outdir = root / "out"
+    outdir.mkdir()
+    for slot, name in c.outputs.items():
+        values[slot] = os.fspath(outdir / name.rstrip("/"))
+    argv = list(c.argv)
+    if case.kind in INPUT_KINDS:
+        name = c.inputs[case.slot]
+        bad = inp / f"bad-{name}"
+        if case.kind == "missing":
+            pass
+        elif case.kind == "folder":
+            bad.mkdir()
+        elif case.kind == "dev-zero":
+            bad.symlink_to("/dev/zero")
+        elif case.kind == "fifo":
+            os.mkfifo(bad)
+        elif case.kind == "oversized":
+            shutil.copy(inputs / name, bad)
+            monkeypatch.setenv("IGL_FACE_MAX_INPUT_BYTES", str(max(1, bad.stat().st_size // 2)))
+        elif case.kind == "empty":
+            bad.write_bytes(b"")
+        elif case.kind == "garbage":
+            bad.write_bytes(np.random.default_rng(3).integers(0, 256, 3000, dtype=np.uint8).tobytes())
+        elif case.kind == "deep-json":
+            bad = bad.with_suffix(".json")
+            bad.write_text("[" * 100_000 + "]" * 100_000)
+        values[case.slot] = os.fspath(bad)
+    elif case.kind in OUTPUT_KINDS:
+        target = Path(values[case.slot])
+        is_folder = c.outputs[case.slot].endswith("/")
+        if case.kind == "in-the-way":
+            if is_folder:
+                target.write_text("a file where the output folder should go\n")
+            else:
+                target.mkdir()
+        elif case.kind == "unknown-extension":
+            values[case.slot] = os.fspath(target.with_suffix(".xyz"))
+        elif case.kind == "is-an-input":
+            values[case.slot] = next(iter(values[s] for s in c.inputs))
+        elif case.kind == "parent-is-a-file":
+            (outdir / "afile").write_text("x\n")
+            values[case.slot] = os.fspath(outdir / "afile" / target.name)
+        elif case.kind == "no-parent-folder":
+            if is_folder:
+                (outdir / "afile").write_text("x\n")  # a folder output's parent chain blocked by a file
+                values[case.slot] = os.fspath(outdir / "afile" / "sub" / target.name)
+            else:
+                values[case.slot] = os.fspath(outdir / "missing" / target.name)
+        elif case.kind == "same-as-other-output":
+            other = next(s for s in c.outputs if s != case.slot)
+            values[case.slot] = values[other]
+    elif case.kind == "value":
+        option = case.slot
+        if option in argv:
+            argv[argv.index(option) + 1] = case.value
+        else:
+            argv += [option, case.value]
+    elif case.kind == "target-1e300":
+        h = json.loads((inp / c.inputs["handles"]).read_text())
+        h["handles"][0]["target"] = [1e300, 0.0, 0.0]
+        (inp / c.inputs["handles"]).write_text(json.dumps(h))
+    elif case.kind == "landmarks-of-another-image":
+        from igl_face.fitting.landmarks import load_landmarks
+
+        L = load_landmarks(inp / "image_0010.pts") * 10.0  # landmarks of a 10x larger photo
+        lines = ["version: 1", "n_points: 68", "{", *(f"{x} {y}" for x, y in L), "}"]
+        (inp / "image_0010.pts").write_text("\n".join(lines) + "\n")
+    argv = [a.format(**values) for a in argv]
+    if "--out" in argv and case.command.name == "demo":
+        pass
+    return argv
+
+
+def _hold(case: Case, inputs: Path, root: Path, monkeypatch) -> list[str]:
+    """The rules this case breaks (empty: it holds)."""
+    argv = _setup(case, inputs, root, monkeypatch)
+    before = _snapshot(root)
+    clear_model_cache()
+    try:
+        code, _, err = run_cli(argv)
+    except _Hang:
+        return [f"hangs (more than {TIMEOUT} s)"]
+    after = _snapshot(root)
+    broken = []
+    if code != 2:
+        broken.append(f"exit status {code}, not 2")
+    if "Traceback" in err:
+        broken.append("a traceback: " + err.strip().splitlines()[-1])
+    lines = err.strip().splitlines()
+    if len(lines) != 1 or not lines[0].startswith("igl-face: error: "):
+        broken.append(f"stderr is not one error line: {err!r}"[:300])
+    new = sorted(set(after) - set(before))
+    if new:
+        broken.append(f"new files: {new}")
+    changed = sorted(k for k in before if k in after and after[k] != before[k])
+    gone = sorted(set(before) - set(after))
+    if changed or gone:
+        broken.append(f"inputs changed or removed: {changed + gone}")
+    return broken
+
+
+@pytest.fixture(scope="module")
+def base_ok(inputs, tmp_path_factory):
+    """Each command's unchanged base case succeeds (so that a hostile case fails for its change)."""
+    ok: dict[str, str] = {}
+    for c in COMMANDS:
+        if c.needs_data and not _have_data():
+            continue
+        root = tmp_path_factory.mktemp(f"base-{c.name}")
+        case = Case(c, "", "base")
+        mp = pytest.MonkeyPatch()
+        try:
+            argv = _setup(case, inputs, root, mp)
+            code, _, err = run_cli(argv)
+        finally:
+            mp.undo()
+        ok[c.name] = "" if code == 0 else f"exit {code}: {err.strip()[-300:]}"
+    return ok
+
+
+@pytest.fixture(autouse=True)
+def _environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("IGL_FACE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.delenv("IGL_FACE_MAX_INPUT_BYTES", raising=False)
+
+
+def test_every_base_case_succeeds(base_ok):
+    assert base_ok and not {k: v for k, v in base_ok.items() if v}
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_hostile_input(case, inputs, base_ok, tmp_path, monkeypatch):
+    if case.command.needs_data and not _have_data():
+        from conftest import data_path
+
+        data_path("sfm/sfm_shape_3448.bin")  # skips with the reason (fails under CI)
+    assert not base_ok.get(case.command.name), f"the base case fails: {base_ok[case.command.name]}"
+    root = tmp_path / "case"
+    root.mkdir()
+    broken = _hold(case, inputs, root, monkeypatch)
+    assert not broken, "; ".join(broken)
+
+
+def test_corpus_size():
+    """The corpus covers every command and kind (the numbers quoted in the notes come from here)."""
+    kinds = {c.kind for c in CASES}
+    assert set(INPUT_KINDS) | set(OUTPUT_KINDS) | {"value"} <= kinds
+    assert {c.command.name for c in CASES} == {c.name for c in COMMANDS}
+    assert len(CASES) >= 300
