@@ -72,8 +72,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from igl_face.files import Terminated, display_path, install_signal_handlers
 
     install_signal_handlers()
-    with contextlib.suppress(AttributeError, ValueError):  # file names that are not UTF-8 print as bytes
-        sys.stdout.reconfigure(errors="surrogateescape")  # type: ignore[union-attr]
+    with contextlib.suppress(AttributeError, ValueError):  # a name that is not UTF-8 never crashes print
+        sys.stdout.reconfigure(errors="backslashreplace")  # type: ignore[union-attr]
     parser = build_parser()
     args = parser.parse_args(argv)  # a usage error: one line, SystemExit(2)
     try:
