@@ -4,6 +4,13 @@ A linear least-squares fit of the affine camera ``x = A p + t`` on normalised po
 the nearest scaled rotation of ``A`` (by SVD) and the least-squares scale and translation for that
 rotation: the "Gold Standard" affine camera algorithm of Hartley and Zisserman (Multiple View
 Geometry, 2nd ed., Alg. 7.2) with the orthogonality constraint imposed afterwards.
+
+What it guarantees: it is exact for noise-free correspondences; under noise its affine stage has
+a residual no larger than any camera's (the true one included), and scale and translation are
+least-squares optimal for the rotation it chooses. It is not the maximum-likelihood
+weak-perspective camera (a non-linear problem), so its own residual can exceed the true camera's
+by a few percent; its error is first-order in the noise. The joint refinement stage
+(``gauss-newton``) then minimises the residual over camera and coefficients together.
 """
 
 from __future__ import annotations
