@@ -10,9 +10,15 @@ estimate under the model's prior ``c ~ N(0, I)`` and Gaussian handle noise of de
 
 the inverse-kinematics view of a morphable model (as in Blanz and Vetter, "A morphable model for the
 synthesis of 3D faces", SIGGRAPH 1999, section 5, where a user's feature constraints are met by
-the most probable face). ``c_center`` is 0 (the model's prior) or, with ``relative=True``, the
-mesh's current coefficients. The face therefore stays a plausible face: targets the model cannot
-reach are met only approximately, so the plugin declares ``approximate_handles``.
+the most probable face). ``c_center`` is the mesh's current coefficients (``relative=True``, the
+default) or 0, the model's prior mean (``relative=False``: Blanz and Vetter's most probable face).
+The face therefore stays a plausible face: targets the model cannot reach are met only
+approximately, so the plugin declares ``approximate_handles``.
+
+The default is relative because a deformer must give back the rest mesh for rest targets (the
+deformer contract, checked by ``igl_face.testing``): with the prior centred on 0, rest targets on a
+face other than the mean pull it towards the mean (by about 1e-4 of its size for the default
+``sigma``), so an untouched fitted face would change when dragging starts.
 
 Everything that does not depend on the targets is done in ``prepare``: the handle rows of the
 basis, the ``d x d`` normal matrix and its inverse, and the target-to-vertex map
@@ -50,9 +56,10 @@ class FaceIK(Deformer):
         closely, larger ones keep the face closer to the prior's centre.
     identity : solve the identity coefficients (otherwise they keep the mesh's values).
     expression : solve the expression coefficients (otherwise they keep the mesh's values).
-    relative : centre the prior on the mesh's current coefficients instead of the model mean, so
-        that regions without handles keep their shape (the prior then no longer pulls the face
-        towards the mean, only towards where the drag started).
+    relative : centre the prior on the mesh's current coefficients (default) so that rest targets
+        give the rest mesh and regions without handles keep their shape; ``False`` centres it on the
+        model mean (the most probable face meeting the handles: on a face other than the mean,
+        even rest targets move it towards the mean).
 
     Blendshape weights, which the model gives no Gaussian prior, get the same unit penalty (a full
     expression costs as much as one standard deviation of identity), which keeps the problem
@@ -78,7 +85,7 @@ class FaceIK(Deformer):
         sigma: float = 1.0,
         identity: bool = True,
         expression: bool = True,
-        relative: bool = False,
+        relative: bool = True,
     ) -> None:
         self.sigma = sigma
         self.identity = identity

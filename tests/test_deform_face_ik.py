@@ -107,7 +107,7 @@ def test_matches_brute_force_with_bounds_soft_and_surface_handles(toy, sigma):
     handles = Handles(vertices, b, np.zeros((7, 3)), weights=rng.uniform(0.5, 2.0, 7))
     for trial in range(5):
         targets = handles.points(mesh.V) + rng.normal(scale=8.0, size=(7, 3))
-        V, info = solve(mesh, handles, targets, sigma=sigma)
+        V, info = solve(mesh, handles, targets, sigma=sigma, relative=False)
         ref = brute_force(toy, handles, targets, sigma)
         c = np.r_[info["identity"], info["expression"]]
         np.testing.assert_allclose(c, ref, atol=1e-8, err_msg=f"trial {trial}")
@@ -188,7 +188,9 @@ def test_rest_targets_and_relative_prior(toy):
     V_rel, info = solve(mesh, handles, handles.targets, relative=True)
     np.testing.assert_allclose(V_rel, mesh.V, atol=1e-9 * mesh.bbox_diagonal)
     np.testing.assert_allclose(info["identity"], mesh.instance.identity, atol=1e-9)
-    _V_abs, info_abs = solve(mesh, handles, handles.targets)
+    _V_abs, info_abs = solve(mesh, handles, handles.targets, relative=False)
+    V_default, _ = solve(mesh, handles, handles.targets)  # the default is relative: the rest mesh
+    np.testing.assert_allclose(V_default, mesh.V, atol=1e-9 * mesh.bbox_diagonal)
     assert np.linalg.norm(np.r_[info_abs["identity"], info_abs["expression"]]) < np.linalg.norm(
         np.r_[mesh.instance.identity, mesh.instance.expression]
     )
@@ -206,7 +208,7 @@ def test_frozen_identity_or_expression(toy):
     _, info = solve(mesh, handles, targets, identity=False)
     np.testing.assert_array_equal(info["identity"], mesh.instance.identity)
     assert not np.allclose(info["expression"], mesh.instance.expression)
-    _, info = solve(mesh, handles, targets, expression=False)
+    _, info = solve(mesh, handles, targets, expression=False, relative=False)
     np.testing.assert_array_equal(info["expression"], mesh.instance.expression)
     lo = np.r_[np.full(8, -np.inf)]
     B = toy.identity_basis
@@ -258,7 +260,7 @@ def test_surrey_face_model_ten_handles():
     idx = idx[idx >= 0]
     handles = Handles.at_rest(mesh.V, idx)
     targets = handles.targets + rng.normal(scale=3.0, size=handles.targets.shape)
-    V, info = solve(mesh, handles, targets)
+    V, info = solve(mesh, handles, targets, relative=False)
     ref = brute_force(model, handles, targets, 1.0)
     np.testing.assert_allclose(np.r_[info["identity"], info["expression"]], ref, atol=1e-7)
     np.testing.assert_allclose(V, model.shape(ref[: model.n_identity], ref[model.n_identity:]),

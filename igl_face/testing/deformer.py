@@ -4,8 +4,9 @@ Each check builds a small test case in code (an open tube with a fixed ring and 
 handles; for plugins that declare ``needs_model``, the same tube as the mean of a small random
 morphable model) and asserts a property of the deformer interface (``igl_face.deform``):
 
-- rest targets give back the rest mesh; hard handles are met (``approximate_handles``: the handle
-  error drops well below its rest value on targets the model can reach);
+- rest targets give back the rest mesh (for ``needs_model``: on instances other than the model's
+  mean, too); hard handles are met (``approximate_handles``: the handle error drops well below its
+  rest value on targets the model can reach);
 - inputs are not modified; repeated solves are deterministic;
 - a rigid motion of mesh and targets moves the result rigidly (``rigid_invariant``);
 - soft handles pull harder with larger weights (``soft_handles``); surface-point handles move that
@@ -105,10 +106,12 @@ def _ring_handles(V: np.ndarray, n_around: int = 12) -> Handles:
 def case_for(name: str) -> Case:
     """The standard test case for deformer ``name`` (a model instance if it ``needs_model``)."""
     if "needs_model" in _caps(name):
+        # a face that is not the model's mean: on the mean, "rest targets give the rest mesh" holds
+        # trivially for a prior centred on the mean, and hides a prior that pulls towards it
         model = _model()
-        mesh = model.mesh()
-        h = _ring_handles(mesh.V)
         rng = np.random.default_rng(3)
+        mesh = model.mesh(rng.normal(size=model.n_identity) * 0.7, np.full(model.n_expression, 0.2))
+        h = _ring_handles(mesh.V)
         other = model.shape(rng.normal(size=model.n_identity) * 0.8, np.full(model.n_expression, 0.3))
         moved = h.points(other)
         return Case(mesh, h, moved, model)
@@ -150,11 +153,19 @@ def _assert_met(name: str, c: Case, X: np.ndarray, targets: np.ndarray, what: st
 def check_deformer_rest(kind: str, name: str) -> None:
     """Targets at the rest positions give back the rest mesh, as a new float64 (n,3) array."""
     c = case_for(name)
-    p = _deformer(name).prepare(c.mesh, c.handles)
-    X = _check_output(p.solve(c.handles.targets), c.mesh)
-    assert X is not c.mesh.V, "solve returned the mesh's own vertex array"
-    err = float(np.abs(X - c.mesh.V).max())
-    assert err <= REST_TOL * c.diag, f"rest targets moved the mesh by {err / c.diag:.3g} x diagonal"
+    meshes = [("", c.mesh)]
+    if c.model is not None:
+        rng = np.random.default_rng(11)
+        meshes += [(" (the model's mean)", c.model.mesh()),
+                   (" (another instance)", c.model.mesh(rng.normal(size=c.model.n_identity) * 1.5,
+                                                         np.full(c.model.n_expression, 0.6)))]
+    for what, mesh in meshes:
+        h = _ring_handles(mesh.V)
+        p = _deformer(name).prepare(mesh, h)
+        X = _check_output(p.solve(h.targets), mesh)
+        assert X is not mesh.V, "solve returned the mesh's own vertex array"
+        err = float(np.abs(X - mesh.V).max())
+        assert err <= REST_TOL * c.diag, f"rest targets moved the mesh{what} by {err / c.diag:.3g} x diagonal"
 
 
 @check("deformer")
