@@ -1,7 +1,15 @@
-"""The Surrey Face Model loader: agreement with eos, the landmark mapping, and bad files."""
+"""The Surrey Face Model loader: stored digests of its arrays, agreement with eos (where eos-py is
+installed: it has no wheels for Python 3.13+), the landmark mapping, and bad files.
+
+Everything but the eos comparisons runs without eos-py: the arrays the loader produces from the
+shared files are checked against SHA-256 digests stored here (taken when they agreed with eos-py;
+the loader's arithmetic is float32 -> float64 conversion, square roots and products, all exactly
+rounded in IEEE 754, so the digests do not depend on the CPU).
+"""
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 
 import numpy as np
@@ -14,7 +22,10 @@ import igl_face
 from igl_face.errors import ModelError
 from igl_face.fitting.model_io import clear_model_cache, load_model
 
-eos = pytest.importorskip("eos")
+
+@pytest.fixture(scope="module")
+def eos():
+    return pytest.importorskip("eos", reason="eos-py is not installed (no wheels for Python 3.13+)")
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +39,7 @@ def sfm(sfm_dir):
 
 
 @pytest.fixture(scope="module")
-def eos_model(sfm_dir):
+def eos_model(eos, sfm_dir):
     return eos.morphablemodel.load_model(str(sfm_dir / "sfm_shape_3448.bin"))
 
 
@@ -39,6 +50,51 @@ def sfm_copy(sfm_dir, tmp_path):
     for f in REQUIRED_FILES:
         shutil.copy(sfm_dir / f, d / f)
     return d
+
+
+def _digest(a: np.ndarray) -> str:
+    a = np.ascontiguousarray(a, a.dtype.newbyteorder("<"))
+    return hashlib.sha256(f"{a.dtype.kind}{a.itemsize}{a.shape}".encode() + a.tobytes()).hexdigest()[:16]
+
+
+RAW_DIGESTS = {  # read_eos_model(sfm_shape_3448.bin)["shape"]: the file's own float32/int32 arrays
+    "mean": "dcca8fb3a3a091a1",
+    "basis": "5af8b0ed8898837f",
+    "eigenvalues": "b9d5d8351569a06c",
+    "triangles": "f0e2bd41eedcb011",
+}
+MODEL_DIGESTS = {  # load_sfm(shared sfm/): the MorphableModel's arrays
+    "mean": "120b0fd427902c80",
+    "identity_basis": "091b25d7a8db5927",
+    "identity_std": "ece6dc00a9fd40b2",
+    "expression_basis": "4195608c268dd455",
+    "expression_bounds": "d7e84329734ac2b1",
+    "faces": "3eb45ccfabd3e0c3",
+    "landmark_vertices": "bb3879f237eb191f",
+    "contour_right": "7e28d36b47d10409",
+    "contour_left": "58423dafd32f0175",
+}
+
+
+def test_raw_arrays_match_stored_digests(sfm_dir):
+    raw = read_eos_model(sfm_dir / "sfm_shape_3448.bin")["shape"]
+    assert {k: _digest(raw[k]) for k in RAW_DIGESTS} == RAW_DIGESTS
+    _, E = read_eos_blendshapes(sfm_dir / "expression_blendshapes_3448.bin")
+    assert _digest(E) == MODEL_DIGESTS["expression_basis"]
+
+
+def test_model_arrays_match_stored_digests(sfm):
+    assert {k: _digest(getattr(sfm, k)) for k in MODEL_DIGESTS} == MODEL_DIGESTS
+
+
+def test_model_arrays_follow_from_the_raw_ones(sfm, sfm_dir):
+    """The loader's only arithmetic: float64 copies, std = sqrt(eigenvalues), basis * std."""
+    raw = read_eos_model(sfm_dir / "sfm_shape_3448.bin")["shape"]
+    std = np.sqrt(raw["eigenvalues"].astype(np.float64))
+    np.testing.assert_array_equal(sfm.identity_std, std)
+    np.testing.assert_array_equal(sfm.identity_basis, raw["basis"].astype(np.float64) * std)
+    np.testing.assert_array_equal(sfm.mean.ravel(), raw["mean"].astype(np.float64))
+    np.testing.assert_array_equal(sfm.faces, raw["triangles"])
 
 
 def test_shapes_and_metadata(sfm):
@@ -70,7 +126,7 @@ def test_shape_equals_eos_draw_sample(sfm, eos_model):
         np.testing.assert_allclose(sfm.shape(a), ref, atol=1e-3)  # eos works in float32, values ~100 mm
 
 
-def test_blendshapes_match_eos(sfm, sfm_dir, eos_model):
+def test_blendshapes_match_eos(eos, sfm, sfm_dir, eos_model):
     bs = eos.morphablemodel.load_blendshapes(str(sfm_dir / "expression_blendshapes_3448.bin"))
     assert tuple(b.name for b in bs) == sfm.expression_names
     for k, b in enumerate(bs):
@@ -263,7 +319,7 @@ def test_blendshapes_of_another_model(sfm_copy):
 
 
 # ---- newer eos format versions, written by eos itself ------------------------------------------
-def test_reads_eos_format_v4_with_blendshapes_and_landmarks(sfm_copy, eos_model, sfm):
+def test_reads_eos_format_v4_with_blendshapes_and_landmarks(eos, sfm_copy, eos_model, sfm):
     bs = eos.morphablemodel.load_blendshapes(str(sfm_copy / "expression_blendshapes_3448.bin"))
     m4 = eos.morphablemodel.MorphableModel(
         eos_model.get_shape_model(), bs, eos_model.get_color_model(), {"nose.tip": 114},
@@ -280,7 +336,7 @@ def test_reads_eos_format_v4_with_blendshapes_and_landmarks(sfm_copy, eos_model,
     assert m.expression_names == sfm.expression_names
 
 
-def test_reads_eos_pca_expression_model(sfm_copy, eos_model):
+def test_reads_eos_pca_expression_model(eos, sfm_copy, eos_model):
     shape = eos_model.get_shape_model()
     ortho = np.asarray(shape.get_orthonormal_pca_basis())[:, 10:14]
     ev = np.array([4.0, 3.0, 2.0, 1.0], np.float32)
