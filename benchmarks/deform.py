@@ -15,7 +15,12 @@ includes numba's compile or cache load); ratios are libigl's time over ours (abo
 except ``prepare / libigl`` (ours over libigl's: below 1 is faster). Baselines:
 ``igl.arap_precomputation`` / ``igl.arap_solve`` (the same iteration count, spokes-and-rims),
 ``igl.min_quad_with_fixed_precompute`` / ``_solve`` with the biharmonic operator
-``L M^-1 L``, and ``igl.harmonic(k=2)`` (a one-shot call that factorises every time).
+``L M^-1 L``, and ``igl.harmonic(k=2)`` (a one-shot call that factorises every time). A ratio is
+printed only where libigl does the same work (``BASELINES``: ARAP against libigl's ARAP, biharmonic
+against libigl's biharmonic solve); the rotated Laplacian has no libigl counterpart and gets none.
+Both sides of a ratio are timed the same number of times with the same statistic, and a
+per-iteration time divides a solve by the iterations that solve ran (as the method reports them;
+libigl's ``arap_solve`` always runs ``max_iter``).
 Face IK runs on the Surrey Face Model (3448 vertices, 10 landmark handles) when the model is
 available (``IGL_FACE_DATA``).
 """
@@ -38,6 +43,9 @@ import igl_face as ig
 from igl_face.registry import registry
 
 STAT: Callable[[list[float]], float] = statistics.median
+
+BASELINES = {"arap": "arap", "biharmonic": "biharmonic"}
+"""Our method -> the libigl baseline doing the same work (no entry: no ratio)."""
 
 
 def timed(fn: Callable[[], object], repeat: int) -> float:
@@ -114,9 +122,9 @@ def bench_deformer(name: str, mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndar
     prepared.solve(arbitrary)
     solve_any = timed(lambda: prepared.solve(arbitrary), repeat)
     per_it = None
-    if "iterative" in cls.capabilities:
-        its = prepared.info.get("iterations") or cls.param_defaults().get("iterations") or 1
-        per_it = solve_any / max(int(its), 1)
+    its = prepared.info.get("iterations")  # what the timed (arbitrary-target) solve ran
+    if "iterative" in cls.capabilities and isinstance(its, (int, np.integer)) and its > 0:
+        per_it = solve_any / int(its)
     return {"prepare": prep, "solve_rigid": solve_rigid, "solve_any": solve_any, "per_it": per_it,
             "first": first}
 
@@ -136,8 +144,8 @@ def bench_libigl(mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndarray, arbitrar
 
     data = arap_pre()
     igl.arap_solve(rigid, data, V.copy())
-    pre = timed(arap_pre, max(1, min(repeat, 3)))
-    sol = timed(lambda: igl.arap_solve(arbitrary, data, V.copy()), max(1, min(repeat, 3)))
+    pre = timed(arap_pre, max(1, min(repeat, 3)))  # as bench_deformer times prepare
+    sol = timed(lambda: igl.arap_solve(arbitrary, data, V.copy()), repeat)  # as it times solve
     out["arap"] = {"prepare": pre, "solve_rigid": sol, "solve_any": sol, "per_it": sol / max(iterations, 1)}
 
     L = igl.cotmatrix(V, F)
@@ -237,17 +245,19 @@ def main(argv: list[str] | None = None) -> int:
             if "skip" in r:
                 skipped.append(f"{name} at {n}: {r['skip']}")
                 continue
-            ref = base.get("arap" if name == "arap" else "biharmonic")
-            if name == "arap":
-                speed = ratio(ref["per_it"], r["per_it"])
-                speed_txt = f"{fmt(speed, 'x')} per iteration"
+            ref = base.get(BASELINES[name]) if name in BASELINES else None
+            if ref is None:
+                prep_txt, speed_txt = "—", "— (no libigl counterpart)"
+            elif name == "arap":
+                prep_txt = fmt(ratio(r["prepare"], ref["prepare"]), "x")
+                speed_txt = f"{fmt(ratio(ref['per_it'], r['per_it']), 'x')} per iteration"
             else:
+                prep_txt = fmt(ratio(r["prepare"], ref["prepare"]), "x")
                 speed = ratio(ref["solve_any"], r["solve_any"])
                 sr = ratio(ref["solve_rigid"], r["solve_rigid"])
                 speed_txt = f"{fmt(sr, 'x')} rigid, {fmt(speed, 'x')} arbitrary"
             print(f"| {n} | {name} | {fmt(r['prepare'])} | {fmt(r['solve_rigid'])} | {fmt(r['solve_any'])} | "
-                  f"{fmt(r['per_it'])} | {fmt(r['first'])} | {fmt(ratio(r['prepare'], ref['prepare']), 'x')} "
-                  f"| {speed_txt} |")
+                  f"{fmt(r['per_it'])} | {fmt(r['first'])} | {prep_txt} | {speed_txt} |")
         b = base["arap"]
         print(f"| {n} | libigl arap_precomputation / arap_solve | {fmt(b['prepare'])} "
               f"| {fmt(b['solve_rigid'])} | {fmt(b['solve_any'])} | {fmt(b['per_it'])} | — | 1 | 1 |")
