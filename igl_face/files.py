@@ -156,7 +156,10 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     os.chmod(tmp, 0o666 & ~_umask())
     tmp_path = Path(tmp)
     try:
-        yield tmp_path
+        try:
+            yield tmp_path
+        except OSError as exc:  # the writer failed: disk full, an I/O error, a format refused
+            raise IglFaceError(f"{display_path(path)}: cannot write: {exc.strerror or exc}") from None
         try:
             os.replace(tmp_path, target)
         except OSError as exc:
