@@ -377,10 +377,16 @@ def _sample_photo(ctx: DemoContext) -> tuple[np.ndarray, np.ndarray]:
 def _sfm(ctx: DemoContext) -> Any:
     from igl_face.fitting.model_io import load_model
 
+    if "model_error" in ctx.state:  # said once, by the step that found it
+        raise SkipStep(ctx.state["model_error"], quiet=True)
     if _model_folder() is None:
         raise SkipStep("the Surrey Face Model is not installed (run the demo without --offline, "
                        "or igl-face fetch-model sfm)")
-    return load_model("sfm")  # a corrupted model raises ModelError: the step fails, saying so
+    try:
+        return load_model("sfm")
+    except IglFaceError as exc:  # a corrupted model: this step fails, saying so; the others skip
+        ctx.state["model_error"] = str(exc)
+        raise
 
 
 @demo_step("fit")

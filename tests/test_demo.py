@@ -119,10 +119,11 @@ def test_corrupted_model_says_so(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("IGL_FACE_DATA", str(data))
     monkeypatch.setenv("IGL_FACE_CACHE", str(tmp_path / "cache"))
     clear_model_cache()
-    assert main(["demo", "--out", str(tmp_path / "d"), "--steps", "fetch,fit"]) == 1
+    assert main(["demo", "--out", str(tmp_path / "d"), "--steps", f"samples,{FACE_STEPS}"]) == 1
     cap = capsys.readouterr()
     assert _lines(cap.out, "[fit] failed:") and "sfm_shape_3448.bin: corrupted" in cap.out
-    assert "skipped" not in cap.out
+    assert len(_lines(cap.out, "bin: corrupted:")) == 1 and "] skipped" not in cap.out  # said once
+    assert "wrote 8 files" in cap.out  # the mesh part still ran
     assert cap.err.count("\n") == 1 and cap.err.startswith("igl-face: error: demo step(s) failed: fit")
 
 
