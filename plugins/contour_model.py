@@ -13,7 +13,7 @@ from typing import ClassVar
 import numpy as np
 
 from igl_face.errors import PluginError
-from igl_face.fitting.model import CONTOUR_LEFT, CONTOUR_RIGHT
+from igl_face.fitting.landmarks import CONTOUR_LEFT, CONTOUR_RIGHT
 from igl_face.fitting.outline import contour_landmarks
 from igl_face.fitting.stages import ContourStage
 from igl_face.fitting.state import FitState, fit_cache

@@ -21,11 +21,12 @@ from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.arap import ARAP_ENERGIES, arap_scatter, covariances
 from igl_face.deform.handles import Handles
 from igl_face.deform.laplacian import cotangent_weights, cotmatrix, laplacian_form
-from igl_face.deform.quadratic import ConstrainedQuadratic, single_blas_thread
+from igl_face.deform.quadratic import ConstrainedQuadratic
 from igl_face.deform.rotations import METHODS, fit_rotations_sparse, fit_rotations_svd, scatter_rotations
 from igl_face.errors import DeformError, PluginError
 from igl_face.mesh import Mesh
 from igl_face.plugin import Param
+from igl_face.threads import single_blas_thread
 
 MAX_ITERATIONS = 100_000
 """The most local/global iterations one solve may be asked for."""

@@ -30,13 +30,13 @@ from typing import Any, ClassVar
 import numba
 import numpy as np
 import scipy.linalg as sla
-from threadpoolctl import threadpool_limits
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError
 from igl_face.mesh import Mesh
 from igl_face.plugin import Param
+from igl_face.threads import single_blas_thread
 
 
 class FaceIK(Deformer):
@@ -152,7 +152,7 @@ class PreparedFaceIK(PreparedDeformation):
         bounds = np.vstack([np.tile([-np.inf, np.inf], (p, 1)), model.expression_bounds])[self._free]
         J = np.flatnonzero(np.isfinite(bounds).any(axis=1)).astype(np.int64)
         self._J, self._lo, self._hi = J, bounds[J, 0].copy(), bounds[J, 1].copy()
-        with threadpool_limits(1):  # small dense algebra: one BLAS thread is far faster
+        with single_blas_thread():  # small dense algebra: one BLAS thread is far faster
             A = H.T @ (H * wrow[:, None]) + np.eye(d)
             try:
                 P = sla.cho_solve(sla.cho_factor(A), np.eye(d))

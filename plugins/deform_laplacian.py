@@ -62,11 +62,12 @@ from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.arap import arap_terms, covariance_scatter, covariances
 from igl_face.deform.handles import Handles
 from igl_face.deform.laplacian import cotangent_operators, cotangent_weights
-from igl_face.deform.quadratic import ConstrainedQuadratic, check_constrained, single_blas_thread
+from igl_face.deform.quadratic import ConstrainedQuadratic, check_constrained
 from igl_face.deform.rotations import fit_rotations
 from igl_face.errors import DeformError, PluginError
 from igl_face.mesh import Mesh
 from igl_face.plugin import Param
+from igl_face.threads import single_blas_thread
 
 WEIGHTS = ("cotangent", "uniform")
 ROTATIONS = ("auto", "project", "blend")

@@ -42,7 +42,8 @@ import numpy as np
 
 from igl_face.errors import ModelError
 from igl_face.files import read_input
-from igl_face.fitting.model import N_LANDMARKS, ModelLoader, MorphableModel
+from igl_face.fitting.landmarks import N_IBUG68
+from igl_face.fitting.model import ModelLoader, MorphableModel
 from igl_face.plugin import Param
 
 SHAPE_FILE = "sfm_shape_3448.bin"
@@ -241,10 +242,10 @@ def read_landmark_mapping(path: str | os.PathLike[str], n_vertices: int) -> np.n
     table = doc.get("landmark_mappings")
     if not isinstance(table, dict) or not table:
         raise ModelError(f"{os.fspath(path)}: has no [landmark_mappings] table")
-    out = np.full(N_LANDMARKS, -1, np.int64)
+    out = np.full(N_IBUG68, -1, np.int64)
     for key, v in table.items():
-        if not (key.isdigit() and 1 <= int(key) <= N_LANDMARKS):
-            raise ModelError(f"{os.fspath(path)}: landmark {key!r} is not an ibug number 1-{N_LANDMARKS}")
+        if not (key.isdigit() and 1 <= int(key) <= N_IBUG68):
+            raise ModelError(f"{os.fspath(path)}: landmark {key!r} is not an ibug number 1-{N_IBUG68}")
         if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < n_vertices:
             raise ModelError(
                 f"{os.fspath(path)}: landmark {key} maps to vertex {v!r}, outside the model's "

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from igl_face.fitting.camera import Camera, rotation_from_euler
-from igl_face.fitting.model import CONTOUR_LEFT, CONTOUR_RIGHT, MorphableModel
+from igl_face.fitting.landmarks import CONTOUR_LEFT, CONTOUR_RIGHT
+from igl_face.fitting.model import MorphableModel
 
 RADII = np.array([70.0, 90.0, 60.0])
 

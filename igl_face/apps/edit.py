@@ -34,6 +34,7 @@ from igl_face.apps.mouth import mouth_cap, mouth_region
 from igl_face.apps.photo import colour_layout, fit_model, fit_photo
 from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError, HandleError, ModelError
+from igl_face.fitting.landmarks import LEFT_EYE_OUTER, RIGHT_EYE_OUTER
 from igl_face.fitting.model import MorphableModel
 from igl_face.image.raster import interpolate, lookup, rasterize
 from igl_face.registry import registry
@@ -104,7 +105,8 @@ def default_anchors(model: MorphableModel, V: np.ndarray, points: np.ndarray, ra
     """Vertices of ``V (N,3)`` farther than ``radius`` (a fraction of the outer-eye-corner distance)
     from every point of ``points (k,3)``."""
     lm = model.landmark_vertices
-    eyes = float(np.linalg.norm(model.mean[lm[36]] - model.mean[lm[45]])) if lm[36] >= 0 and lm[45] >= 0 \
+    a, b = lm[RIGHT_EYE_OUTER], lm[LEFT_EYE_OUTER]
+    eyes = float(np.linalg.norm(model.mean[a] - model.mean[b])) if a >= 0 and b >= 0 \
         else float(np.linalg.norm(np.ptp(model.mean, axis=0))) / 2
     d = np.min(np.linalg.norm(V[:, None, :] - points[None, :, :], axis=2), axis=1)
     return np.flatnonzero(d > radius * eyes)

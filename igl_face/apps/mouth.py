@@ -28,13 +28,9 @@ from scipy.sparse.csgraph import dijkstra
 
 from igl_face.apps.photo import _convert_like, colour_layout, fit_model, fit_photo, recombine
 from igl_face.errors import IglFaceError, ModelError
+from igl_face.fitting.landmarks import MOUTH, OUTER_MOUTH
 from igl_face.fitting.model import MorphableModel
 from igl_face.image.raster import Raster, interpolate, rasterize
-
-MOUTH = np.arange(48, 68)
-"""0-based ibug indices of the mouth landmarks (ibug 49-68)."""
-OUTER_LIP = np.arange(48, 60)
-"""0-based ibug indices of the outer lip outline (ibug 49-60), in order around the mouth."""
 
 BLENDS = ("poisson", "mixed", "none")
 
@@ -98,7 +94,7 @@ def mouth_region(model: MorphableModel, margin: float = 0.2) -> MouthRegion:
     outer lip landmarks.
     """
     lmv = model.landmark_vertices
-    outer = lmv[OUTER_LIP]
+    outer = lmv[OUTER_MOUTH]
     if (outer < 0).any():
         raise ModelError(f"model '{model.name}': the outer lip landmarks (ibug 49-60) need vertices")
     V, F = np.asarray(model.mean), np.asarray(model.faces)

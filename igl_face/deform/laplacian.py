@@ -258,13 +258,13 @@ def kharmonic_operator(L: sp.spmatrix, m: np.ndarray, k: int) -> sp.csr_matrix:
 
 
 def cotangent_operators(mesh: Mesh) -> tuple[sp.csr_matrix, np.ndarray]:
-    """libigl's cotangent Laplacian ``L (n,n)`` and Voronoi vertex areas ``m (n,)`` of ``mesh``.
+    """The cotangent Laplacian ``L (n,n)`` (``cotmatrix``) and libigl's Voronoi vertex areas ``m (n,)``.
 
     Raises ``DeformError`` for vertices with no area (unreferenced, or only in degenerate faces).
     """
     V, F = mesh.V, mesh.F
     n = len(V)
-    L = sp.csr_matrix(igl.cotmatrix(V, F))
+    L = cotmatrix(V, F)
     m = np.zeros(n)
     d = np.asarray(igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI).diagonal(), dtype=np.float64)
     m[: len(d)] = d  # libigl sizes the mass matrix by the largest face index

@@ -24,7 +24,6 @@ libigl tutorials), the solution is a sum of responses precomputed at prepare tim
 
 from __future__ import annotations
 
-import functools
 from typing import Any
 
 import numpy as np
@@ -34,21 +33,9 @@ import scipy.sparse.linalg as spla
 
 from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError, HandleError
+from igl_face.threads import single_blas_thread
 
 __all__ = ["CholeskyFactor", "ConstrainedQuadratic", "unconstrained_components"]
-
-
-@functools.cache
-def _blas_controller() -> Any:
-    from threadpoolctl import ThreadpoolController
-
-    return ThreadpoolController()
-
-
-def single_blas_thread() -> Any:
-    """A context in which BLAS runs on one thread: thin dense products are many times faster so
-    (and do not stall when the cores are busy)."""
-    return _blas_controller().limit(limits=1, user_api="blas")
 
 
 class CholeskyFactor:

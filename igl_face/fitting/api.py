@@ -21,12 +21,13 @@ from typing import Any
 import numpy as np
 
 from igl_face.errors import LandmarkError, ModelError
-from igl_face.fitting.driver import DEFAULT_STAGES, StageSpec, _projected, _single_thread, make_fitter
+from igl_face.fitting.driver import DEFAULT_STAGES, StageSpec, _projected, make_fitter
 from igl_face.fitting.model import MorphableModel
 from igl_face.fitting.outline import contour_landmarks, fixed_correspondences
 from igl_face.fitting.result import FitResult, MultiFitResult
 from igl_face.fitting.state import FitState, fit_cache
 from igl_face.plugin import Plugin
+from igl_face.threads import single_blas_thread
 
 
 # ---- validation -----------------------------------------------------------------------------
@@ -165,7 +166,7 @@ def fit(
     )
     state = initial_state(landmarks, image_size, model)
     fit_cache(model)
-    with _single_thread():
+    with single_blas_thread():
         (state,), history, converged, times = fitter.run([state])
     times["total"] = time.perf_counter() - t0
     return _result(state, len(history), converged, history, fitter.stages, times)
@@ -205,7 +206,7 @@ def fit_multi(
     states = [initial_state(lm, sz, model, name=f"landmarks[{i}]")
               for i, (lm, sz) in enumerate(zip(landmarks_list, sizes, strict=False))]
     fit_cache(model)
-    with _single_thread():
+    with single_blas_thread():
         states, history, converged, times = fitter.run(states)
     times["total"] = time.perf_counter() - t0
     views = tuple(_result(s, len(history), converged, history, fitter.stages, times) for s in states)

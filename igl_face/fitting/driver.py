@@ -7,7 +7,6 @@ below ``tolerance`` or after ``max_iterations``.
 
 from __future__ import annotations
 
-import contextlib
 import time
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -35,25 +34,9 @@ here for ``fit``, ``fit_multi`` and the command line."""
 EXPRESSION_STAGES = {"blendshapes": "blendshapes", "pca": "pca"}
 """The expression stage that fits each kind of expression basis a model can have."""
 
-_CONTROLLER: Any = None
-
-
 def expression_stage(model: MorphableModel) -> str:
     """The default expression stage for ``model``'s kind of expression basis."""
     return EXPRESSION_STAGES[model.expression_kind]
-
-
-def _single_thread() -> contextlib.AbstractContextManager:
-    """One BLAS thread for the small dense algebra of a fit (many threads are far slower here)."""
-    global _CONTROLLER
-    try:
-        if _CONTROLLER is None:
-            from threadpoolctl import ThreadpoolController
-
-            _CONTROLLER = ThreadpoolController()
-        return _CONTROLLER.limit(limits=1, user_api="blas")
-    except Exception:  # threadpoolctl missing or unable to inspect the BLAS: run as is
-        return contextlib.nullcontext()
 
 
 class Fitter:

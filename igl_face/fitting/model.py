@@ -23,12 +23,8 @@ from typing import ClassVar, Literal
 import numpy as np
 
 from igl_face.errors import ModelError
+from igl_face.fitting.landmarks import N_IBUG68
 from igl_face.plugin import Plugin
-
-N_LANDMARKS = 68
-CONTOUR_RIGHT = np.arange(0, 8)  # ibug 1..8, 0-based
-CONTOUR_LEFT = np.arange(9, 17)  # ibug 10..17, 0-based
-CHIN = 8  # ibug 9
 
 
 def _ro(a: np.ndarray, dtype: type) -> np.ndarray:
@@ -103,7 +99,7 @@ class MorphableModel:
         if F.ndim != 2 or F.shape[1] != 3 or F.size == 0 or F.min() < 0 or F.max() >= n:
             raise ModelError(f"model '{self.name}': faces must be (M,3) indices in [0, {n})")
         lm = _ro(self.landmark_vertices, np.int64)
-        if lm.shape != (N_LANDMARKS,) or lm.max() >= n or lm.min() < -1:
+        if lm.shape != (N_IBUG68,) or lm.max() >= n or lm.min() < -1:
             raise ModelError(
                 f"model '{self.name}': landmark_vertices must be (68,) in [-1, {n}), got "
                 f"shape {lm.shape}"

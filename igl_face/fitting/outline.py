@@ -12,7 +12,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from igl_face.fitting.camera import Camera
-from igl_face.fitting.model import CONTOUR_LEFT, CONTOUR_RIGHT, MorphableModel
+from igl_face.fitting.landmarks import CONTOUR_LEFT, CONTOUR_RIGHT
+from igl_face.fitting.model import MorphableModel
 
 if TYPE_CHECKING:
     from igl_face.fitting.state import FitCache

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from igl_face.fitting.camera import Camera
-from igl_face.fitting.model import N_LANDMARKS, MorphableModel
+from igl_face.fitting.landmarks import LEFT_EYE_OUTER, N_IBUG68, RIGHT_EYE_OUTER
+from igl_face.fitting.model import MorphableModel
 from igl_face.fitting.outline import contour_landmarks, outline_candidates_by_view
 from igl_face.plugin import Param
 
@@ -32,7 +33,7 @@ NOISE_SCHEMA = {
 }
 """The landmark-noise parameters of the stages that weigh landmarks against the prior."""
 
-EYE_CORNERS = (36, 45)
+EYE_CORNERS = (RIGHT_EYE_OUTER, LEFT_EYE_OUTER)
 """0-based ibug indices of the outer eye corners (ibug 37 and 46)."""
 
 
@@ -116,7 +117,7 @@ class FitCache:
         self.contour_right = row_of[model.contour_right]
         self.contour_left = row_of[model.contour_left]
         self._grams: dict[bytes, np.ndarray] = {}
-        self._contour_mask = np.zeros(N_LANDMARKS, bool)
+        self._contour_mask = np.zeros(N_IBUG68, bool)
         self._contour_mask[contour_landmarks()] = True
         a, b = lm[list(EYE_CORNERS)]
         if a >= 0 and b >= 0:
