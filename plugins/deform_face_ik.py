@@ -27,13 +27,13 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-import numba
 import numpy as np
 import scipy.linalg as sla
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError
+from igl_face.fitting.solvers import bounded_least_squares
 from igl_face.mesh import Mesh
 from igl_face.plugin import Param
 from igl_face.threads import single_blas_thread
@@ -179,19 +179,14 @@ class PreparedFaceIK(PreparedDeformation):
         self._Vbase = base + B @ self._c_off if self._c_off.any() else base
         self._H = np.ascontiguousarray(H)
         self._info: dict[str, Any] = {}
-        # compile, or load from numba's cache, now rather than on the first drag
-        _solve_coefficients(self._M, self._c_off, self._H, np.zeros(3 * k), J, self._lo, self._hi,
-                            self._Q, self._PJ, self._free, self._fixed.copy(), np.empty(self._nv))
 
     def solve(self, targets: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
         t = self.handles.check_targets(targets)
         r = t.ravel() - self._h0
         full = self._fixed.copy()
         v = np.empty(self._nv)
-        n_active, err, ok = _solve_coefficients(self._M, self._c_off, self._H, r, self._J, self._lo,
-                                                self._hi, self._Q, self._PJ, self._free, full, v)
-        if not ok:
-            raise DeformError("face-ik: the bounded solve did not converge in 200 iterations")
+        n_active, err = _solve_coefficients(self._M, self._c_off, self._H, r, self._J, self._lo,
+                                            self._hi, self._Q, self._PJ, self._free, full, v)
         if self._G is not None:
             flat = self._G @ v
             flat += self._Vbase
@@ -220,137 +215,32 @@ def _handle_rows(B: np.ndarray, handles: Handles) -> np.ndarray:
     return np.einsum("kj,kjcd->kcd", handles.bary, Bv).reshape(-1, d)
 
 
-def box_qp(Q: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int = 200) -> np.ndarray:
-    """Minimise ``(y - y0)^T Q (y - y0) / 2`` over the box ``lo <= y <= hi`` (primal active set).
+def _solve_coefficients(M: np.ndarray, c_off: np.ndarray, H: np.ndarray, r: np.ndarray, J: np.ndarray,
+                        lo: np.ndarray, hi: np.ndarray, Q: np.ndarray, PJ: np.ndarray, free: np.ndarray,
+                        full: np.ndarray, v: np.ndarray) -> tuple[int, float]:
+    """The MAP coefficients for handle residuals ``r (3k,)``, written into ``full`` at ``free``, and
+    ``v = [r, bound multipliers]`` that ``G`` maps to vertices; returns (active bounds, largest
+    handle error).
 
-    Parameters
-    ----------
-    Q : (m,m) float64, symmetric positive definite
-    y0 : (m,) float64, the unconstrained minimiser
-    lo, hi : (m,) float64, bounds (may be infinite)
-
-    Returns
-    -------
-    y : (m,) float64, the minimiser; active entries equal their bound exactly.
-
-    Nocedal and Wright, "Numerical Optimization", 2nd ed., algorithm 16.3, specialised to bounds;
-    compiled with numba, since the problem is tiny and solved once per drag.
+    The unconstrained minimiser ``c = M r + c_off``; where it leaves the bounds of the bounded
+    coefficients ``J``, their values ``y`` minimise ``(y - c_J)^T Q (y - c_J) / 2`` over the box
+    (``Q`` the inverse of the posterior covariance block: the exact bounded MAP for this quadratic),
+    and the others follow through ``PJ``.
     """
-    Q = np.ascontiguousarray(Q, dtype=np.float64)
-    y, ok = _box_qp(Q, np.asarray(y0, np.float64), np.asarray(lo, np.float64),
-                    np.asarray(hi, np.float64), int(max_iter))
-    if not ok:
-        raise DeformError(f"face-ik: bounded solve did not converge in {max_iter} iterations")
-    return y
-
-
-@numba.njit(cache=True)
-def _box_qp(Q, y0, lo, hi, max_iter):  # noqa: ANN001, ANN202
-    m = y0.size
-    y = np.minimum(np.maximum(y0, lo), hi)
-    at = np.zeros(m, np.int64)  # 0 free, -1 at the lower bound, +1 at the upper bound
-    for i in range(m):
-        if y0[i] < lo[i]:
-            at[i] = -1
-        elif y0[i] > hi[i]:
-            at[i] = 1
-    z = np.empty(m)
-    for _ in range(max_iter):
-        nf = 0
-        for i in range(m):
-            if at[i] == 0:
-                nf += 1
-        free = np.empty(nf, np.int64)
-        j = 0
-        for i in range(m):
-            if at[i] == 0:
-                free[j] = i
-                j += 1
-            z[i] = lo[i] if at[i] < 0 else (hi[i] if at[i] > 0 else 0.0)
-        if nf:
-            A = np.empty((nf, nf))
-            b = np.empty(nf)
-            for a in range(nf):
-                fa = free[a]
-                s = 0.0
-                for i in range(m):
-                    s += Q[fa, i] * y0[i]
-                    if at[i] != 0:
-                        s -= Q[fa, i] * z[i]
-                b[a] = s
-                for c in range(nf):
-                    A[a, c] = Q[fa, free[c]]
-            sol = np.linalg.solve(A, b)
-            for a in range(nf):
-                z[free[a]] = sol[a]
-        alpha = 1.0
-        block = -1
-        side = 0
-        for i in range(m):
-            if at[i] == 0 and (z[i] < lo[i] or z[i] > hi[i]):
-                bound = lo[i] if z[i] < lo[i] else hi[i]
-                step = z[i] - y[i]
-                a = (bound - y[i]) / step if step != 0.0 else 0.0
-                a = max(a, 0.0)
-                if a < alpha or block < 0:
-                    alpha, block, side = a, i, (-1 if z[i] < lo[i] else 1)
-        if block >= 0:
-            for i in range(m):
-                y[i] = min(max(y[i] + alpha * (z[i] - y[i]), lo[i]), hi[i])
-            at[block] = side
-            y[block] = lo[block] if side < 0 else hi[block]
-            continue
-        y[:] = z
-        g = Q @ (y - y0)
-        gmax = 1.0
-        for i in range(m):
-            gmax = max(gmax, abs(g[i]))
-        worst = -1
-        wval = 1e-12 * gmax
-        for i in range(m):
-            v = -g[i] if at[i] < 0 else (g[i] if at[i] > 0 else 0.0)
-            if v > wval:
-                worst, wval = i, v
-        if worst < 0:
-            return y, True
-        at[worst] = 0
-    return y, False
-
-
-@numba.njit(cache=True)
-def _solve_coefficients(M, c_off, H, r, J, lo, hi, Q, PJ, free, full, v):  # noqa: ANN001, ANN202
-    """The MAP coefficients for handle residuals ``r``: written into ``full`` at ``free``, and the
-    vector ``v = [r, bound multipliers]`` that ``G`` maps to vertices. Returns (active bounds,
-    largest handle error, converged)."""
     c = M @ r + c_off
-    nJ = J.size
-    delta = np.zeros(nJ)
+    delta = np.zeros(J.size)
     active = 0
-    ok = True
-    if nJ:
-        y0 = np.empty(nJ)
-        infeasible = False
-        for i in range(nJ):
-            y0[i] = c[J[i]]
-            if y0[i] < lo[i] or y0[i] > hi[i]:
-                infeasible = True
-        if infeasible:
-            y, ok = _box_qp(Q, y0, lo, hi, 200)
+    if J.size:
+        y0 = c[J]
+        if ((y0 < lo) | (y0 > hi)).any():
+            y = bounded_least_squares(Q, Q @ y0, lo, hi, np.clip(y0, lo, hi))
             delta = Q @ (y - y0)
-            c += PJ @ delta
-            for i in range(nJ):
-                c[J[i]] = y[i]
-                if y[i] <= lo[i] or y[i] >= hi[i]:
-                    active += 1
-    for i in range(free.size):
-        full[free[i]] = c[i]
-    m3 = r.size
+            c = c + PJ @ delta
+            c[J] = y
+            active = int(((y <= lo) | (y >= hi)).sum())
+    full[free] = c
     if v.size:
-        v[:m3] = r
-        v[m3:] = delta
-    res = H @ c - r
-    err = 0.0
-    for h in range(m3 // 3):
-        e = np.sqrt(res[3 * h] ** 2 + res[3 * h + 1] ** 2 + res[3 * h + 2] ** 2)
-        err = max(err, e)
-    return active, err, ok
+        v[: r.size] = r
+        v[r.size:] = delta
+    res = (H @ c - r).reshape(-1, 3)
+    return active, float(np.sqrt((res * res).sum(1)).max()) if res.size else 0.0

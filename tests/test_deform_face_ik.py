@@ -7,11 +7,12 @@ import itertools
 import numpy as np
 import pytest
 from conftest import data_path
-from igl_face_plugins.deform_face_ik import FaceIK, box_qp
+from igl_face_plugins.deform_face_ik import FaceIK
 from scipy.optimize import lsq_linear
 
 from igl_face import DeformError, Handles, Mesh, PluginError, registry
 from igl_face.fitting.model import MorphableModel
+from igl_face.fitting.solvers import bounded_least_squares
 
 
 def toy_model(p: int = 8, q: int = 4, kind: str = "blendshapes", seed: int = 0) -> MorphableModel:
@@ -232,7 +233,7 @@ def test_inputs_are_not_modified(toy):
 
 
 @pytest.mark.parametrize("seed", range(20))
-def test_box_qp_matches_lsq_linear(seed):
+def test_bounded_solver_matches_lsq_linear(seed):
     rng = np.random.default_rng(seed)
     m = int(rng.integers(1, 9))
     R = rng.normal(size=(m + 3, m))
@@ -240,7 +241,7 @@ def test_box_qp_matches_lsq_linear(seed):
     y0 = rng.normal(scale=2.0, size=m)
     lo = np.where(rng.random(m) < 0.8, rng.uniform(-1.0, 0.0, m), -np.inf)
     hi = np.where(rng.random(m) < 0.5, rng.uniform(0.2, 1.0, m), np.inf)
-    y = box_qp(Q, y0, lo, hi)
+    y = bounded_least_squares(Q, Q @ y0, lo, hi)
     Lc = np.linalg.cholesky(Q).T
     ref = lsq_linear(Lc, Lc @ y0, bounds=(lo, hi), method="bvls", tol=1e-15).x
     np.testing.assert_allclose(y, ref, atol=1e-9)

@@ -22,51 +22,26 @@ def bounded_least_squares(
     Parameters
     ----------
     H : (q,q) float64 symmetric positive definite, g : (q,) float64
-    lo, hi : (q,) float64 bounds (may be infinite), x0 : (q,) feasible start or None
+    lo, hi : (q,) float64 bounds (may be infinite), x0 : (q,) start (clipped to the bounds) or None
 
-    Returns ``x : (q,) float64``. Small problems (a few dozen variables) are solved exactly.
+    Returns ``x : (q,) float64``, exact: active entries equal their bound. The one bounded solver
+    of the project (the fitter's expression stages and refinement, Face IK's bounded blendshapes):
+    the problems have a few dozen variables at most, where Python floats beat numpy calls
+    (Nocedal and Wright, "Numerical Optimization", 2nd ed., algorithm 16.3, for bounds).
     """
     if g.size == 0:
         return np.zeros(0)
+    if not (np.isfinite(lo).any() or np.isfinite(hi).any()):
+        return spd_solve(np.ascontiguousarray(H, np.float64), np.ascontiguousarray(g, np.float64))
     x = np.clip(np.zeros(g.size) if x0 is None else np.asarray(x0, np.float64), lo, hi)
-    if g.size <= 16:
-        f = [np.asarray(v, np.float64).tolist() for v in (H, g, lo, hi)]
-        return np.array(_active_set_small(*f, x.tolist()))
-    return _active_set(np.ascontiguousarray(H, np.float64), np.ascontiguousarray(g, np.float64),
-                       np.ascontiguousarray(lo, np.float64), np.ascontiguousarray(hi, np.float64), x)
+    f = [np.asarray(v, np.float64).tolist() for v in (H, g, lo, hi)]
+    return np.array(_active_set(*f, x.tolist()))
 
 
-def _active_set(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x: np.ndarray) -> np.ndarray:
-    q = g.size
-    fixed = (x <= lo) | (x >= hi)
-    for _ in range(4 * q + 4):
-        free = ~fixed
-        y = x.copy()
-        if free.any():
-            Hf = H[free]
-            y[free] = spd_solve(Hf[:, free], g[free] - Hf[:, fixed] @ x[fixed])
-        out = free & ((y < lo) | (y > hi))
-        if not out.any():
-            x = y
-            grad = H @ x - g
-            release = fixed & (((x <= lo) & (grad < 0)) | ((x >= hi) & (grad > 0)))
-            if not release.any():
-                return x
-            fixed[int(np.argmax(np.where(release, np.abs(grad), -1.0)))] = False
-        else:
-            d = y - x
-            st = np.full(q, np.inf)
-            st[out] = np.where(y[out] < lo[out], lo[out] - x[out], hi[out] - x[out]) / d[out]
-            j = int(np.argmin(st))
-            x = np.minimum(np.maximum(x + st[j] * d, lo), hi)
-            x[j] = lo[j] if y[j] < x[j] else hi[j]
-            fixed[j] = True
-    return x
-
-
-def _active_set_small(H: list, g: list, lo: list, hi: list, x: list) -> list:
-    """``_active_set`` on Python floats: for a few variables each numpy call would cost more than
-    the arithmetic."""
+def _active_set(H: list, g: list, lo: list, hi: list, x: list) -> list:
+    """The active-set iterations on Python floats (each numpy call would cost more than the
+    arithmetic of these small problems): solve on the free set, step to the first bound that
+    blocks, or release the bound whose multiplier has the wrong sign."""
     q = len(g)
     rq = range(q)
     fixed = [x[i] <= lo[i] or x[i] >= hi[i] for i in rq]
