@@ -17,7 +17,6 @@ from igl_face.deform.rotations import (  # noqa: F401
     fit_rotations_svd,
     scatter_rotations,
     use_parallel,
-    warm_up,
 )
 
 warnings.warn(

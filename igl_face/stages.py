@@ -14,7 +14,6 @@ from igl_face.fitting.outline import (  # noqa: F401
     OUTLINE_YAWS,
     contour_landmarks,
     fixed_correspondences,
-    outline_candidates,
     outline_candidates_by_view,
     outline_rows,
 )

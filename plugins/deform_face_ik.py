@@ -28,12 +28,11 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import numpy as np
-import scipy.linalg as sla
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError
-from igl_face.fitting.solvers import bounded_least_squares
+from igl_face.fitting.solvers import bounded_least_squares, spd_solve
 from igl_face.mesh import Mesh
 from igl_face.plugin import Param
 from igl_face.threads import single_blas_thread
@@ -154,10 +153,9 @@ class PreparedFaceIK(PreparedDeformation):
         self._J, self._lo, self._hi = J, bounds[J, 0].copy(), bounds[J, 1].copy()
         with single_blas_thread():  # small dense algebra: one BLAS thread is far faster
             A = H.T @ (H * wrow[:, None]) + np.eye(d)
-            try:
-                P = sla.cho_solve(sla.cho_factor(A), np.eye(d))
-            except (np.linalg.LinAlgError, ValueError) as exc:
-                raise DeformError(f"face-ik: the normal matrix cannot be factored: {exc}") from None
+            P = spd_solve(A, np.eye(d))  # A = H^T W H + I: positive definite
+            if not np.isfinite(P).all():
+                raise DeformError("face-ik: the normal matrix cannot be inverted (non-finite entries)")
             P = 0.5 * (P + P.T)
             self._M = np.ascontiguousarray(P @ (H.T * wrow[None, :]))  # (d, 3k)
             self._c_off = P @ center

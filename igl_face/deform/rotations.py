@@ -98,18 +98,6 @@ def fit_rotations_svd(S: np.ndarray) -> np.ndarray:
     return U @ Vt
 
 
-def warm_up() -> None:
-    """Compile (or load from the cache) the kernels, so that later calls pay no compile time."""
-    S = np.eye(3)[None].repeat(2, axis=0)
-    out = np.empty_like(S)
-    _horn_serial(S, out)
-    _horn_parallel(S, out)
-    indptr = np.array([0, 1, 2], dtype=np.int64)
-    indices = np.array([0, 1], dtype=np.int64)
-    _sparse_fit_serial(indptr, indices, S[0], S[0], out)
-    _sparse_fit_parallel(indptr, indices, S[0], S[0], out)
-    _scatter_serial(indptr, indices, S[0], out, S[0], 1.0)
-    _scatter_parallel(indptr, indices, S[0], out, S[0], 1.0)
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True)

@@ -168,8 +168,6 @@ def _projected(s: FitState) -> np.ndarray:
     return out
 
 
-def _residuals(s: FitState) -> np.ndarray:
-    return np.linalg.norm(_projected(s) - s.landmarks, axis=1)
 
 
 # ---- building stages ------------------------------------------------------------------------

@@ -62,9 +62,6 @@ def outline_candidates_by_view(
     return out
 
 
-def outline_candidates(model: MorphableModel) -> np.ndarray:
-    """``(h,) int64``: every vertex of ``outline_candidates_by_view``, sorted."""
-    return np.unique(np.concatenate(list(outline_candidates_by_view(model).values())))
 
 
 # ---- helpers shared by the stages -----------------------------------------------------------
