@@ -49,9 +49,10 @@ class FaceIK(Deformer):
         closely, larger ones keep the face closer to the prior's centre.
     identity : solve the identity coefficients (otherwise they keep the mesh's values).
     expression : solve the expression coefficients (otherwise they keep the mesh's values).
-    relative : centre the prior on the mesh's current coefficients instead of the model mean, so
-        that regions without handles keep their shape (the prior then no longer pulls the face
-        towards the mean, only towards where the drag started).
+    relative : centre the prior on the mesh's current coefficients (the default: editing a fitted
+        face, regions without handles keep their shape; a 5 mm drag of one mouth corner moves the
+        face by at most 5 mm) instead of the model mean (``False``: the prior pulls the whole face
+        towards the mean as well, which on a fitted face moves far regions too).
 
     Blendshape weights, which the model gives no Gaussian prior, get the same unit penalty (a full
     expression costs as much as one standard deviation of identity), which keeps the problem
@@ -64,8 +65,8 @@ class FaceIK(Deformer):
                        "more closely", low=0.0, low_open=True),
         "identity": Param(bool, "solve the identity coefficients (otherwise keep the mesh's)"),
         "expression": Param(bool, "solve the expression coefficients (otherwise keep the mesh's)"),
-        "relative": Param(bool, "centre the prior on the mesh's coefficients (untouched parts stay still) "
-                          "instead of the model mean"),
+        "relative": Param(bool, "centre the prior on the mesh's coefficients, so untouched parts of a "
+                          "fitted face stay still (false: on the model mean)"),
     }
     capabilities: ClassVar[frozenset[str]] = frozenset(
         {"needs_model", "surface_handles", "soft_handles", "approximate_handles"}
@@ -77,7 +78,7 @@ class FaceIK(Deformer):
         sigma: float = 1.0,
         identity: bool = True,
         expression: bool = True,
-        relative: bool = False,
+        relative: bool = True,
     ) -> None:
         self.sigma = sigma
         self.identity = identity

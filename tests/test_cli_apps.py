@@ -129,7 +129,7 @@ def test_edit_all_methods_writes_one_photo_each(faces, tmp_path, capsys):
         assert img.shape == src.shape and np.any(img != src)
     text = capsys.readouterr().out
     for m in names:
-        assert f"{m}, drag end reached to" in text
+        assert f": {m} (" in text and "drag end reached to" in text
 
 
 def test_edit_one_method_with_params_and_anchor(faces, tmp_path, capsys):

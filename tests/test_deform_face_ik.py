@@ -58,6 +58,7 @@ def brute_force(model, handles, targets, sigma, center=None, lo=None, hi=None):
 
 
 def solve(mesh, handles, targets, **params):
+    params.setdefault("relative", False)  # the brute-force references put the prior on the coefficients
     prepared = registry.create("deformer", "face-ik", **params).prepare(mesh, handles)
     V = prepared.solve(targets)
     return V, prepared.info
@@ -286,3 +287,16 @@ def test_relative_prior_matches_brute_force(toy, k):
         ref = brute_force(toy, handles, targets, 0.5, center=c0)
         np.testing.assert_allclose(np.r_[info["identity"], info["expression"]], ref, atol=1e-8)
         np.testing.assert_allclose(V, toy.shape(ref[:8], ref[8:]), atol=1e-8 * mesh.bbox_diagonal)
+
+
+def test_default_prior_is_relative_to_the_fitted_instance(toy):
+    """Editing a fitted face: the default keeps the face nearer where it was than the absolute prior."""
+    rng = np.random.default_rng(11)
+    mesh = toy.mesh(rng.normal(size=8) * 1.5, np.array([0.3, 0.0, 0.2, 0.0]))
+    handles = Handles.at_rest(mesh.V, [24])
+    drag = np.array([[0.0, 0.0, 5.0]])
+    V = registry.create("deformer", "face-ik").prepare(mesh, handles).solve(handles.targets + drag)
+    V_abs = registry.create("deformer", "face-ik", relative=False).prepare(mesh, handles).solve(
+        handles.targets + drag)
+    moved, moved_abs = (np.linalg.norm(X - mesh.V, axis=1) for X in (V, V_abs))
+    assert moved.max() < moved_abs.max() and moved.mean() < moved_abs.mean()

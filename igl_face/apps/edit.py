@@ -39,8 +39,10 @@ from igl_face.fitting.model import MorphableModel
 from igl_face.image.raster import interpolate, lookup, rasterize
 from igl_face.registry import registry
 
-APP_DEFAULTS: dict[str, dict[str, Any]] = {"face-ik": {"relative": True, "sigma": 0.05}}
-"""Deformer parameters this app uses unless the caller sets them."""
+EDIT_DEFAULTS: dict[str, dict[str, Any]] = {"face-ik": {"sigma": 0.05}}
+"""Deformer parameters photo editing uses unless the caller sets them: Face IK follows a drag to
+0.05 mm (its plugin default, 1 mm, suits drags on a mesh; a photo drag is one exact pixel). Shown in
+``igl-face edit --help`` and recorded in every ``EditResult.params``."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,7 +138,7 @@ def edit_photo(
     drags : (k,4) float64, each ``(x0, y0, x1, y1)`` in pixels: from a point on the face to its target
     method : a registered deformer's name (``igl-face plugins --kind deformer``)
     anchors : (a,2) float64 pixels on the face whose surface points stay still
-    params : the deformer's parameters (over ``APP_DEFAULTS``)
+    params : the deformer's parameters (over ``EDIT_DEFAULTS``)
     model : the morphable model (default ``load_model("sfm")``)
     anchor_radius : for methods without ``needs_model``: fix the vertices farther than this from
         all drags (a fraction of the outer-eye-corner distance); None: only ``anchors``
@@ -156,7 +158,7 @@ def edit_photo(
         fit = fit_photo(img, landmarks, model, "landmarks", **(fit_params or {}))
     model = fit_model(fit)
     cls = registry.get("deformer", method)
-    defaults = {k: v for k, v in APP_DEFAULTS.get(method, {}).items() if k in cls.param_names()}
+    defaults = {k: v for k, v in EDIT_DEFAULTS.get(method, {}).items() if k in cls.param_names()}
     p = {**defaults, **(params or {})}
     deformer = registry.create("deformer", method, **p)
     cam = fit.camera

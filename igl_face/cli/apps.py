@@ -16,6 +16,15 @@ from igl_face.errors import HandleError, IglFaceError, PluginError
 from igl_face.files import refuse_overwrite, write_text
 
 
+def _edit_epilog() -> str:
+    from igl_face.apps.edit import EDIT_DEFAULTS
+
+    lines = ["photo editing runs these deformer parameters unless --param sets them:"]
+    lines += [f"  {m}: " + " ".join(f"{k}={v}" for k, v in p.items()) for m, p in EDIT_DEFAULTS.items()]
+    lines.append("every other parameter is the plugin's default (igl-face plugins --kind deformer)")
+    return "\n".join(lines)
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "swap-mouth", help="put the mouth of one face photo into another",
@@ -42,6 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "edit", help="edit a face photo by dragging points of the face",
         description="Fit the model, turn each drag into a surface-point handle, deform the fitted "
                     "mesh with a deformer plugin and warp the photo by the mesh's motion.",
+        epilog=_edit_epilog(), formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     e.add_argument("--image", required=True, metavar="IMG")
     e.add_argument("--landmarks", required=True, metavar="PTS")
@@ -51,7 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="keep the face point under this pixel still; repeatable")
     e.add_argument("--method", default="face-ik",
                    help="deformer plugin (igl-face plugins --kind deformer), or 'all' for one output each")
-    e.add_argument("--param", action="append", default=[], metavar="K=V",
+    e.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="deformer parameter, by its schema (igl-face plugins --kind deformer); repeatable")
     e.add_argument("--out", required=True, metavar="OUT.png",
                    help="the edited photo; with --method all, OUT-<method>.png per deformer")
@@ -172,7 +182,8 @@ def run_edit(args: argparse.Namespace) -> int:
         write_image(outs[m], res.image)
         results[m] = res
         errs = ", ".join(f"{e:.2f}" for e in res.errors)
-        print(f"{outs[m]}: {m}, drag end reached to {errs} px")
+        shown = " ".join(f"{k}={v}" for k, v in res.params.items())
+        print(f"{outs[m]}: {m} ({shown}), drag end reached to {errs} px")
     if not results:
         raise IglFaceError("no deformer could apply these drags")
     if args.preview:
