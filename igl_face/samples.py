@@ -10,6 +10,12 @@
 ``sample(name)`` builds a mesh and its handles in memory; ``sample_path(name)`` finds the files
 written by ``meshes/make_samples.py`` in a source checkout, or writes them once to the user's cache,
 so that an installed package (``igl-face demo``) has them too.
+
+The files hold every coordinate rounded to ``DIGITS`` significant digits: ``exp``, ``sin`` and ``cos``
+may differ in the last bit between CPUs and numpy builds, so the samples are reproducible to a stated
+tolerance, not bit for bit. Regenerated anywhere, each coordinate of a file matches the committed one
+within ``TOLERANCE`` times the sample's bounding-box diagonal (``same_sample`` checks it), and the
+files are usually byte-identical.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +35,10 @@ from igl_face.handles_io import move_groups, rigid_transform
 from igl_face.mesh import Mesh
 
 NAMES = ("bar", "plane", "sphere", "bumpy")
+DIGITS = 12
+"""Significant digits of every coordinate written to the sample files."""
+TOLERANCE = 1e-10
+"""How far (times the bounding-box diagonal) a regenerated sample may be from the committed one."""
 
 
 # ---- building blocks --------------------------------------------------------------------------
@@ -152,15 +163,93 @@ def sample(name: str) -> tuple[Mesh, Handles]:
     return GENERATORS[name]()
 
 
+def round_significant(X: np.ndarray, digits: int = DIGITS) -> np.ndarray:
+    """``X`` (any shape, float64) with each entry rounded to ``digits`` significant decimal digits.
+
+    The result's shortest round-trip decimals have at most ``digits`` digits, so a text file written
+    from it does not carry the last-bit noise of the computation that produced ``X``.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    return np.array([float(f"{x:.{digits}g}") for x in X.ravel()], dtype=np.float64).reshape(X.shape)
+
+
+def rounded(name: str) -> tuple[Mesh, Handles]:
+    """The sample ``name`` as its files hold it: vertices and targets rounded to ``DIGITS`` digits."""
+    mesh, handles = sample(name)
+    targets = round_significant(handles.targets)
+    return Mesh(round_significant(mesh.V), mesh.F), replace(handles, targets=targets)
+
+
+def _split_json(doc: object, path: str = "") -> tuple[list[tuple[str, object]], list[float]]:
+    """A JSON document's non-float leaves (with their paths, structure included) and its float leaves."""
+    exact: list[tuple[str, object]] = []
+    floats: list[float] = []
+    if isinstance(doc, dict):
+        exact.append((path, tuple(sorted(doc))))
+        for k in sorted(doc):
+            e, f = _split_json(doc[k], f"{path}/{k}")
+            exact += e
+            floats += f
+    elif isinstance(doc, list):
+        exact.append((path, len(doc)))
+        for i, v in enumerate(doc):
+            e, f = _split_json(v, f"{path}/{i}")
+            exact += e
+            floats += f
+    elif isinstance(doc, float):
+        floats.append(doc)
+    else:
+        exact.append((path, doc))
+    return exact, floats
+
+
+def same_sample(path_a: str | os.PathLike[str], path_b: str | os.PathLike[str]) -> str | None:
+    """``None`` when two sample files (both ``.obj`` or both handle ``.json``) hold the same sample,
+    else what differs, in one line.
+
+    Same means: the same faces (OBJ) or the same JSON structure, integers and strings (handles:
+    vertex indices, groups), and every coordinate within ``TOLERANCE`` times the bounding-box
+    diagonal of the file's points (at least 1).
+    """
+    import json
+
+    from igl_face import meshio
+
+    a, b = Path(path_a), Path(path_b)
+    if a.suffix.lower() == ".obj":
+        (Xa, Fa), (Xb, Fb) = meshio.read(a), meshio.read(b)
+        if not np.array_equal(Fa, Fb):
+            return f"the faces differ ({len(Fa)} against {len(Fb)})"
+    else:
+        (ea, fa), (eb, fb) = (_split_json(json.loads(p.read_text(encoding="utf-8"))) for p in (a, b))
+        if ea != eb:
+            where = next((x[0] for x, y in zip(ea, eb, strict=False) if x != y), "the end")
+            return f"the JSON differs at {where or '/'} beyond its coordinates"
+        cols = 3 if len(fa) % 3 == 0 else 1  # handle files: the floats are (k,3) targets
+        Xa, Xb = np.reshape(fa, (-1, cols)), np.reshape(fb, (-1, cols))
+    if Xa.shape != Xb.shape:
+        return f"{len(Xa)} points against {len(Xb)}"
+    if not len(Xa):
+        return None
+    diag = float(np.linalg.norm(Xa.max(axis=0) - Xa.min(axis=0)))
+    dev = float(np.abs(Xa - Xb).max())
+    if not dev <= TOLERANCE * max(diag, 1.0):
+        return f"a coordinate moved by {dev:.3g} (tolerance {TOLERANCE:g} x diagonal {diag:.3g})"
+    return None
+
+
 def write_samples(folder: str | os.PathLike[str]) -> list[Path]:
-    """Write ``NAME.obj`` and ``NAME-handles.json`` for every sample into ``folder``; the paths written."""
+    """Write ``NAME.obj`` and ``NAME-handles.json`` for every sample into ``folder``; the paths written.
+
+    Coordinates are rounded to ``DIGITS`` significant digits (see the module's docstring).
+    """
     from igl_face import handles_io, meshio
 
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for name in NAMES:
-        mesh, handles = sample(name)
+        mesh, handles = rounded(name)
         meshio.write(out / f"{name}.obj", mesh.V, mesh.F)
         handles_io.write(out / f"{name}-handles.json", handles)
         paths += [out / f"{name}.obj", out / f"{name}-handles.json"]

@@ -157,20 +157,71 @@ def test_mesh_is_immutable_and_copies():
 
 
 def test_committed_samples_are_current(tmp_path):
-    """meshes/ holds exactly what the generators write (deterministic, each file < 200 KB)."""
+    """meshes/ holds what the generators write, to the samples' stated tolerance (each file < 200 KB).
+
+    Bit-for-bit equality cannot hold across CPUs and numpy builds (``exp``, ``sin`` differ in the last
+    bit), so the files hold ``DIGITS`` significant digits and are compared within ``TOLERANCE`` times
+    the bounding-box diagonal; faces, vertex indices and groups exactly."""
     from pathlib import Path
 
-    from igl_face.samples import write_samples
+    from igl_face.samples import same_sample, write_samples
 
     repo = Path(__file__).resolve().parent.parent / "meshes"
-    for p in write_samples(tmp_path):
+    written = write_samples(tmp_path)
+    assert sorted(p.name for p in written) == sorted(
+        p.name for p in repo.iterdir() if p.suffix in (".obj", ".json"))
+    for p in written:
         assert p.stat().st_size < 200_000, p.name
-        assert (repo / p.name).read_bytes() == p.read_bytes(), f"meshes/{p.name} is stale: rerun make_samples"
+        diff = same_sample(repo / p.name, p)
+        assert diff is None, f"meshes/{p.name} is stale ({diff}): rerun python meshes/make_samples.py"
+
+
+def test_sample_files_are_rounded(tmp_path):
+    """Every coordinate written has at most DIGITS significant digits, so last-bit noise stays out."""
+    import re
+
+    from igl_face.samples import DIGITS, write_samples
+
+    for p in write_samples(tmp_path):
+        numbers = re.findall(r"-?\d+\.\d*(?:e[-+]?\d+)?", p.read_text())
+        assert numbers, p.name
+        longest = max(len(re.sub(r"e.*|[-.]", "", x).lstrip("0")) for x in numbers)
+        assert longest <= DIGITS, (p.name, longest)
+
+
+def test_a_stale_sample_is_caught(tmp_path):
+    """``same_sample`` accepts last-digit noise but not a changed coordinate, face or group."""
+    import json
+
+    from igl_face.samples import TOLERANCE, same_sample, write_samples
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    write_samples(a)
+    write_samples(b)
+    assert same_sample(a / "bumpy.obj", b / "bumpy.obj") is None
+    V, F = meshio.read(a / "bumpy.obj")
+    noisy = V * (1 + 4e-16)  # a few ulps, as another CPU's exp gives
+    meshio.write(b / "bumpy.obj", noisy, F)
+    assert same_sample(a / "bumpy.obj", b / "bumpy.obj") is None
+    moved = V.copy()
+    moved[100, 2] += 100 * TOLERANCE * 3  # diagonal of bumpy is about 3
+    meshio.write(b / "bumpy.obj", moved, F)
+    assert "moved by" in same_sample(a / "bumpy.obj", b / "bumpy.obj")
+    meshio.write(b / "bumpy.obj", V, F[:, [0, 2, 1]])
+    assert "faces differ" in same_sample(a / "bumpy.obj", b / "bumpy.obj")
+    doc = json.loads((a / "bar-handles.json").read_text())
+    doc["handles"][-1]["group"] = 0
+    (b / "bar-handles.json").write_text(json.dumps(doc))
+    assert "JSON differs at /handles/" in same_sample(a / "bar-handles.json", b / "bar-handles.json")
+    doc = json.loads((a / "bar-handles.json").read_text())
+    doc["handles"][-1]["target"][0] += 1e-6
+    (b / "bar-handles.json").write_text(json.dumps(doc))
+    assert "moved by" in same_sample(a / "bar-handles.json", b / "bar-handles.json")
 
 
 def test_sample_drags_are_what_they_say():
     from igl_face.meshinfo import mesh_info
-    from igl_face.samples import sample, sample_path
+    from igl_face.samples import TOLERANCE, sample, sample_path
 
     mesh, h = sample("bar")
     assert 2000 <= mesh.n_vertices <= 5000 and mesh_info(mesh)["closed"]
@@ -189,8 +240,10 @@ def test_sample_drags_are_what_they_say():
         m, hh = sample(name)
         assert (np.linalg.norm(hh.targets - hh.points(m.V), axis=1) > 0).any()
         assert set(hh.groups.tolist()) == {0, 1}
-        loaded = load_mesh(sample_path(name))
-        assert np.array_equal(loaded.V, m.V) and np.array_equal(loaded.F, m.F)
+        loaded = load_mesh(sample_path(name))  # the committed file: rounded, maybe on another CPU
+        diag = np.linalg.norm(m.V.max(0) - m.V.min(0))
+        assert np.array_equal(loaded.F, m.F)
+        assert np.abs(loaded.V - m.V).max() <= TOLERANCE * diag
 
 
 def test_binary_ply_with_constant_length_lists(tmp_path):
