@@ -1,4 +1,4 @@
-"""Shared test helpers: locating the shared data set.
+"""Shared test helpers: locating the shared data set, making throw-away virtual environments.
 
 A test that needs ``IGL_FACE_DATA`` calls ``data_path(rel)``: where the data is absent it skips
 with the reason, except under CI (``CI=true``), where absence is a failure.
@@ -7,6 +7,8 @@ with the reason, except under CI (``CI=true``), where absence is a failure.
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -43,3 +45,24 @@ def data_dir() -> Path:
 def sample_mesh_dir() -> Path:
     """The project's own generated sample meshes."""
     return ROOT / "meshes"
+
+
+def inheriting_venv(env_dir: Path) -> Path:
+    """A new virtual environment at ``env_dir`` that sees the packages of the running one; its python.
+
+    ``--system-site-packages`` would expose the base interpreter's packages, which in a fresh
+    ``python3 -m venv`` (the README's set-up) hold none of igl-face's dependencies. Instead the new
+    environment's own site-packages come first (what is installed into it shadows the rest), then
+    every site directory of the running interpreter, added as ``site.addsitedir`` adds them (their
+    ``.pth`` files, such as an editable install's, included), so nothing has to be downloaded.
+    """
+    r = subprocess.run([sys.executable, "-m", "venv", str(env_dir)], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, f"cannot make a venv at {env_dir}:\n{r.stdout}\n{r.stderr}"
+    py = env_dir / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
+    own = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
+                         capture_output=True, text=True, timeout=60, check=True).stdout.strip()
+    outer = [p for p in sys.path if Path(p).name in ("site-packages", "dist-packages") and Path(p).is_dir()]
+    lines = [f"import site; site.addsitedir({p!r})" for p in outer]
+    (Path(own) / "_igl_face_test_outer_env.pth").write_text("\n".join(lines) + "\n")
+    return py

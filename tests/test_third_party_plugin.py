@@ -1,8 +1,11 @@
 """A separately packaged plugin, pip-installed into a fresh venv, is found, conforms and deforms.
 
 ``tests/third_party_plugin`` is a complete package (``igl-face-example-plugin``) registering the
-deformer ``rbf`` under ``igl_face.deformer``. It is installed into a throw-away virtual environment
-that sees the system's packages (igl-face included), never into the system Python.
+deformer ``rbf`` under ``igl_face.deformer``. Its wheel is built as pip builds any source tree (in
+an isolated build environment with the setuptools its ``[build-system]`` requires, fetched from the
+package index), then installed, without the index, into a throw-away virtual environment that sees
+the running environment's packages (igl-face included; ``conftest.inheriting_venv``), never into
+the running environment itself.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import inheriting_venv
 
 pytestmark = pytest.mark.slow
 
@@ -34,10 +38,11 @@ def venv_python(tmp_path_factory) -> Path:
     src = tmp / "src"
     shutil.copytree(HERE / "third_party_plugin", src,
                     ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
-    env_dir = tmp / "venv"
-    _run([sys.executable, "-m", "venv", "--system-site-packages", str(env_dir)])
-    py = env_dir / "bin" / "python"
-    _run([str(py), "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index", "-q", str(src)])
+    dist = tmp / "dist"
+    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(src)])
+    (wheel,) = dist.glob("igl_face_example_plugin-*.whl")
+    py = inheriting_venv(tmp / "venv")
+    _run([str(py), "-m", "pip", "install", "--no-deps", "--no-index", "-q", str(wheel)])
     return py
 
 

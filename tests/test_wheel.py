@@ -1,7 +1,10 @@
 """The built wheel, installed in a fresh virtual environment, is complete: every plugin and the CLI work.
 
-The venv sees the system's packages (``--system-site-packages``) so nothing is downloaded; the wheel is
-installed without dependencies and must shadow the editable development install.
+The wheel is built as pip builds any source tree, in an isolated build environment holding what
+``[build-system] requires`` names (setuptools >= 77, fetched from the package index like every
+``pip install``), never with whatever setuptools the running venv happens to have. The test venv
+sees the running environment's packages (``conftest.inheriting_venv``) so nothing else is downloaded;
+the wheel is installed without dependencies and must shadow the editable development install.
 """
 
 from __future__ import annotations
@@ -14,7 +17,12 @@ import sys
 from pathlib import Path
 
 import pytest
-import tomllib
+from conftest import inheriting_venv
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Python 3.10: the same parser, as the tomli package (a dependency there)
+    import tomli as tomllib
 
 pytestmark = pytest.mark.slow
 
@@ -42,13 +50,11 @@ def venv(tmp_path_factory) -> dict[str, Path]:
     src = tmp / "src"
     shutil.copytree(ROOT, src, ignore=IGNORE)  # build from a copy: no build/ in the shared tree
     dist = tmp / "dist"
-    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(dist),
-          str(src)])
+    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(src)])
     (wheel,) = dist.glob("igl_face-*.whl")
     env_dir = tmp / "venv"
-    _run([sys.executable, "-m", "venv", "--system-site-packages", str(env_dir)])
-    bindir = env_dir / ("Scripts" if os.name == "nt" else "bin")
-    py = bindir / "python"
+    py = inheriting_venv(env_dir)
+    bindir = py.parent
     _run([str(py), "-m", "pip", "install", "--no-deps", "--no-index", "-q", str(wheel)])
     work = tmp / "elsewhere"
     work.mkdir()
