@@ -40,3 +40,151 @@ def test_every_plugin_file_is_registered():
         if path.name == "__init__.py":
             continue
         assert f"igl_face_plugins.{path.stem}:" in text, f"plugins/{path.name} has no entry point"
+
+
+# ---- Python 3.10, the oldest interpreter requires-python admits ---------------------------------
+# No 3.10 interpreter can be installed here, so 3.10 is held by ruff's target-version (syntax) and
+# this check (the standard library). Modules and names added to the standard library after 3.10:
+NEWER_MODULES = {
+    "tomllib": "3.11 (on 3.10 import tomli, a dependency there)",
+    "wsgiref.types": "3.11",
+    "annotationlib": "3.14",
+    "compression": "3.14",
+    "string.templatelib": "3.14",
+    "concurrent.interpreters": "3.14",
+}
+NEWER_NAMES = {
+    "typing": {
+        "Self": "3.11", "LiteralString": "3.11", "Never": "3.11", "assert_never": "3.11",
+        "assert_type": "3.11", "reveal_type": "3.11", "TypeVarTuple": "3.11", "Unpack": "3.11",
+        "Required": "3.11", "NotRequired": "3.11", "dataclass_transform": "3.11",
+        "get_overloads": "3.11", "clear_overloads": "3.11", "override": "3.12",
+        "TypeAliasType": "3.12", "ReadOnly": "3.13", "TypeIs": "3.13", "NoDefault": "3.13",
+    },
+    "datetime": {"UTC": "3.11"},
+    "enum": {"StrEnum": "3.11", "ReprEnum": "3.11", "EnumCheck": "3.11", "verify": "3.11",
+             "member": "3.11", "nonmember": "3.11", "global_enum": "3.11"},
+    "contextlib": {"chdir": "3.11"},
+    "hashlib": {"file_digest": "3.11"},
+    "operator": {"call": "3.11"},
+    "math": {"cbrt": "3.11", "exp2": "3.11", "sumprod": "3.12"},
+    "itertools": {"batched": "3.12"},
+    "asyncio": {"TaskGroup": "3.11", "timeout": "3.11", "Runner": "3.11"},
+    "warnings": {"deprecated": "3.13"},
+    "copy": {"replace": "3.13"},
+}
+PY310_TREES = ("igl_face", "plugins", "tests", "benchmarks", "meshes")
+
+
+def _catches_import_error(handler: ast.ExceptHandler) -> bool:
+    names = handler.type.elts if isinstance(handler.type, ast.Tuple) else [handler.type]
+    return handler.type is None or any(
+        isinstance(n, ast.Name) and n.id in ("ImportError", "ModuleNotFoundError", "AttributeError",
+                                             "Exception")
+        for n in names)
+
+
+def _requires_newer(test: ast.expr) -> bool:
+    """``sys.version_info >= (3, 11)`` or later (``TYPE_CHECKING`` too): the branch never runs on 3.10."""
+    if isinstance(test, ast.Name | ast.Attribute) and (getattr(test, "id", None) == "TYPE_CHECKING"
+                                                       or getattr(test, "attr", None) == "TYPE_CHECKING"):
+        return True
+    if not (isinstance(test, ast.Compare) and len(test.ops) == 1
+            and isinstance(test.ops[0], ast.GtE | ast.Gt)):
+        return False
+    left, right = test.left, test.comparators[0]
+    if not (isinstance(left, ast.Attribute) and left.attr == "version_info"):
+        return False
+    try:
+        version = tuple(ast.literal_eval(right))
+    except ValueError:
+        return False
+    return version > (3, 10) if isinstance(test.ops[0], ast.GtE) else version >= (3, 10)
+
+
+def py310_violations(source: str, filename: str = "<source>") -> list[str]:
+    """Each unguarded use of a standard-library module or name that Python 3.10 lacks, one line each.
+
+    Guarded means: inside a ``try`` that catches ``ImportError`` (or ``ModuleNotFoundError``,
+    ``AttributeError``), or in the branch of ``if sys.version_info >= (3, 11)`` (or later), or of
+    ``if TYPE_CHECKING``.
+    """
+    out: list[str] = []
+    aliases: dict[str, str] = {}  # local name -> module, for `import typing as t; t.Self`
+
+    def where(node: ast.AST) -> str:
+        return f"{filename}:{getattr(node, 'lineno', '?')}"
+
+    def check_module(mod: str, node: ast.AST) -> None:
+        for new, since in NEWER_MODULES.items():
+            if mod == new or mod.startswith(new + "."):
+                out.append(f"{where(node)}: imports {mod} (Python {since})")
+
+    def visit(node: ast.AST, guarded: bool) -> None:
+        if isinstance(node, ast.Try | getattr(ast, "TryStar", ast.Try)):
+            body_guarded = guarded or any(_catches_import_error(h) for h in node.handlers)
+            for n in node.body:
+                visit(n, body_guarded)
+            for n in [*node.handlers, *node.orelse, *node.finalbody]:
+                visit(n, guarded)
+            return
+        if isinstance(node, ast.If):
+            visit(node.test, guarded)
+            for n in node.body:
+                visit(n, guarded or _requires_newer(node.test))
+            for n in node.orelse:
+                visit(n, guarded)
+            return
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if not guarded:
+                    check_module(a.name, node)
+                if a.name in NEWER_NAMES:
+                    aliases[a.asname or a.name] = a.name
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0 and not guarded:
+            check_module(node.module, node)
+            for a in node.names:
+                if a.name in NEWER_NAMES.get(node.module, {}):
+                    since = NEWER_NAMES[node.module][a.name]
+                    out.append(f"{where(node)}: imports {node.module}.{a.name} (Python {since})")
+                check_module(f"{node.module}.{a.name}", node)
+        elif (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and not guarded
+              and node.value.id in aliases and node.attr in NEWER_NAMES[aliases[node.value.id]]):
+            mod = aliases[node.value.id]
+            out.append(f"{where(node)}: uses {mod}.{node.attr} (Python {NEWER_NAMES[mod][node.attr]})")
+        for child in ast.iter_child_nodes(node):
+            visit(child, guarded)
+
+    visit(ast.parse(source, filename=filename), False)
+    return out
+
+
+def _py310_files() -> list[Path]:
+    files = [p for d in PY310_TREES for p in sorted((ROOT / d).rglob("*.py"))]
+    return [p for p in files if "build" not in p.relative_to(ROOT).parts]
+
+
+@pytest.mark.parametrize("path", _py310_files(), ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_runs_on_python_310(path):
+    """No module imports a standard-library module or name that Python 3.10 lacks, unguarded."""
+    bad = py310_violations(path.read_text(encoding="utf-8"), path.relative_to(ROOT).as_posix())
+    assert not bad, "\n".join(bad)
+
+
+def test_the_python_310_check_finds_what_it_must():
+    assert py310_violations("import tomllib\n")
+    assert py310_violations("from tomllib import loads\n")
+    assert py310_violations("def f():\n    import tomllib\n")
+    assert py310_violations("from typing import Self\n")
+    assert py310_violations("import typing\nx: typing.Self\n")
+    assert py310_violations("from datetime import UTC\n")
+    assert py310_violations("import sys\nif sys.version_info >= (3, 10):\n    import tomllib\n")
+    assert py310_violations("try:\n    import tomllib\nexcept ValueError:\n    pass\n")
+    fallback = "try:\n    import tomllib\nexcept ModuleNotFoundError:\n    import tomli as tomllib\n"
+    assert not py310_violations(fallback)
+    versioned = ("import sys\nif sys.version_info >= (3, 11):\n    import tomllib\n"
+                 "else:\n    import tomli as tomllib\n")
+    assert not py310_violations(versioned)
+    assert not py310_violations("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+                                "    from typing import Self\n")
+    assert not py310_violations("import tomli\nimport datetime\nx = datetime.timezone.utc\n")
