@@ -1,6 +1,6 @@
 """Fitting benchmark: igl-face against eos-py (``eos.fitting.fit_shape_and_pose``), same process.
 
-    IGL_FACE_DATA=/work/shared/data python benchmarks/fit.py [--samples 200] [--repeats 20]
+    IGL_FACE_DATA=/path/to/data python benchmarks/fit.py [--samples 200] [--repeats 20]
 
 Prints markdown tables:
 
@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 import igl_face
+import igl_face.data
 from igl_face.camera import Camera, rotation_from_euler
 from igl_face.image import image_size, read_image
 from igl_face.landmarks import load_landmarks
@@ -38,10 +39,10 @@ PHOTOS = ("image_0010", "einstein", "takeo")
 
 
 def data_dir() -> Path:
-    d = os.environ.get("IGL_FACE_DATA")
-    if not d:
-        sys.exit("set IGL_FACE_DATA to the shared data folder")
-    return Path(d)
+    d = igl_face.data.data_dir()
+    if d is None:
+        sys.exit("set IGL_FACE_DATA to the data folder (sfm/, faces/)")
+    return d
 
 
 # ---- eos ------------------------------------------------------------------------------------

@@ -2,7 +2,7 @@
 
 Run on purpose, after a change to a deformer that is meant to change its results::
 
-    IGL_FACE_DATA=/work/shared/data python tests/regenerate_references.py            # everything
+    IGL_FACE_DATA=/path/to/data python tests/regenerate_references.py                # everything
     IGL_FACE_DATA=... python tests/regenerate_references.py --case knight --method arap  # one pair
 
 and commit ``tests/references/``. ``tests/test_regression.py`` fails on any result that no longer

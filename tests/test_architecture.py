@@ -188,3 +188,25 @@ def test_the_python_310_check_finds_what_it_must():
     assert not py310_violations("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
                                 "    from typing import Self\n")
     assert not py310_violations("import tomli\nimport datetime\nx = datetime.timezone.utc\n")
+
+
+def test_no_machine_paths():
+    """Data is found through IGL_FACE_DATA (igl_face.data), never through one machine's absolute path."""
+    import re
+    import subprocess
+
+    r = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip("not a git checkout")
+    machine = re.compile(r"(?<![\w.~$)}-])/(?:work|home|root|Users|mnt|srv|opt/data)/")
+    bad = []
+    for rel in r.stdout.split():
+        p = ROOT / rel
+        if p.suffix not in (".py", ".md", ".toml", ".txt", ".json", ".cfg", "") or not p.is_file():
+            continue
+        if p.suffix == ".json" and p.stat().st_size > 100_000:
+            continue
+        for no, line in enumerate(p.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
+            if machine.search(line):
+                bad.append(f"{rel}:{no}: {line.strip()}")
+    assert not bad, "\n".join(bad)

@@ -1,7 +1,7 @@
 """Regression: every deformer's result on every sample case matches its stored reference.
 
 The references live in ``tests/references/CASE/METHOD.{npz,json}``; they are rewritten only on
-purpose, with ``IGL_FACE_DATA=/work/shared/data python tests/regenerate_references.py`` (see its
+purpose, with ``IGL_FACE_DATA=/path/to/data python tests/regenerate_references.py`` (see its
 docstring), after a change meant to alter results. A result that moved by more than ``TOL`` times
 the bounding-box diagonal fails with its largest deviation; a method that used to apply and no
 longer does (or the reverse) fails too. A registered third-party method without references is
@@ -27,7 +27,7 @@ from regenerate_references import (
 
 from igl_face import registry
 
-REGENERATE = "IGL_FACE_DATA=/work/shared/data python tests/regenerate_references.py"
+REGENERATE = "IGL_FACE_DATA=/path/to/data python tests/regenerate_references.py"
 PAIRS = [(c, m) for c in CASES for m in registry.names("deformer")]
 
 
