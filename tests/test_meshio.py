@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from conftest import data_path
 
-from igl_face import Mesh, load_mesh, meshio, save_mesh
+from igl_face import Mesh, load_mesh, save_mesh
 from igl_face.errors import MeshError
+from igl_face.mesh import io as meshio
 
 
 def grid(n: int = 12, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -164,7 +165,7 @@ def test_committed_samples_are_current(tmp_path):
     the bounding-box diagonal; faces, vertex indices and groups exactly."""
     from pathlib import Path
 
-    from igl_face.samples import same_sample, write_samples
+    from igl_face.mesh.samples import same_sample, write_samples
 
     repo = Path(__file__).resolve().parent.parent / "meshes"
     written = write_samples(tmp_path)
@@ -180,7 +181,7 @@ def test_sample_files_are_rounded(tmp_path):
     """Every coordinate written has at most DIGITS significant digits, so last-bit noise stays out."""
     import re
 
-    from igl_face.samples import DIGITS, write_samples
+    from igl_face.mesh.samples import DIGITS, write_samples
 
     for p in write_samples(tmp_path):
         numbers = re.findall(r"-?\d+\.\d*(?:e[-+]?\d+)?", p.read_text())
@@ -193,7 +194,7 @@ def test_a_stale_sample_is_caught(tmp_path):
     """``same_sample`` accepts last-digit noise but not a changed coordinate, face or group."""
     import json
 
-    from igl_face.samples import TOLERANCE, same_sample, write_samples
+    from igl_face.mesh.samples import TOLERANCE, same_sample, write_samples
 
     a, b = tmp_path / "a", tmp_path / "b"
     write_samples(a)
@@ -220,8 +221,8 @@ def test_a_stale_sample_is_caught(tmp_path):
 
 
 def test_sample_drags_are_what_they_say():
-    from igl_face.meshinfo import mesh_info
-    from igl_face.samples import TOLERANCE, sample, sample_path
+    from igl_face.mesh.samples import TOLERANCE, sample, sample_path
+    from igl_face.mesh.topology import mesh_info
 
     mesh, h = sample("bar")
     assert 2000 <= mesh.n_vertices <= 5000 and mesh_info(mesh)["closed"]

@@ -29,9 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from igl_face.data import cache_dir
+from igl_face.deform.handles import Handles
+from igl_face.deform.handles_io import move_groups, rigid_transform
 from igl_face.errors import IglFaceError
-from igl_face.handles import Handles
-from igl_face.handles_io import move_groups, rigid_transform
 from igl_face.mesh import Mesh
 
 NAMES = ("bar", "plane", "sphere", "bumpy")
@@ -213,7 +213,7 @@ def same_sample(path_a: str | os.PathLike[str], path_b: str | os.PathLike[str]) 
     """
     import json
 
-    from igl_face import meshio
+    from igl_face.mesh import io as meshio
 
     a, b = Path(path_a), Path(path_b)
     if a.suffix.lower() == ".obj":
@@ -243,7 +243,8 @@ def write_samples(folder: str | os.PathLike[str]) -> list[Path]:
 
     Coordinates are rounded to ``DIGITS`` significant digits (see the module's docstring).
     """
-    from igl_face import handles_io, meshio
+    from igl_face.deform import handles_io
+    from igl_face.mesh import io as meshio
 
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
