@@ -263,3 +263,18 @@ def test_binary_ply_with_constant_length_lists(tmp_path):
     p.write_bytes(head + V.tobytes() + frec.tobytes())
     with pytest.raises(MeshError, match=r"texcoord.*changes length"):
         meshio.read(p)
+
+
+def test_with_vertices_keeps_a_model_instance_only_while_it_is_one():
+    from igl_face.testing.fitting import check_model
+
+    model = check_model()
+    mesh = model.mesh(np.linspace(-1, 1, model.n_identity))
+    same = mesh.with_vertices(np.array(mesh.V))
+    assert same.instance is mesh.instance
+    moved = mesh.with_vertices(mesh.V + 1.0)
+    assert moved.instance is None
+    other = model.instance(np.zeros(model.n_identity))
+    assert mesh.with_vertices(other.vertices, instance=other).instance is other
+    with pytest.raises(MeshError, match="instance's shape is not V"):
+        mesh.with_vertices(mesh.V + 1.0, instance=other)

@@ -155,7 +155,7 @@ def test_fit_help_shows_the_default_stages_and_their_parameters(capsys):
 def test_plugins_table_lists_parameters(capsys):
     assert main(["plugins", "--kind", "deformer"]) == 0
     out = capsys.readouterr().out
-    assert "iterations=10" in out and "relative=false" in out
+    assert "iterations=10" in out and "relative=true" in out
     assert main(["plugins", "--kind", "deformer", "--brief"]) == 0
     assert "iterations=10" not in capsys.readouterr().out
 

@@ -107,9 +107,24 @@ class Mesh:
         lo, hi = self.bbox
         return float(np.linalg.norm(hi - lo))
 
-    def with_vertices(self, V: np.ndarray) -> Mesh:
-        """The same connectivity with new vertex positions (the model instance is dropped)."""
-        return Mesh(V, self.F)
+    def with_vertices(self, V: np.ndarray, instance: ModelInstance | None = None) -> Mesh:
+        """The same connectivity with new vertex positions ``V (n,3)``.
+
+        The result carries ``instance`` when given (a deformer that solved coefficients, such as
+        Face IK's ``prepared.instance()``), else this mesh's instance while ``V`` is still its shape;
+        new positions that no set of coefficients was solved for are no model instance, so any
+        other ``V`` drops it. Either instance must reproduce ``V`` (to 1e-9 of the diagonal).
+        """
+        mesh = Mesh(V, self.F)
+        candidate = instance if instance is not None else self.instance
+        if candidate is None:
+            return mesh
+        ok = np.abs(np.asarray(candidate.vertices) - mesh.V).max() <= 1e-9 * max(mesh.bbox_diagonal, 1e-300)
+        if not ok:
+            if instance is not None:
+                raise MeshError("with_vertices: the given instance's shape is not V")
+            return mesh
+        return Mesh(mesh.V, mesh.F, instance=candidate)
 
     def __repr__(self) -> str:
         return f"Mesh(n_vertices={self.n_vertices}, n_faces={self.n_faces})"
