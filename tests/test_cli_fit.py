@@ -73,3 +73,29 @@ def test_refuses_to_overwrite_inputs_and_reports_bad_files(photo, tmp_path, caps
     rc = main(["fit", "--image", str(img), "--landmarks", str(pts), "--out", str(tmp_path / "o"),
                "--contour", "hull"])
     assert rc == 2 and "contour" in capsys.readouterr().err
+
+
+def test_a_fitted_face_goes_into_face_ik_from_the_command_line(photo, tmp_path, capsys):
+    from igl_face.fitting.model_io import load_model
+
+    img, pts = photo
+    out = tmp_path / "fit"
+    assert main(["fit", "--image", str(img), "--landmarks", str(pts), "--out", str(out)]) == 0
+    d = json.loads((out / "fit.json").read_text())
+    assert d["format"] == "igl-face-fit" and d["version"] == 1 and "non-commercial" in d["model_licence"]
+    corner = int(load_model("sfm").landmark_vertices[48])
+    V = load_mesh(out / "mesh.obj").V
+    handles = tmp_path / "h.json"
+    target = (V[corner] + [0, 3, 0]).tolist()
+    handles.write_text(json.dumps({"handles": [{"vertex": corner, "target": target}]}))
+    for source in (out / "fit.json", out / "mesh.obj"):
+        res = tmp_path / f"ik-{source.suffix[1:]}.obj"
+        assert main(["deform", str(source), "--method", "face-ik", "--handles", str(handles),
+                     "--out", str(res)]) == 0, capsys.readouterr().err
+        moved = load_mesh(res).V
+        assert np.linalg.norm(moved[corner] - (V[corner] + [0, 3, 0])) < 0.5
+    d["version"] = 99
+    (tmp_path / "bad.json").write_text(json.dumps(d))
+    assert main(["deform", str(tmp_path / "bad.json"), "--method", "face-ik", "--handles", str(handles),
+                 "--out", str(tmp_path / "x.obj")]) == 2
+    assert "version 99 is not supported" in capsys.readouterr().err

@@ -5,16 +5,18 @@
     igl-face deform MESH --method NAME --handles H --out OUT.obj [--param key=value ...]
     igl-face compare MESH --handles H --out DIR [--methods a,b] [--param method.key=value ...]
 
-``MESH`` is a mesh file (OBJ, OFF, PLY, STL), or ``model:sfm`` / ``model:PATH.npz`` for the mean
-face of a morphable model as a model instance (so that ``face-ik`` applies; give its handles as
-JSON; without ``--handles`` the model-face case of ``igl_face.deform.compare.model_face_setup`` is used:
-ten landmark handles and a smile), or ``libigl:knight`` / ``libigl:bust`` for the libigl
+``MESH`` is a mesh file (OBJ, OFF, PLY, STL); a fitted face (``fit``'s ``DIR/fit.json``, or its
+``DIR/mesh.obj`` beside it), which is a model instance, so that ``face-ik`` applies; ``model:sfm``
+or ``model:PATH.npz`` for the mean face of a morphable model, also an instance (give its handles
+as JSON; without ``--handles`` the model-face case of ``igl_face.deform.compare.model_face_setup``
+is used: ten landmark handles and a smile); or ``libigl:knight`` / ``libigl:bust`` for the libigl
 tutorial set-ups from the shared data (their selection files and tutorial motions; no
 ``--handles`` needed).
 ``H`` is a handle file (``.json``, or a libigl selection ``.dmat`` whose targets are the rest
 positions); ``--move GROUP=dx,dy,dz`` translates one handle group's targets (``--move=-1=dx,dy,dz``: every
-group not moved otherwise). Parameter values are Python literals (``10``, ``1e-3``, ``True``,
-``'spokes'``), or else strings. Outputs are written atomically and never replace an input.
+group not moved otherwise). Parameter values are read by each plugin's schema (``10``, ``1e-3``,
+``true``, ``spokes``, ``none``; ``igl-face plugins``). Outputs are written atomically and never
+replace an input.
 """
 
 from __future__ import annotations
@@ -110,11 +112,9 @@ def load_case(spec: str, handles_path: str | None, moves: list[str]) -> tuple[Me
                 return translate_case(mesh, handles, moves, inputs, spec)
             mesh = load_model(name).mesh()
         else:
-            from igl_face.mesh import load_mesh
-
             if not os.path.isfile(spec):
                 raise IglFaceError(f"mesh file {spec!r} does not exist")
-            mesh = load_mesh(spec)
+            mesh = _mesh_or_fit(spec)
             inputs.append(spec)
         if not handles_path:
             raise HandleError(f"{spec}: give the handles with --handles H (.json or .dmat)")
@@ -124,6 +124,27 @@ def load_case(spec: str, handles_path: str | None, moves: list[str]) -> tuple[Me
     if handles_path:
         inputs.append(handles_path)
     return translate_case(mesh, handles, moves, inputs, spec)
+
+
+def _mesh_or_fit(spec: str) -> Mesh:
+    """A mesh file, or a fitted face: ``fit.json`` itself, or a mesh file with a ``fit.json`` beside
+    it whose fitted shape it is (``fit``'s ``mesh.obj``): then the mesh is a model instance."""
+    from igl_face.fitting.result import load_fit_instance
+    from igl_face.mesh import load_mesh
+
+    if spec.lower().endswith(".json"):
+        inst = load_fit_instance(spec)
+        return inst.model.mesh(inst.identity, inst.expression)
+    mesh = load_mesh(spec)
+    beside = os.path.join(os.path.dirname(os.path.abspath(spec)), "fit.json")
+    if os.path.isfile(beside):
+        inst = load_fit_instance(beside)
+        if inst.model.n_vertices == mesh.n_vertices and np.array_equal(inst.model.faces, mesh.F):
+            # the OBJ holds the shape rounded to its text precision: take the fit's exact shape
+            fitted = inst.model.mesh(inst.identity, inst.expression)
+            if np.abs(fitted.V - mesh.V).max() <= 1e-6 * fitted.bbox_diagonal:
+                return fitted
+    return mesh
 
 
 def translate_case(mesh: Mesh, handles: Handles, moves: list[str], inputs: list[str],

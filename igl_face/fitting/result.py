@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import functools
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from igl_face.errors import ModelError
 from igl_face.fitting.camera import Camera
-from igl_face.fitting.model import MorphableModel
+from igl_face.fitting.model import ModelInstance, MorphableModel
 from igl_face.plugin import Plugin
 
 FIT_FORMAT = "igl-face-fit"
@@ -176,3 +178,41 @@ def _json_params(p: Plugin) -> dict[str, Any]:
     for k, v in p.get_params().items():
         out[k] = v if v is None or isinstance(v, (bool, int, float, str)) else repr(v)
     return out
+
+
+def load_fit_instance(path: str | os.PathLike[str], model: MorphableModel | None = None) -> ModelInstance:
+    """The fitted face of a ``fit.json`` as a ``ModelInstance`` (for Face IK on a fit's output).
+
+    ``fit``'s file gives its identity and expression; ``fit-multi``'s gives the shared identity
+    with a neutral expression (its ``mesh.obj``). ``model`` defaults to the file's ``model`` name.
+    Raises ``ModelError`` naming the file for another format or version, or coefficients that do
+    not fit the model.
+    """
+    import json
+
+    from igl_face.files import read_input
+    from igl_face.fitting.model_io import load_model
+
+    p = os.fspath(path)
+    try:
+        doc = json.loads(read_input(p, ModelError).decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise ModelError(f"{p}: not a fit.json file ({type(exc).__name__})") from None
+    if not isinstance(doc, dict) or doc.get("format") != FIT_FORMAT:
+        raise ModelError(f"{p}: not an igl-face fit file (format {FIT_FORMAT!r} expected)")
+    if doc.get("version") != FIT_VERSION:
+        raise ModelError(f"{p}: fit file version {doc.get('version')!r} is not supported (this igl-face "
+                         f"reads version {FIT_VERSION})")
+    if model is None:
+        name = doc.get("model")
+        if not isinstance(name, str):
+            raise ModelError(f"{p}: no model name")
+        model = load_model(name)
+    expr = doc.get("expression", {}) if "views" not in doc else {}
+    try:
+        a = np.asarray(doc["identity"], np.float64)
+        e = np.array([float(expr.get(n, 0.0)) for n in model.expression_names]) if isinstance(expr, dict) \
+            else np.asarray(expr, np.float64)
+        return model.instance(a, e)
+    except (KeyError, TypeError, ValueError, ModelError) as exc:
+        raise ModelError(f"{p}: coefficients do not fit model {model.name!r}: {exc}") from None
