@@ -169,3 +169,17 @@ def test_rotation_vector_matrix_is_rodrigues():
         cos = (R @ u) @ u / (u @ u)
         assert np.isclose(cos, np.cos(np.linalg.norm(w)))
     assert np.allclose(rotation_vector_matrix([1e-14, 0, 0]), np.eye(3))
+
+
+def test_handle_files_carry_and_check_their_format_and_version(tmp_path):
+    h = Handles.at_rest(V, [0, 1])
+    p = tmp_path / "h.json"
+    h.save(p)
+    doc = json.loads(p.read_text())
+    assert doc["format"] == "igl-face-handles" and doc["version"] == 1
+    for key, value, message in [("version", 2, "version 2 is not supported"),
+                                ("format", "igl-face-fit", "is not a handle file")]:
+        bad = dict(doc, **{key: value})
+        p.write_text(json.dumps(bad))
+        with pytest.raises(HandleError, match=message):
+            Handles.load(p, V, F)

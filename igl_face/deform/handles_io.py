@@ -16,7 +16,8 @@ A handle sits on a vertex (``vertex``), on a surface point (``face`` index into 
 barycentric ``bary``), or on a point given by three vertices and barycentric weights (``vertices``
 and ``bary``, the form ``write`` uses for surface points). ``target`` defaults to the handle's rest
 position, ``group`` to 0; ``weight`` makes a handle soft and must then be given for every handle.
-Optional top-level keys ``format`` (``"igl-face-handles"``) and ``version`` (1) are written by ``write``.
+Top-level keys ``format`` (``"igl-face-handles"``) and ``version`` (1) are written by ``write``;
+optional when reading, and a file with another format or version is refused.
 
 libigl selection (``.dmat``): a text header ``cols rows`` then the values column by column, one
 label per vertex: ``-1`` free, ``0`` fixed, ``1..k`` handle groups that move together. Every
@@ -36,6 +37,11 @@ import numpy as np
 from igl_face.deform.handles import Handles
 from igl_face.errors import HandleError
 from igl_face.files import read_input, write_text
+
+FORMAT = "igl-face-handles"
+SUPPORTED_VERSIONS = (1,)
+"""The handle JSON's ``format`` and the ``version`` values this reader takes (files without them,
+written by hand, are read as version 1)."""
 
 
 def read(path: str | os.PathLike[str], V: np.ndarray, F: np.ndarray) -> Handles:
@@ -86,7 +92,7 @@ def write(path: str | os.PathLike[str], handles: Handles, F: np.ndarray | None =
         if handles.weights is not None:
             item["weight"] = float(handles.weights[i])
         items.append(item)
-    doc = {"format": "igl-face-handles", "version": 1, "handles": items}
+    doc = {"format": FORMAT, "version": SUPPORTED_VERSIONS[-1], "handles": items}
     write_text(path, json.dumps(doc, indent=1) + "\n")
 
 
@@ -150,6 +156,11 @@ def _read_json(text: str, V: np.ndarray, F: np.ndarray) -> Handles:
         raise HandleError(f"not valid JSON: {exc.msg} at line {exc.lineno}") from None
     if not isinstance(doc, dict):
         raise HandleError("the JSON document must be an object with 'handles' or 'vertices'")
+    if "format" in doc and doc["format"] != FORMAT:
+        raise HandleError(f"format {doc['format']!r} is not a handle file ({FORMAT!r})")
+    if "version" in doc and doc["version"] not in SUPPORTED_VERSIONS:
+        raise HandleError(f"handle file version {doc['version']!r} is not supported (this igl-face reads "
+                          f"{', '.join(map(str, SUPPORTED_VERSIONS))})")
     if "handles" in doc:
         items = doc["handles"]
         if not isinstance(items, list) or not items:

@@ -259,7 +259,7 @@ def write_samples(folder: str | os.PathLike[str]) -> list[Path]:
 
 def samples_dir() -> Path:
     """The folder holding the sample files: the checkout's ``meshes/``, else a cache folder (written once)."""
-    checkout = Path(__file__).resolve().parent.parent / "meshes"
+    checkout = Path(__file__).resolve().parents[2] / "meshes"  # igl_face/mesh/samples.py -> meshes/
     if all((checkout / f"{n}.obj").is_file() and (checkout / f"{n}-handles.json").is_file() for n in NAMES):
         return checkout
     cache = cache_dir() / "samples"
