@@ -20,7 +20,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "swap-mouth", help="put the mouth of one face photo into another",
         description="Fit the model to both photos and replace the target's mouth region by the "
                     "source's mouth (same surface points), Poisson-blended. Writes OUT and OUT.json "
-                    "(which region was replaced).",
+                    "(which region was replaced, the colour match, the resampling). The mouth is "
+                    "matched in colour and tone (Lab) to the target and blended so nothing clips.",
     )
     p.add_argument("--source", required=True, metavar="IMG", help="photo the mouth comes from")
     p.add_argument("--source-landmarks", required=True, metavar="PTS", help="its 68 ibug landmarks")
@@ -91,6 +92,11 @@ def run_swap_mouth(args: argparse.Namespace) -> int:
     write_text(side_file(args.out), json.dumps(info, indent=1) + "\n")
     if args.preview:
         write_image(args.preview, _crop_preview(tgt, res.image, res.mask))
+    rs = res.info["resampling"]
+    if rs["factor"] > 1.25:
+        print(f"igl-face: note: the source's mouth has fewer pixels than the target's: it is upsampled "
+              f"{rs['factor']:.1f}x (bilinear, no ringing) and looks softer than the target photo",
+              file=sys.stderr)
     if res.info["pixels"] == 0:
         print(f"igl-face: warning: the target's mouth region is not visible; {args.out} equals the target",
               file=sys.stderr)
