@@ -36,10 +36,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import igl_face
-from igl_face.apps.blend import to_lab
 from igl_face.apps.mouth import swap_mouth
+from igl_face.fitting.landmarks import load_landmarks
 from igl_face.image import read_image
-from igl_face.landmarks import load_landmarks
+from igl_face.image.blend import to_lab
 
 PHOTOS = {"image_0010": "image_0010.png", "einstein": "einstein.jpg", "takeo": "takeo.ppm"}
 GREY = "image_0010 (grey)"
@@ -66,7 +66,8 @@ def grads(a: np.ndarray) -> np.ndarray:
 
 
 def is_grey(img: np.ndarray) -> bool:
-    return img.ndim == 2 or (np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 1], img[..., 2]))
+    return img.ndim == 2 or bool(np.array_equal(img[..., 0], img[..., 1])
+                                 and np.array_equal(img[..., 1], img[..., 2]))
 
 
 def measure(result: np.ndarray, target: np.ndarray, source_warp: np.ndarray, mask: np.ndarray) -> dict:
