@@ -37,7 +37,9 @@ def test_fit_writes_mesh_json_overlay(photo, tmp_path, capsys):
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
     ov = read_image(out / "overlay.png")
     src = read_image(img)
-    assert ov.shape[:2] == src.shape[:2] and not np.array_equal(ov[..., :3], src[..., :3])
+    # cropped to the face (1280x1024 photo), a readable size, drawn on
+    assert max(ov.shape[:2]) <= 1024 and ov.shape[0] * ov.shape[1] < 0.6 * src.shape[0] * src.shape[1]
+    assert (out / "overlay.png").stat().st_size < 1_000_000
     assert "converged" in capsys.readouterr().out
 
 
@@ -73,3 +75,12 @@ def test_refuses_to_overwrite_inputs_and_reports_bad_files(photo, tmp_path, caps
     rc = main(["fit", "--image", str(img), "--landmarks", str(pts), "--out", str(tmp_path / "o"),
                "--contour", "hull"])
     assert rc == 2 and "contour" in capsys.readouterr().err
+
+
+def test_fit_full_overlay_is_the_whole_photo(photo, tmp_path):
+    img, pts = photo
+    out = tmp_path / "out"
+    assert main(["fit", "--image", str(img), "--landmarks", str(pts), "--out", str(out), "--full",
+                 "--refine", "none"]) == 0
+    ov, src = read_image(out / "overlay.png"), read_image(img)
+    assert ov.shape[1] / ov.shape[0] == pytest.approx(src.shape[1] / src.shape[0], rel=0.01)

@@ -116,7 +116,101 @@ def test_carried_expression_moves_only_the_region(photos):
 
 def test_without_blending_the_mask_holds_the_source_texture(photos):
     res = _swap(photos, "einstein", "image_0010", blend="none")
-    np.testing.assert_array_equal(res.image[res.mask], res.transferred[res.mask])
+    full = res.alpha == 1.0
+    assert full.sum() > 0.5 * res.mask.sum()
+    np.testing.assert_array_equal(res.image[full], res.transferred[full])
+    # in the feather the result lies between the target and the carried pixels
+    t = photos["image_0010"][0].astype(np.int64)
+    lo = np.minimum(t, res.transferred) - 1
+    hi = np.maximum(t, res.transferred) + 1
+    m = res.mask
+    assert ((res.image[m] >= lo[m]) & (res.image[m] <= hi[m])).all()
+
+
+PAIRS = [(s, t) for s in FILES for t in FILES if s != t]
+
+
+def _lab(img):
+    a = img.astype(np.float32)
+    a = np.repeat(a[:, :, None], 3, axis=2) if a.ndim == 2 else a
+    return cv2.cvtColor(a / 255.0, cv2.COLOR_RGB2Lab)
+
+
+@pytest.mark.parametrize("source,target", PAIRS)
+@pytest.mark.parametrize("blend", ["poisson", "mixed"])
+def test_blend_never_clips_and_leaves_no_seam(photos, source, target, blend):
+    t_img = photos[target][0]
+    res = _swap(photos, source, target, blend=blend)
+    m = res.mask
+    np.testing.assert_array_equal(res.image[~m], t_img[~m])
+    r3 = res.image if res.image.ndim == 3 else res.image[..., None]
+    t3 = t_img if t_img.ndim == 3 else t_img[..., None]
+    newly = (((r3 == 0) & (t3 != 0)) | ((r3 == 255) & (t3 != 255))).any(axis=2) & m
+    assert newly.sum() == 0
+    # the seed's 8-bit seamlessClone clipped here (image_0010 into einstein: the white streak);
+    # the outline is as busy as the photo was there, and the border band keeps the target's colour
+    k3 = np.ones((3, 3), np.uint8)
+    m8 = m.astype(np.uint8)
+    ring = (cv2.dilate(m8, k3) > 0) & ~(cv2.erode(m8, k3) > 0)
+    Lr, Lt = _lab(res.image), _lab(t_img)
+    gm = [np.hypot(cv2.Sobel(L[..., 0], cv2.CV_32F, 1, 0), cv2.Sobel(L[..., 0], cv2.CV_32F, 0, 1))[ring]
+          .mean() for L in (Lr, Lt)]
+    assert gm[0] < 1.3 * gm[1]
+    band = m & ~(cv2.erode(m8, k3, iterations=3) > 0)
+    assert np.linalg.norm(Lr[band].mean(axis=0) - Lt[band].mean(axis=0)) < 4.0
+
+
+@pytest.mark.parametrize("source", ["image_0010", "einstein"])
+def test_grey_stored_as_colour_stays_grey(photos, source):
+    t_img = photos["takeo"][0]
+    assert t_img.ndim == 3 and (t_img[..., 0] == t_img[..., 2]).all()  # takeo: grey in RGB
+    res = _swap(photos, source, "takeo")
+    assert (res.image[..., 0] == res.image[..., 1]).all() and (res.image[..., 1] == res.image[..., 2]).all()
+    assert res.info["grey_target"] and res.info["colour_match"]["scale"][1:] == [0.0, 0.0]
+
+
+def test_a_colour_source_into_a_grey_photo_adds_no_chroma(photos):
+    img, lm, fit = photos["image_0010"]
+    grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    rgb_grey = np.repeat(grey[:, :, None], 3, axis=2)
+    s_img, s_lm, s_fit = photos["takeo"]
+    res = swap_mouth(s_img, s_lm, rgb_grey, lm, source_fit=s_fit, target_fit=fit)
+    lab = _lab(res.image)
+    assert np.hypot(lab[..., 1], lab[..., 2])[res.mask].mean() < 0.5
+    # and the colour of a warm source is matched to a colour target: the band takes its mean
+    res = _swap(photos, "image_0010", "einstein")
+    assert res.image.ndim == 2
+
+
+def test_the_mask_edge_is_sub_pixel(photos):
+    res = _swap(photos, "einstein", "image_0010")
+    a = res.alpha[res.mask]
+    assert (a > 0).all() and (a <= 1).all()
+    # a feather, not a step: many pixels of the outline take intermediate weights
+    assert ((a > 0.02) & (a < 0.98)).sum() > 0.1 * a.size
+    # the weight varies continuously along the outline (not in whole-pixel steps): distinct values
+    edge = res.mask & (res.alpha < 0.5)
+    assert np.unique(np.round(res.alpha[edge], 3)).size > 20
+
+
+def test_resampling_is_reported(photos):
+    up = _swap(photos, "einstein", "image_0010")
+    assert up.info["resampling"]["factor"] > 2.5 and "upsampled" in up.info["resampling"]["kind"]
+    down = _swap(photos, "image_0010", "einstein")
+    assert down.info["resampling"]["factor"] < 0.6 and "low-passed" in down.info["resampling"]["kind"]
+
+
+def test_open_source_into_closed_target_keeps_the_target_lip_line(photos):
+    # einstein's mouth is open, image_0010's closed: without carrying the expression the source has
+    # an inside the target's lips cannot show, so the target keeps its own inner mouth
+    res = _swap(photos, "einstein", "image_0010", carry_expression=False)
+    im = res.info["inner_mouth"]
+    assert im["source_opening_px"] >= 2.0
+    if im["target_opening_px"] < 2.0:
+        assert im["from"] == "target"
+    # with the expression carried, the target opens and shows the source's inside
+    res = _swap(photos, "einstein", "image_0010")
+    assert res.info["inner_mouth"]["from"] == "source" and res.info["inner_mouth"]["pixels"] > 0
 
 
 def test_modes_are_kept(photos):

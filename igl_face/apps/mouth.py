@@ -338,7 +338,7 @@ def swap_mouth(
     margin: float = 0.2,
     depth_tolerance: float = 2.0,
     erode: float = 0.5,
-    feather: float = 0.04,
+    feather: float = 0.08,
     match_colour: bool = True,
     source_fit: Any = None,
     target_fit: Any = None,
@@ -453,7 +453,8 @@ def swap_mouth(
     if blend == "none" or not mask.any():
         blended = work_s.astype(np.float64)
     else:
-        blended = blend_mod.poisson_blend(work_s, work_t, mask, hi, mixed=blend == "mixed", keep=keep)
+        blended = blend_mod.poisson_blend(work_s, work_t, mask, hi, mixed=blend == "mixed", keep=keep,
+                                          weight=alpha)
     a = alpha if work_t.ndim == 2 else alpha[..., None]
     comp = np.where((mask if work_t.ndim == 2 else mask[..., None]),
                     work_t + a * (blended - work_t), work_t)

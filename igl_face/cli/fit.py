@@ -6,8 +6,9 @@
     igl-face fit-multi --image A --landmarks A.pts --image B --landmarks B.pts --out DIR
 
 ``fit`` writes ``DIR/mesh.obj`` (the fitted shape in model space), ``DIR/fit.json`` (camera,
-coefficients, per-landmark residuals, iterations, timings) and ``DIR/overlay.png`` (the photo with
-the input landmarks in green, their fitted projections in red and the projected mesh).
+coefficients, per-landmark residuals, iterations, timings) and ``DIR/overlay.png`` (the photo
+cropped to the face, ``--full`` for all of it: the projected mesh, the given landmarks as blue discs,
+their fitted points as orange crosses, a legend and the rms residual).
 ``fit-multi`` fits one identity to every photo: ``DIR/mesh.obj`` is the identity with a neutral
 expression, and each photo ``k`` gets ``mesh_k.obj`` (its expression) and ``overlay_k.png``.
 Outputs are written atomically and never replace an input.
@@ -44,6 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--max-iterations", type=int, default=10)
         p.add_argument("--tolerance", type=float, default=1e-2,
                        help="stop when the coefficients change by less than this (relative)")
+        p.add_argument("--full", action="store_true",
+                       help="draw the overlay over the whole photo (default: cropped to the face)")
         p.add_argument("--noise", type=float, default=None,
                        help="landmark noise as a fraction of the model's eye-corner distance")
         p.set_defaults(func=run_multi if multi else run_fit)
@@ -105,7 +108,7 @@ def run_fit(args: argparse.Namespace) -> int:
     save_mesh(r.mesh, mesh_p)
     d = {"image_path": os.fspath(args.image), "landmarks_path": os.fspath(args.landmarks), **r.to_dict()}
     write_text(json_p, json.dumps(d, indent=1))
-    write_image(over_p, draw_fit(img, r))
+    write_image(over_p, draw_fit(img, r, full=args.full))
     print(f"fit {args.image}: {r.iterations} iterations ({'converged' if r.converged else 'not converged'}), "
           f"rms residual {r.rms_residual:.2f} px, {1e3 * r.timings['total']:.1f} ms -> {out}")
     return 0
@@ -131,7 +134,7 @@ def run_multi(args: argparse.Namespace) -> int:
     write_text(paths[1], json.dumps(d, indent=1))
     for k, (img, v) in enumerate(zip(imgs, r.views, strict=True)):
         save_mesh(v.mesh, paths[2 + k])
-        write_image(paths[2 + n + k], draw_fit(img, v))
+        write_image(paths[2 + n + k], draw_fit(img, v, full=args.full))
     rms = ", ".join(f"{v.rms_residual:.2f}" for v in r.views)
     print(f"fit-multi {n} photos: {r.iterations} iterations, rms residuals {rms} px -> {out}")
     return 0

@@ -130,7 +130,8 @@ def shoulder(v: np.ndarray, top: float, knee: float = 16.0 / 255.0) -> np.ndarra
 
 
 def poisson_blend(source: np.ndarray, target: np.ndarray, domain: np.ndarray, top: float, *,
-                  mixed: bool = False, keep: np.ndarray | None = None) -> np.ndarray:
+                  mixed: bool = False, keep: np.ndarray | None = None,
+                  weight: np.ndarray | None = None) -> np.ndarray:
     """Solve for the pixels of ``domain`` whose differences follow the guidance and whose border
     matches ``target`` (a sparse direct solve of the discrete Poisson equation), then pass them
     through ``shoulder``: the blend cannot push a pixel to 0 or ``top``.
@@ -145,6 +146,10 @@ def poisson_blend(source: np.ndarray, target: np.ndarray, domain: np.ndarray, to
     mixed : per edge, the larger (over the channels) of the source's and the target's difference
     keep : (h,w) bool, pixels whose own and boundary edges follow the target (a part of the target
         that stays, e.g. its inner mouth, inside the blended region)
+    weight : (h,w) float in [0, 1], how much each edge (the smaller weight of its two pixels)
+        follows the source rather than the target: a ramp from 0 at the border to 1 inside hands
+        the guidance over from the target's structure to the source's, so the region's border band
+        keeps the target's tone (OpenCV's ``seamlessClone`` does the same over a fixed few pixels)
 
     Returns the blended image, ``target``'s shape, float64; equal to ``target`` outside ``domain``.
     """
@@ -165,6 +170,7 @@ def poisson_blend(source: np.ndarray, target: np.ndarray, domain: np.ndarray, to
     d = dom[box]
     fs, ft = src[box], tgt[box]
     kp = np.zeros_like(d) if keep is None else np.asarray(keep, bool)[box]
+    wt = np.ones(d.shape) if weight is None else np.clip(np.asarray(weight, np.float64)[box], 0.0, 1.0)
     idx = np.full(d.shape, -1, np.int64)
     idx[d] = np.arange(int(d.sum()))
     n = int(d.sum())
@@ -187,7 +193,8 @@ def poisson_blend(source: np.ndarray, target: np.ndarray, domain: np.ndarray, to
         # across the domain's border the target's difference: the source beyond the region is
         # whatever its photo shows there (hair, shadow, another part of the face), not a seam guide
         use_t = use_t | ~d[qy, qx] | ~np.isfinite(gs).all(axis=2)
-        g = np.where(use_t[..., None], gt, gs)
+        we = np.where(use_t, 0.0, np.minimum(wt[py, px], wt[qy, qx]))[..., None]
+        g = we * np.where(use_t[..., None], 0.0, gs) + (1.0 - we) * gt
         sel = dp
         p = ip[sel]
         diag += np.bincount(p, minlength=n)
