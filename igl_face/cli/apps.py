@@ -91,7 +91,7 @@ def run_swap_mouth(args: argparse.Namespace) -> int:
     write_image(args.out, res.image)
     write_text(side_file(args.out), json.dumps(info, indent=1) + "\n")
     if args.preview:
-        write_image(args.preview, _crop_preview(tgt, res.image, res.mask))
+        write_image(args.preview, _crop_preview(tgt, res.image, res.mask, args.blend))
     rs = res.info["resampling"]
     if rs["factor"] > 1.25:
         print(f"igl-face: note: the source's mouth has fewer pixels than the target's: it is upsampled "
@@ -105,17 +105,13 @@ def run_swap_mouth(args: argparse.Namespace) -> int:
     return 0
 
 
-def _crop_preview(before: np.ndarray, after: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Before and after, cropped around the replaced region (with context), side by side."""
-    from igl_face.apps.photo import preview
+def _crop_preview(before: np.ndarray, after: np.ndarray, mask: np.ndarray, blend: str) -> np.ndarray:
+    """Before, after and the replaced region's outline, the same crop around the region."""
+    from igl_face.apps.photo import crop_box, preview
 
-    grown = mask.copy()
-    ys, xs = np.nonzero(mask)
-    if xs.size:
-        pad = max(np.ptp(xs), np.ptp(ys))
-        grown[max(0, ys.min() - pad):ys.max() + pad + 1, max(0, xs.min() - pad):xs.max() + pad + 1] = True
-    x0, y0, x1, y1 = _box(grown)
-    return preview(before[y0:y1, x0:x1], after[y0:y1, x0:x1], labels=("before", "after"))
+    box = crop_box(mask, context=0.6)
+    return preview(before, after, after, box=box, outlines={2: mask},
+                   labels=("target, before", f"after ({blend} blend)", "replaced region"))
 
 
 def parse_drag(text: str) -> tuple[float, float, float, float]:
@@ -162,7 +158,7 @@ def method_outputs(out: str, methods: list[str]) -> dict[str, Path]:
 
 def run_edit(args: argparse.Namespace) -> int:
     from igl_face.apps.edit import edit_photo
-    from igl_face.apps.photo import fit_photo, preview
+    from igl_face.apps.photo import fit_photo
     from igl_face.fitting.model_io import load_model
     from igl_face.image import write_image
     from igl_face.registry import registry
@@ -197,48 +193,22 @@ def run_edit(args: argparse.Namespace) -> int:
     if not results:
         raise IglFaceError("no deformer could apply these drags")
     if args.preview:
-        tiles = [r.image for r in results.values()]
-        x0, y0, x1, y1 = _crop_box(img, tiles)
-        pics = [img, *tiles, _handles_picture(img, next(iter(results.values())))]
-        labels = ("original", *results, f"drags (red), reached by {next(iter(results))} (green)")
-        write_image(args.preview, preview(*(t[y0:y1, x0:x1] for t in pics), labels=labels))
+        write_image(args.preview, _edit_preview(img, results))
     return 0
 
 
-def _handles_picture(img: np.ndarray, res: Any) -> np.ndarray:
-    """The photo with each drag drawn as an arrow (start to end) and where its point went (dot)."""
-    import cv2
+def _edit_preview(img: np.ndarray, results: dict[str, Any]) -> np.ndarray:
+    """The photo with the drags as arrows, then each deformer's result with where the dragged
+    points went, all the same crop (the face: its landmarks and the drags, with context)."""
+    from igl_face.apps.photo import preview
+    from igl_face.image.overlay import face_box
 
-    from igl_face.apps.photo import colour_layout
-
-    col, _ = colour_layout(img)
-    a = col.astype(np.float32) / (257.0 if col.dtype == np.uint16 else 1.0)
-    a = np.repeat(a[:, :, None], 3, axis=2) if a.ndim == 2 else a.copy()
-    a = np.ascontiguousarray(a.astype(np.uint8))
-    t = max(1, round(max(a.shape[:2]) / 400))
-    for s, e, got in zip(res.drag_starts, res.drag_ends, res.achieved, strict=True):
-        p0 = (round(s[0] - 0.5), round(s[1] - 0.5))
-        p1 = (round(e[0] - 0.5), round(e[1] - 0.5))
-        cv2.arrowedLine(a, p0, p1, (255, 40, 40), t, cv2.LINE_AA, tipLength=0.3)
-        cv2.circle(a, (round(got[0] - 0.5), round(got[1] - 0.5)), 2 * t, (40, 255, 40), -1, cv2.LINE_AA)
-    return a
-
-
-def _crop_box(img: np.ndarray, images: list[np.ndarray]) -> tuple[int, int, int, int]:
-    """``(x0, y0, x1, y1)``: the pixels any of ``images`` changed, with context, square-ish."""
-    changed = np.zeros(img.shape[:2], bool)
-    for im in images:
-        d = im != img
-        changed |= d.any(axis=2) if d.ndim == 3 else d
-    return _box(changed)
-
-
-def _box(mask: np.ndarray) -> tuple[int, int, int, int]:
-    h, w = mask.shape
-    ys, xs = np.nonzero(mask)
-    if xs.size == 0:
-        return 0, 0, w, h
-    cx, cy = (xs.min() + xs.max()) / 2, (ys.min() + ys.max()) / 2
-    half = max(xs.max() - xs.min(), ys.max() - ys.min()) * 0.6 + 10
-    return (int(max(0, cx - half)), int(max(0, cy - half)), int(min(w, cx + half + 1)),
-            int(min(h, cy + half + 1)))
+    first = next(iter(results.values()))
+    h, w = img.shape[:2]
+    pts = np.vstack([np.asarray(first.fit.landmarks, np.float64), first.drag_starts, first.drag_ends])
+    box = face_box(pts, (w, h), margin=0.15)
+    pics = [img, *(r.image for r in results.values())]
+    labels = ("original, drags: start -> end", *(f"deformer: {m}" for m in results))
+    dots = {i + 1: r.achieved for i, r in enumerate(results.values())}
+    return preview(*pics, labels=labels, box=box, arrows={0: (first.drag_starts, first.drag_ends)},
+                   dots=dots)
