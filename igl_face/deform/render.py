@@ -20,6 +20,10 @@ import numpy as np
 from igl_face.errors import IglFaceError
 from igl_face.files import atomic_path
 
+HANDLE_COLOR = "#56b4e9"
+"""Handle points on the rest mesh: Okabe-Ito sky blue (as the overlay's palette, colour-blind safe)."""
+TARGET_COLOR = "#e69f00"
+"""Handle targets and the arrows to them: Okabe-Ito orange."""
 PANEL_INCHES = (3.2, 3.6)
 COLORBAR_INCHES = 1.1
 MAX_COLUMNS = 5
@@ -213,16 +217,26 @@ def draw_meshes(
                                          antialiaseds=False))
         if i == 0 and rest_points is not None:
             rp = cam.project(np.asarray(rest_points, np.float64))[0]
-            ax.scatter(rp[marked, 0], rp[marked, 1], s=msize, c="#ff3030", edgecolors="black",
-                       linewidths=0.3, zorder=3)
+            ax.scatter(rp[marked, 0], rp[marked, 1], s=msize, c=HANDLE_COLOR, edgecolors="black",
+                       linewidths=0.4, zorder=3, label="handle")
             for a, b in arrows:
                 if np.linalg.norm(b - a) > 1e-3 * half:
                     ax.annotate("", xy=b, xytext=a, zorder=4,
-                                arrowprops={"arrowstyle": "->", "color": "#d01010", "lw": 1.0})
+                                arrowprops={"arrowstyle": "->", "color": TARGET_COLOR, "lw": 1.2})
         elif targets is not None:
             tp = cam.project(np.asarray(targets, np.float64))[0]
-            ax.scatter(tp[marked, 0], tp[marked, 1], s=msize, c="#ff3030", marker="x", linewidths=0.8,
-                       zorder=3)
+            ax.scatter(tp[marked, 0], tp[marked, 1], s=msize * 1.6, c=TARGET_COLOR, marker="X",
+                       edgecolors="black", linewidths=0.4, zorder=3, label="handle target")
+    if rest_points is not None:
+        from matplotlib.lines import Line2D
+
+        handles = [Line2D([], [], ls="none", marker="o", mfc=HANDLE_COLOR, mec="black", mew=0.4, ms=5,
+                          label="handle (rest)")]
+        if targets is not None:
+            handles.append(Line2D([], [], ls="none", marker="X", mfc=TARGET_COLOR, mec="black", mew=0.4,
+                                  ms=6, label="handle target"))
+        fig.legend(handles=handles, loc="lower right", fontsize=7, frameon=False,
+                   bbox_to_anchor=(1 - 0.02 * COLORBAR_INCHES / W, 0.0))
     cax = fig.add_axes((1 - 0.75 * COLORBAR_INCHES / W, 0.12, 0.15 * COLORBAR_INCHES / W, 0.72))
     fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), cax=cax, label="displacement")
     if title:
