@@ -60,6 +60,23 @@ def test_swap_mouth_writes_result_side_file_and_preview(faces, tmp_path, capsys)
     assert "swapped.json" in capsys.readouterr().out
 
 
+def test_swap_mouth_says_when_it_upsamples(faces, tmp_path, capsys):
+    out = tmp_path / "up.png"
+    prev = tmp_path / "prev.png"
+    assert main(_swap_args(faces, out, "--preview", str(prev), source="einstein", target="image_0010")) == 0
+    err = capsys.readouterr().err
+    notes = [ln for ln in err.splitlines() if "upsampled" in ln]
+    assert len(notes) == 1 and notes[0].startswith("igl-face: note:")
+    factor = json.loads(out.with_suffix(".json").read_text())["resampling"]["factor"]
+    assert f"{factor:.1f}x" in notes[0] and factor > 2.5
+    # the preview: three tiles of one height side by side (before, after, region), labels above
+    pv = read_image(prev)
+    assert pv.ndim == 3 and pv.shape[1] > 2.5 * pv.shape[0]
+    # the other way round the source is larger: no note
+    assert main(_swap_args(faces, tmp_path / "down.png", source="image_0010", target="einstein")) == 0
+    assert "upsampled" not in capsys.readouterr().err
+
+
 def test_swap_mouth_grey_target_stays_grey(faces, tmp_path):
     out = tmp_path / "grey.png"
     assert main(_swap_args(faces, out, "--no-expression", source="takeo", target="einstein")) == 0

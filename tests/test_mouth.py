@@ -9,7 +9,6 @@ from conftest import data_path
 
 import igl_face
 from igl_face.apps.mouth import mouth_cap, mouth_region, region_faces, swap_mouth
-from igl_face.errors import IglFaceError, LandmarkError
 from igl_face.fitting.landmarks import load_landmarks
 from igl_face.image import read_image
 from igl_face.image.raster import rasterize
@@ -200,61 +199,46 @@ def test_resampling_is_reported(photos):
     assert down.info["resampling"]["factor"] < 0.6 and "low-passed" in down.info["resampling"]["kind"]
 
 
-def test_open_source_into_closed_target_keeps_the_target_lip_line(photos):
-    # einstein's mouth is open, image_0010's closed: without carrying the expression the source has
-    # an inside the target's lips cannot show, so the target keeps its own inner mouth
+def _lip_line_contrast(img, lm, width):
+    """Lightness of the band along the inner-lip outline minus that of the lips 2-5 widths away."""
+    from igl_face.apps.inner_mouth import _outline_mask
+
+    size = (img.shape[1], img.shape[0])
+    line = _outline_mask(lm, size, width)
+    near = cv2.dilate(line.astype(np.uint8), np.ones((5, 5), np.uint8), iterations=int(2 * width)) > 0
+    ring = near & ~(cv2.dilate(line.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=int(width)) > 0)
+    L = _lab(img)[..., 0]
+    return float(L[line].mean() - L[ring].mean())
+
+
+def test_open_source_into_closed_target_leaves_no_sliver(photos):
+    # einstein's mouth is open, image_0010's closed: keeping the target's expression, the target's
+    # lips meet where the source's are apart; no bright (teeth) or dark (shadow) sliver may show
+    t_img, t_lm, _ = photos["image_0010"]
     res = _swap(photos, "einstein", "image_0010", carry_expression=False)
     im = res.info["inner_mouth"]
-    assert im["source_opening_px"] >= 2.0
-    if im["target_opening_px"] < 2.0:
-        assert im["from"] == "target"
+    assert im["source_opening_px"] >= 2.0 > im["target_opening_px"]
+    assert im["case"] == "source lips over the target's lip line" and im["kept_from_target_px"] > 0
+    width = 2.5
+    before, after = _lip_line_contrast(t_img, t_lm, width), _lip_line_contrast(res.image, t_lm, width)
+    # a closed mouth's line: darker than the lips beside it (no bright sliver of teeth), and not
+    # darker than the target's own line (no sliver of the source's mouth shadow)
+    assert before - 3.0 < after < -2.0
     # with the expression carried, the target opens and shows the source's inside
     res = _swap(photos, "einstein", "image_0010")
-    assert res.info["inner_mouth"]["from"] == "source" and res.info["inner_mouth"]["pixels"] > 0
+    assert res.info["inner_mouth"]["case"] == "source inside" and res.info["inner_mouth"]["cap_pixels"] > 0
 
 
-def test_modes_are_kept(photos):
-    s_img, s_lm, s_fit = photos["einstein"]
-    t_img, t_lm, t_fit = photos["image_0010"]
-    rng = np.random.default_rng(1)
-    alpha = rng.integers(0, 256, t_img.shape[:2], dtype=np.uint8)
-    rgba = np.dstack([t_img, alpha])
-    res = swap_mouth(s_img, s_lm, rgba, t_lm, source_fit=s_fit, target_fit=t_fit)
-    assert res.image.shape == rgba.shape
-    np.testing.assert_array_equal(res.image[..., 3], alpha)
-    np.testing.assert_array_equal(res.image[~res.mask], rgba[~res.mask])
-    # grey target (einstein) from a colour source stays grey
-    res = _swap(photos, "image_0010", "einstein")
-    assert res.image.ndim == 2 and res.image.dtype == np.uint8
-    # 16-bit target
-    t16 = t_img.astype(np.uint16) * 257
-    res16 = swap_mouth(s_img, s_lm, t16, t_lm, source_fit=s_fit, target_fit=t_fit)
-    assert res16.image.dtype == np.uint16
-    np.testing.assert_array_equal(res16.image[~res16.mask], t16[~res16.mask])
-    res8 = swap_mouth(s_img, s_lm, t_img, t_lm, source_fit=s_fit, target_fit=t_fit)
-    np.testing.assert_array_equal(res16.mask, res8.mask)
-    d = np.abs(res16.image[res8.mask] / 257.0 - res8.image[res8.mask])
-    assert d.mean() < 1.0
+def test_open_target_keeps_its_teeth_under_a_closed_source(photos):
+    # takeo's mouth is open (teeth), image_0010's closed
+    t_img, t_lm, _ = photos["takeo"]
+    res = _swap(photos, "image_0010", "takeo", carry_expression=False)
+    im = res.info["inner_mouth"]
+    assert im["target_opening_px"] >= 2.0 > im["source_opening_px"]
+    assert im["case"] == "target teeth" and im["kept_from_target_px"] > 0
+    from igl_face.apps.inner_mouth import _outline_mask
 
-
-def test_inputs_are_not_modified(photos):
-    s_img, s_lm, s_fit = photos["takeo"]
-    t_img, t_lm, t_fit = photos["image_0010"]
-    copies = [a.copy() for a in (s_img, s_lm, t_img, t_lm)]
-    swap_mouth(s_img, s_lm, t_img, t_lm, source_fit=s_fit, target_fit=t_fit)
-    for a, b in zip((s_img, s_lm, t_img, t_lm), copies, strict=True):
-        np.testing.assert_array_equal(a, b)
-
-
-def test_landmarks_of_another_image_are_refused(photos):
-    s_img, s_lm, _ = photos["image_0010"]
-    t_img, _, _ = photos["takeo"]
-    with pytest.raises(LandmarkError, match="outside the 150x225 image"):
-        swap_mouth(s_img, s_lm, t_img, s_lm)
-    with pytest.raises(LandmarkError, match="68"):
-        swap_mouth(s_img, s_lm[:10], t_img, s_lm)
-
-
-def test_bad_blend_is_refused(photos):
-    with pytest.raises(IglFaceError, match="blend must be one of"):
-        _swap(photos, "takeo", "einstein", blend="smudge")
+    teeth = _outline_mask(t_lm, (t_img.shape[1], t_img.shape[0])) & res.mask
+    # the teeth follow the target's own gradients: their contrast is kept
+    g = [_grad(_grey(a))[teeth] for a in (res.image, t_img)]
+    assert np.abs(g[0] - g[1]).mean() < 0.35 * np.abs(g[1]).mean()

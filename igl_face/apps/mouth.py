@@ -23,14 +23,15 @@ import cv2
 import igl
 import numpy as np
 import scipy.sparse as sp
-from scipy.ndimage import binary_fill_holes
 from scipy.sparse.csgraph import dijkstra
 
+from igl_face.apps.correspondence import correspondence, is_grey, low_pass, source_scale
+from igl_face.apps.inner_mouth import plan_inner_mouth, refill
 from igl_face.apps.photo import colour_layout, fit_model, fit_photo, recombine
 from igl_face.errors import IglFaceError, ModelError
 from igl_face.fitting.model import MorphableModel
 from igl_face.image import blend as blend_mod
-from igl_face.image.raster import Raster, interpolate, rasterize
+from igl_face.image.raster import rasterize
 
 MOUTH = np.arange(48, 68)
 """0-based ibug indices of the mouth landmarks (ibug 49-68)."""
@@ -205,127 +206,6 @@ def carried_expression(target_fit: Any, source_fit: Any, region: MouthRegion) ->
     return np.asarray(target_fit.vertices, np.float64) + region.weights[:, None] * delta
 
 
-SUPERSAMPLE = 5
-"""Samples per pixel side for the region's outline (odd, so one sample sits on each pixel centre)."""
-OPEN_PIXELS = 2.0
-"""A lip opening thinner than this (target pixels) counts as closed: it has no inside to show."""
-
-
-@dataclass(frozen=True, eq=False)
-class _Correspondence:
-    """Where each target pixel's surface point is in the source, on the pixel grid and finer."""
-
-    pos: np.ndarray  # (h,w,3) source x, y, depth per target pixel (NaN off the mesh)
-    in_region: np.ndarray  # (h,w) bool: centre on a region face (fitted and carried geometry)
-    inside: np.ndarray  # ... and its source point inside the source photo
-    visible: np.ndarray  # ... and visible there
-    mask: np.ndarray  # (h,w) bool: the region to replace (centre strictly inside the outline)
-    distance: np.ndarray  # (h,w) float32: sub-pixel distance of the centre to the outline (0 outside)
-    inner: np.ndarray  # (h,w) bool: centre on the mouth cap (the lip opening) of the target geometry
-    opening: float  # the target geometry's lip opening, target pixels (0: closed)
-    opening_fitted: float  # the same for the fitted target geometry (what the photo shows)
-
-
-def _opening(cap: np.ndarray, per_pixel: float) -> float:
-    """Thickness of the thickest part of a cap mask (twice its largest inner distance), in pixels
-    of the grid the mask is ``per_pixel`` times finer than."""
-    if not cap.any():
-        return 0.0
-    d = cv2.distanceTransform(np.pad(cap, 1).astype(np.uint8), cv2.DIST_L2, 5)
-    return float(2.0 * d.max() / per_pixel)
-
-
-def _correspondence(rt_img: np.ndarray, r0_img: np.ndarray | None, Fc: np.ndarray, rs: Raster,
-                    Vs_img: np.ndarray, rfaces: np.ndarray, n_model_faces: int, size: tuple[int, int],
-                    tol: float, k: int = SUPERSAMPLE) -> _Correspondence:
-    """Sample the target's region ``k`` times finer than its pixels and find each sample's source point.
-
-    ``rt_img``/``r0_img``: the capped target geometry (carried, fitted or None) in image space. The
-    region is the samples on region faces of both geometries whose source point lies in the source
-    photo and is visible there (depth test; hidden samples enclosed by visible ones are kept). Its
-    outline is sub-pixel: ``distance`` is the distance from each pixel centre to it, measured on the
-    fine grid (exact to about ``1/k`` pixel), so a feather built from it has no stair steps.
-    """
-    tw, th = size
-    sh, sw = rs.face_id.shape
-    coarse = np.isin(rasterize(rt_img, Fc, (tw, th)).face_id, rfaces)
-    ys, xs = np.nonzero(coarse)
-    pos_full = np.full((th, tw, 3), np.nan)
-    if xs.size == 0:
-        z = np.zeros((th, tw), bool)
-        return _Correspondence(pos_full, z, z, z, z, np.zeros((th, tw), np.float32), z, 0.0, 0.0)
-    x0, y0 = max(0, xs.min() - 2), max(0, ys.min() - 2)
-    x1, y1 = min(tw, xs.max() + 3), min(th, ys.max() + 3)
-    W, H = (x1 - x0) * k, (y1 - y0) * k
-
-    def fine(V: np.ndarray) -> Raster:
-        Vf = np.array(V, np.float64)
-        Vf[:, 0] = (Vf[:, 0] - x0) * k
-        Vf[:, 1] = (Vf[:, 1] - y0) * k
-        return rasterize(Vf, Fc, (W, H))
-
-    rt = fine(rt_img)
-    in_region = np.isin(rt.face_id, rfaces)
-    r0 = fine(r0_img) if r0_img is not None else rt
-    if r0_img is not None:
-        in_region &= np.isin(r0.face_id, rfaces)
-    pos = interpolate(rt, Vs_img)
-    inside = in_region & (pos[..., 0] >= 0) & (pos[..., 0] < sw) & (pos[..., 1] >= 0) & (pos[..., 1] < sh)
-    visible = inside.copy()
-    visible[inside] = _visible(rs, pos[inside], tol)
-    kc = np.ones((2 * k + 1, 2 * k + 1), np.uint8)
-    closed = visible | ((cv2.morphologyEx(visible.astype(np.uint8), cv2.MORPH_CLOSE, kc) > 0) & inside)
-    region = binary_fill_holes(closed) & inside
-    dist = cv2.distanceTransform(np.pad(region, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
-    sd = np.where(region, (dist - 0.5) / k, 0.0).astype(np.float32)
-    cap_t, cap_0 = rt.face_id >= n_model_faces, r0.face_id >= n_model_faces
-    c = k // 2  # the fine sample on each pixel centre
-
-    def pixels(a: np.ndarray, fill: Any = False) -> np.ndarray:
-        full = np.full((th, tw, *a.shape[2:]), fill, a.dtype)
-        full[y0:y1, x0:x1] = a[c::k, c::k]
-        return full
-
-    distance = pixels(sd, np.float32(0.0))
-    return _Correspondence(
-        pos=pixels(pos, np.nan), in_region=pixels(in_region), inside=pixels(inside),
-        visible=pixels(visible), mask=distance > 0, distance=distance,
-        inner=pixels(cap_t) & (distance > 0), opening=_opening(cap_t, k), opening_fitted=_opening(cap_0, k))
-
-
-def _source_pixels_per_target_pixel(pos: np.ndarray, mask: np.ndarray) -> float:
-    """Median linear scale of the map from target pixels to source pixels over ``mask``
-    (the square root of its Jacobian determinant, by central differences)."""
-    gy_x, gx_x = np.gradient(pos[..., 0])
-    gy_y, gx_y = np.gradient(pos[..., 1])
-    det = np.abs(gx_x * gy_y - gy_x * gx_y)
-    ok = mask & np.isfinite(det)
-    return float(np.sqrt(np.median(det[ok]))) if ok.sum() >= 4 else 1.0
-
-
-def _low_pass(src: np.ndarray, pos: np.ndarray, mask: np.ndarray, s: float) -> np.ndarray:
-    """The part of ``src`` under the region, Gaussian-filtered before it is sampled ``s`` times
-    more sparsely than its pixels (sigma ``(s - 1) / 2`` source pixels, as scikit-image's
-    ``rescale`` anti-aliasing), so the smaller copy does not alias. Other pixels as they were."""
-    sigma = 0.5 * (s - 1.0)
-    h, w = src.shape[:2]
-    p = pos[mask]
-    r = int(np.ceil(4 * sigma)) + 2
-    x0, x1 = max(0, int(np.nanmin(p[:, 0])) - r), min(w, int(np.nanmax(p[:, 0])) + r + 1)
-    y0, y1 = max(0, int(np.nanmin(p[:, 1])) - r), min(h, int(np.nanmax(p[:, 1])) + r + 1)
-    out = src.copy()
-    out[y0:y1, x0:x1] = cv2.GaussianBlur(np.ascontiguousarray(src[y0:y1, x0:x1]), (0, 0), sigma,
-                                         borderType=cv2.BORDER_REFLECT)
-    return out
-
-
-def _is_grey(col: np.ndarray) -> bool:
-    """A grey image: one plane, or three planes equal everywhere (grey stored as colour)."""
-    if col.ndim == 2:
-        return True
-    return bool(np.array_equal(col[..., 0], col[..., 1]) and np.array_equal(col[..., 1], col[..., 2]))
-
-
 def swap_mouth(
     source_img: np.ndarray,
     source_lm: np.ndarray,
@@ -370,10 +250,10 @@ def swap_mouth(
     are left out of the mask and keep the target's colours, except where they are enclosed by
     visible ones (and one-pixel gaps, rasterisation noise at folds): those take what the source
     photo shows at that position, the occluding surface. The inner mouth (the lip opening, closed
-    by ``mouth_cap``) is a part of its own: it shows the source's inside when both mouths are open;
-    when only one of them is (an open source into a closed target without ``carry_expression``, or
-    the reverse), the target keeps its own inner mouth (its lip line, or its teeth), blended with
-    the target's own gradients, so no sliver of the other photo's inside shows on the lip line.
+    by ``mouth_cap``) is a part of its own (``igl_face.apps.inner_mouth``): it shows the source's
+    inside when both mouths are open; when only one of them is (an open source into a closed target
+    without ``carry_expression``, or the reverse), the target keeps its own teeth, or the source's
+    lips close over the target's own lip line, so no sliver of the other photo's inside shows.
 
     When the source's mouth has fewer pixels than the target's, it is upsampled bilinearly (no
     ringing) and ``info["resampling"]`` says by which factor; when it has more, it is low-passed
@@ -405,70 +285,39 @@ def swap_mouth(
     if carry_expression:
         V0c, _ = mouth_cap(np.asarray(target_fit.vertices, np.float64), F, region)
         r0_img = target_fit.camera.to_image(V0c)
-    cor = _correspondence(target_fit.camera.to_image(Vtc), r0_img, Fc, rs, Vs_img, rfaces, len(F),
-                          (tw, th), depth_tolerance * source_fit.camera.depth_scale)
+    cor = correspondence(target_fit.camera.to_image(Vtc), r0_img, Fc, rs, Vs_img, rfaces, len(F),
+                         (tw, th), depth_tolerance * source_fit.camera.depth_scale)
     mask = cor.distance > erode
-    alpha_width = max(1.5, feather * _mouth_width(target_fit, Vt))
+    mouth_px = _mouth_width(target_fit, Vt)
+    alpha_width = max(1.5, feather * mouth_px)
     alpha = blend_mod.feather(cor.distance - erode, alpha_width)
+    s_px = source_scale(cor.pos, mask)
+    inner = plan_inner_mouth(np.asarray(target_lm, np.float64), np.asarray(source_lm, np.float64), s_px,
+                             cor.inner, mask, carry_expression, mouth_px)
 
-    # the inner mouth: the source's inside only where both photos' mouths are open
-    s_px = _source_pixels_per_target_pixel(cor.pos, mask)
-    source_opening = _opening(rs.face_id >= len(F), 1.0) / max(s_px, 1e-9)
-    t_open = cor.opening >= OPEN_PIXELS
-    s_open = source_opening >= OPEN_PIXELS
-    keep = np.zeros_like(mask)
-    if t_open != s_open and cor.inner.any():
-        keep = cor.inner.copy()
-        if not t_open:  # the lip line: a pixel either side of the thin opening
-            keep = (cv2.dilate(keep.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & mask
-        keep &= mask
-
-    # resample the source: low-pass when it is larger, bilinear (no ringing) when smaller
-    src = s_col
-    if mask.any() and s_px > 1.25:
-        src = _low_pass(s_col, cor.pos, mask, s_px)
     hi = 65535.0 if t_col.dtype == np.uint16 else 255.0
-    s_top = 65535.0 if s_col.dtype == np.uint16 else 255.0
-    s3 = src.astype(np.float32) * np.float32(hi / s_top)
-    s3 = np.repeat(s3[:, :, None], 3, axis=2) if s3.ndim == 2 else s3
-    mapx = np.where(mask, cor.pos[..., 0] - 0.5, -1).astype(np.float32)
-    mapy = np.where(mask, cor.pos[..., 1] - 0.5, -1).astype(np.float32)
-    warped = cv2.remap(s3, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-
-    # colour and tone in Lab over the region's outer band (skin in both photos)
-    grey = _is_grey(t_col)
+    grey = is_grey(t_col)
     t3 = t_col.astype(np.float32)
     t3 = np.repeat(t3[:, :, None], 3, axis=2) if t3.ndim == 2 else t3
-    band = mask & ~keep & ~cor.inner & (cor.distance <= max(3.0, 0.35 * float(cor.distance.max())))
+    warped = _carried_pixels(s_col, cor.pos, mask, s_px, hi)
+    warped = refill(warped, inner.refill, mask)
+    band = mask & ~inner.keep & ~cor.inner & (cor.distance <= max(3.0, 0.35 * float(cor.distance.max())))
     match = None
     if match_colour and mask.any():
         warped, match = blend_mod.match_colour(warped, t3, band, hi, grey=grey)
     elif grey:
         warped[...] = cv2.cvtColor(warped, cv2.COLOR_RGB2GRAY)[..., None]
-    warped[keep] = t3[keep]
-
-    # blend in the working planes: one for a grey target, three otherwise
-    work_s = warped[..., 0] if grey else warped
-    work_t = t3[..., 0] if grey else t3
-    if blend == "none" or not mask.any():
-        blended = work_s.astype(np.float64)
+    warped[inner.keep] = t3[inner.keep]
+    res, trans = _blend(warped, t3, mask, alpha, inner.keep, hi, blend, grey)
+    if t_col.ndim == 2 or not grey:
+        res, trans = res.astype(t_col.dtype), trans.astype(t_col.dtype)
     else:
-        blended = blend_mod.poisson_blend(work_s, work_t, mask, hi, mixed=blend == "mixed", keep=keep,
-                                          weight=alpha)
-    a = alpha if work_t.ndim == 2 else alpha[..., None]
-    comp = np.where((mask if work_t.ndim == 2 else mask[..., None]),
-                    work_t + a * (blended - work_t), work_t)
-    res = np.clip(np.rint(comp), 0, hi).astype(t_col.dtype)
-    trans = np.clip(np.rint(work_s), 0, hi).astype(t_col.dtype)
-    if t_col.ndim == 3 and grey:
-        res = np.repeat(res[:, :, None], 3, axis=2)
-        trans = np.repeat(trans[:, :, None], 3, axis=2)
-    out = t_col.copy()
+        res = np.repeat(res[:, :, None], 3, axis=2).astype(t_col.dtype)
+        trans = np.repeat(trans[:, :, None], 3, axis=2).astype(t_col.dtype)
+    out, transferred = t_col.copy(), t_col.copy()
     out[mask] = res[mask]
-    transferred = t_col.copy()
     transferred[mask] = trans[mask]
 
-    filled = mask & ~cor.visible
     ys, xs = np.nonzero(mask)
     factor = 1.0 / s_px if s_px > 0 else 1.0
     info = {
@@ -481,7 +330,7 @@ def swap_mouth(
             "hidden_in_source": int((cor.inside & ~cor.visible & ~cor.mask).sum()),
             "eroded_rim": int((cor.mask & ~mask).sum()),
         },
-        "hidden_in_source_filled": int(filled.sum()),
+        "hidden_in_source_filled": int((mask & ~cor.visible).sum()),
         "carry_expression": bool(carry_expression),
         "blend": blend,
         "feather_px": round(float(alpha_width), 3),
@@ -490,12 +339,7 @@ def swap_mouth(
         "resampling": {"source_pixels_per_target_pixel": round(s_px, 4), "factor": round(factor, 4),
                        "kind": "upsampled (bilinear)" if factor > 1.25 else
                                "low-passed and downsampled" if s_px > 1.25 else "about 1:1"},
-        "inner_mouth": {"target_opening_px": round(cor.opening, 3),
-                        "target_photo_opening_px": round(cor.opening_fitted, 3),
-                        "source_opening_px": round(source_opening, 3),
-                        "from": "source" if t_open and s_open else "target" if keep.any() else
-                                "source (closed lips)",
-                        "pixels": int((cor.inner & mask).sum())},
+        "inner_mouth": {**inner.to_dict(), "cap_pixels": int((cor.inner & mask).sum())},
         "source_expression": dict(zip(model.expression_names, np.asarray(source_fit.expression).tolist(),
                                       strict=False)),
         "target_expression": dict(zip(model.expression_names, np.asarray(target_fit.expression).tolist(),
@@ -513,35 +357,45 @@ def swap_mouth(
     )
 
 
+def _carried_pixels(s_col: np.ndarray, pos: np.ndarray, mask: np.ndarray, s_px: float,
+                    hi: float) -> np.ndarray:
+    """``(h,w,3) float32``: the source photo sampled at each target pixel's source position (in the
+    target's value range ``0..hi``), low-passed first when the source is the larger (``low_pass``),
+    bilinear (no ringing, no overshoot) when it is the smaller."""
+    src = low_pass(s_col, pos, mask, s_px) if mask.any() and s_px > 1.25 else s_col
+    s_top = 65535.0 if s_col.dtype == np.uint16 else 255.0
+    s3 = src.astype(np.float32) * np.float32(hi / s_top)
+    s3 = np.repeat(s3[:, :, None], 3, axis=2) if s3.ndim == 2 else s3
+    mapx = np.where(mask, pos[..., 0] - 0.5, -1).astype(np.float32)
+    mapy = np.where(mask, pos[..., 1] - 0.5, -1).astype(np.float32)
+    return cv2.remap(s3, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def _blend(warped: np.ndarray, t3: np.ndarray, mask: np.ndarray, alpha: np.ndarray, keep: np.ndarray,
+           hi: float, blend: str, grey: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Blend the carried pixels into the target over ``mask`` and fade them in by ``alpha``.
+
+    Works on one plane for a grey target, three otherwise; returns the result and the carried
+    pixels, rounded, in that layout (float arrays of integral values in ``0..hi``).
+    """
+    work_s = warped[..., 0] if grey else warped
+    work_t = t3[..., 0] if grey else t3
+    if blend == "none" or not mask.any():
+        blended = work_s.astype(np.float64)
+    else:
+        blended = blend_mod.poisson_blend(work_s, work_t, mask, hi, mixed=blend == "mixed", keep=keep,
+                                          weight=alpha)
+    a = alpha if work_t.ndim == 2 else alpha[..., None]
+    m = mask if work_t.ndim == 2 else mask[..., None]
+    comp = np.where(m, work_t + a * (blended - work_t), work_t)
+    return np.clip(np.rint(comp), 0, hi), np.clip(np.rint(work_s), 0, hi)
+
+
 def _mouth_width(fit: Any, V: np.ndarray) -> float:
     """The mouth's width in the photo, pixels: the projected model points of ibug 49 and 55."""
     lmv = fit_model(fit).landmark_vertices
     p = fit.camera.project(np.asarray(V, np.float64)[lmv[[48, 54]]])
     return float(np.linalg.norm(p[0] - p[1]))
-
-
-def _visible(rs: Raster, pos: np.ndarray, tol: float) -> np.ndarray:
-    """Whether each source point ``pos (k,3)`` (x, y, depth) is the nearest surface in the source.
-
-    The front surface's depth is taken on the plane of the triangle the source raster shows at
-    that pixel, evaluated at the point's exact position, so a slanted surface is not mistaken for
-    an occluder by the sub-pixel offset between the point and the pixel centre.
-    """
-    h, w = rs.depth.shape
-    x, y = pos[:, 0], pos[:, 1]
-    c = np.clip(np.floor(x).astype(np.int64), 0, w - 1)
-    r = np.clip(np.floor(y).astype(np.int64), 0, h - 1)
-    fid = rs.face_id[r, c]
-    hit = fid >= 0
-    T = rs.V[rs.F[np.where(hit, fid, 0)]]  # (k, corner, xyz)
-    e1, e2 = T[..., 1, :] - T[..., 0, :], T[..., 2, :] - T[..., 0, :]
-    det = e1[..., 0] * e2[..., 1] - e2[..., 0] * e1[..., 1]
-    det = np.where(det == 0, 1.0, det)
-    dx, dy = x - T[..., 0, 0], y - T[..., 0, 1]
-    u = (dx * e2[..., 1] - e2[..., 0] * dy) / det
-    v = (e1[..., 0] * dy - dx * e1[..., 1]) / det
-    front = np.where(hit, T[..., 0, 2] + u * e1[..., 2] + v * e2[..., 2], -np.inf)
-    return pos[:, 2] >= front - tol
 
 
 def _outline(mask: np.ndarray) -> list[list[list[int]]]:
