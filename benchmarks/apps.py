@@ -20,6 +20,8 @@ region unless said otherwise:
 - tex: mean |gradient(result) - gradient(source)| / mean |gradient(target) - gradient(source)|
   (below 1: the texture is closer to the source's than the target's was)
 - outside: pixels changed outside the region (must be 0)
+- ms: igl-face's whole swap on given fits (correspondence, colour match, blend), for orientation
+  only: the seed's row reuses igl-face's correspondence, so its time is not comparable
 """
 
 from __future__ import annotations
@@ -143,18 +145,16 @@ def main() -> int:
             ms = 1e3 * (time.perf_counter() - t0)
             raw = swap_mouth(si, sl, ti, tl, source_fit=sf, target_fit=tf, carry_expression=carry,
                              blend="none", match_colour=False)
-            t1 = time.perf_counter()
             seed = seed_method(ti, raw.transferred, raw.mask)
-            ms_seed = 1e3 * (time.perf_counter() - t1)
             for method, out, mask, warp, dt in (("igl-face", res.image, res.mask, res.transferred, ms),
                                                  ("seed (seamlessClone)", seed, raw.mask, raw.transferred,
-                                                  ms_seed)):
+                                                  None)):
                 m = measure(out, ti, warp, mask)
                 if not is_grey(ti):
                     m["chroma"] = float("nan")
                 cells = [f"{m[c]:.2f}" if isinstance(m[c], float) else str(m[c]) for c in cols]
                 print(f"| {s} -> {t} | {'yes' if carry else 'no'} | {method} | {' | '.join(cells)} | "
-                      f"{dt:.0f}{' (blend only)' if method != 'igl-face' else ''} |")
+                      f"{'-' if dt is None else f'{dt:.0f}'} |")
                 if method == "igl-face":
                     for c in worst:
                         if np.isfinite(m[c]):
