@@ -13,7 +13,7 @@ bounding-box diagonal after 10 iterations).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -21,10 +21,15 @@ from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.arap import ARAP_ENERGIES, arap_scatter, covariances
 from igl_face.deform.handles import Handles
 from igl_face.deform.laplacian import cotangent_weights, cotmatrix, laplacian_form
-from igl_face.deform.quadratic import ConstrainedQuadratic, single_blas_thread
+from igl_face.deform.quadratic import ConstrainedQuadratic
 from igl_face.deform.rotations import METHODS, fit_rotations_sparse, fit_rotations_svd, scatter_rotations
 from igl_face.errors import DeformError, PluginError
 from igl_face.mesh import Mesh
+from igl_face.plugin import Param
+from igl_face.threads import single_blas_thread
+
+MAX_ITERATIONS = 100_000
+"""The most local/global iterations one solve may be asked for."""
 
 
 class Arap(Deformer):
@@ -47,6 +52,16 @@ class Arap(Deformer):
     """
 
     name = "arap"
+    schema: ClassVar[dict[str, Param]] = {
+        "energy": Param(str, "ARAP energy: one-ring spokes, spokes and rims, or per-triangle elements",
+                        choices=ARAP_ENERGIES),
+        "iterations": Param(int, "local/global iterations (with tolerance: the most to run)",
+                            low=1, high=MAX_ITERATIONS),
+        "tolerance": Param(float, "stop once no vertex moves farther than this times the diagonal (none: "
+                           "always run iterations)", low=0.0, low_open=True, optional=True),
+        "rotation_fit": Param(str, "rotation fit: compiled closed form (horn) or numpy SVD (the reference)",
+                              choices=METHODS),
+    }
     capabilities = frozenset({"soft_handles", "surface_handles", "rigid_invariant", "iterative"})
 
     def __init__(
@@ -110,16 +125,16 @@ class PreparedArap(PreparedDeformation):
         h = self.handles
         vi = self._vertex
         if vi.any():
-            U[h.vertices[vi, 0]] = targets[vi]
+            U[h.vertex_ids[vi, 0]] = targets[vi]
         if not vi.all():
             surf = ~vi
             disp = targets[surf] - h.points(self._V0)[surf]
-            idx = h.vertices[surf].ravel()
+            idx = h.vertex_ids[surf].ravel()
             wsum = np.bincount(idx, minlength=len(U)).astype(float)
             moved = np.zeros_like(U)
             np.add.at(moved, idx, np.repeat(disp, 3, axis=0))
             keep = np.ones(len(U), bool)
-            keep[h.vertices[vi, 0]] = False
+            keep[h.vertex_ids[vi, 0]] = False
             sel = (wsum > 0) & keep
             U[sel] += moved[sel] / wsum[sel, None]
         return U

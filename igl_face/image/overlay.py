@@ -235,6 +235,6 @@ def draw_fit(
     entries: list[tuple[PointStyle | None, str]] = [(st["given"], st["given"].label),
                                                     (st["fitted"], st["fitted"].label)]
     entries += [(st[k], st[k].label) for k in extra]
-    entries.append((None, f"rms residual {result.rms_residual:.2f} px"))
+    entries.append((None, f"rms residual {result.rms_residual_px:.2f} px"))
     draw_legend(out, entries, "top-left", scale)
     return out
