@@ -105,9 +105,11 @@ def source_scale(pos: np.ndarray, mask: np.ndarray) -> float:
 
 def low_pass(src: np.ndarray, pos: np.ndarray, mask: np.ndarray, s: float) -> np.ndarray:
     """The part of ``src`` under the region, Gaussian-filtered before it is sampled ``s`` times
-    more sparsely than its pixels (sigma ``(s - 1) / 2`` source pixels, as scikit-image's
-    ``rescale`` anti-aliasing), so the smaller copy does not alias. Other pixels as they were."""
-    sigma = 0.5 * (s - 1.0)
+    more sparsely than its pixels, so the smaller copy does not alias: sigma ``sqrt(s^2 - 1) / 2``
+    source pixels, the blur that turns a pixel's footprint (a Gaussian of sigma about 1/2) into
+    that of a target pixel (``s / 2``), about OpenCV's ``pyrDown`` kernel at ``s = 2``. Other pixels
+    as they were."""
+    sigma = 0.5 * float(np.sqrt(max(s * s - 1.0, 0.0)))
     h, w = src.shape[:2]
     p = pos[mask]
     r = int(np.ceil(4 * sigma)) + 2
