@@ -14,7 +14,9 @@ and the source's inside, or its closed lips, are used):
   pixels of the target's mouth hole, which would show a sliver of the source's teeth or shadow,
   take the source's lip colour from either side instead, and the target's own lip line (a thin
   band along its inner-lip outline) follows the target's gradients;
-- both closed: the source's lips and lip line.
+- both closed: the source's lips; what remains of the target geometry's mouth hole (a fitted
+  model's lips rarely meet exactly) takes the lip colour from either side, not the source photo's
+  pixels at the hole's position, which jump at the hole's pixel-stepped edge.
 """
 
 from __future__ import annotations
@@ -96,9 +98,11 @@ def plan_inner_mouth(target_lm: np.ndarray, source_lm: np.ndarray, source_scale:
     t_open = lip_opening(target_lm)
     s_open = lip_opening(source_lm) / max(source_scale, 1e-9)
     none = np.zeros_like(mask)
+    closed_lips = cap & mask  # the source has no inside: the cap takes the lips either side
     if carried or not (np.isfinite(t_open) and np.isfinite(s_open)):
-        case = "source inside" if np.isfinite(s_open) and s_open >= OPEN_PIXELS else "source lips"
-        return InnerMouth(case, none, none, t_open, s_open)
+        if np.isfinite(s_open) and s_open >= OPEN_PIXELS:
+            return InnerMouth("source inside", none, none, t_open, s_open)
+        return InnerMouth("source lips", none, closed_lips, t_open, s_open)
     t_is, s_is = t_open >= OPEN_PIXELS, s_open >= OPEN_PIXELS
     if t_is and s_is:
         return InnerMouth("source inside", none, none, t_open, s_open)
@@ -108,7 +112,7 @@ def plan_inner_mouth(target_lm: np.ndarray, source_lm: np.ndarray, source_scale:
     if s_is:
         line = _outline_mask(target_lm, (w, h), max(2.0, 0.02 * mouth_width)) & mask
         return InnerMouth("source lips over the target's lip line", line, cap & mask & ~line, t_open, s_open)
-    return InnerMouth("source lips", none, none, t_open, s_open)
+    return InnerMouth("source lips", none, closed_lips, t_open, s_open)
 
 
 def refill(values: np.ndarray, holes: np.ndarray, valid: np.ndarray) -> np.ndarray:
