@@ -2,7 +2,7 @@
 
 Run ``python meshes/make_samples.py`` from the repository root; the output is deterministic, so a
 re-run leaves git clean. What each sample is and what its handles do is described in
-``igl_face/samples.py``, which holds the generators (an installed package writes the same files to
+``igl_face/mesh/samples.py``, which holds the generators (an installed package writes the same files to
 its cache on first use):
 
 - ``bar.obj`` + ``bar-handles.json``: a 4 x 1 x 1 box surface, one end fixed (group 0), the other

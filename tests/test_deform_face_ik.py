@@ -7,11 +7,12 @@ import itertools
 import numpy as np
 import pytest
 from conftest import data_path
-from igl_face_plugins.deform_face_ik import FaceIK, box_qp
+from igl_face_plugins.deform_face_ik import FaceIK
 from scipy.optimize import lsq_linear
 
 from igl_face import DeformError, Handles, Mesh, PluginError, registry
 from igl_face.fitting.model import MorphableModel
+from igl_face.fitting.solvers import bounded_least_squares
 
 
 def toy_model(p: int = 8, q: int = 4, kind: str = "blendshapes", seed: int = 0) -> MorphableModel:
@@ -57,6 +58,7 @@ def brute_force(model, handles, targets, sigma, center=None, lo=None, hi=None):
 
 
 def solve(mesh, handles, targets, **params):
+    params.setdefault("relative", False)  # the brute-force references put the prior on the coefficients
     prepared = registry.create("deformer", "face-ik", **params).prepare(mesh, handles)
     V = prepared.solve(targets)
     return V, prepared.info
@@ -232,7 +234,7 @@ def test_inputs_are_not_modified(toy):
 
 
 @pytest.mark.parametrize("seed", range(20))
-def test_box_qp_matches_lsq_linear(seed):
+def test_bounded_solver_matches_lsq_linear(seed):
     rng = np.random.default_rng(seed)
     m = int(rng.integers(1, 9))
     R = rng.normal(size=(m + 3, m))
@@ -240,7 +242,7 @@ def test_box_qp_matches_lsq_linear(seed):
     y0 = rng.normal(scale=2.0, size=m)
     lo = np.where(rng.random(m) < 0.8, rng.uniform(-1.0, 0.0, m), -np.inf)
     hi = np.where(rng.random(m) < 0.5, rng.uniform(0.2, 1.0, m), np.inf)
-    y = box_qp(Q, y0, lo, hi)
+    y = bounded_least_squares(Q, Q @ y0, lo, hi)
     Lc = np.linalg.cholesky(Q).T
     ref = lsq_linear(Lc, Lc @ y0, bounds=(lo, hi), method="bvls", tol=1e-15).x
     np.testing.assert_allclose(y, ref, atol=1e-9)
@@ -285,3 +287,16 @@ def test_relative_prior_matches_brute_force(toy, k):
         ref = brute_force(toy, handles, targets, 0.5, center=c0)
         np.testing.assert_allclose(np.r_[info["identity"], info["expression"]], ref, atol=1e-8)
         np.testing.assert_allclose(V, toy.shape(ref[:8], ref[8:]), atol=1e-8 * mesh.bbox_diagonal)
+
+
+def test_default_prior_is_relative_to_the_fitted_instance(toy):
+    """Editing a fitted face: the default keeps the face nearer where it was than the absolute prior."""
+    rng = np.random.default_rng(11)
+    mesh = toy.mesh(rng.normal(size=8) * 1.5, np.array([0.3, 0.0, 0.2, 0.0]))
+    handles = Handles.at_rest(mesh.V, [24])
+    drag = np.array([[0.0, 0.0, 5.0]])
+    V = registry.create("deformer", "face-ik").prepare(mesh, handles).solve(handles.targets + drag)
+    V_abs = registry.create("deformer", "face-ik", relative=False).prepare(mesh, handles).solve(
+        handles.targets + drag)
+    moved, moved_abs = (np.linalg.norm(X - mesh.V, axis=1) for X in (V, V_abs))
+    assert moved.max() < moved_abs.max() and moved.mean() < moved_abs.mean()
