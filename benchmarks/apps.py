@@ -1,6 +1,6 @@
 """Mouth substitution on every ordered pair of the shared photos, and into a grey copy of one.
 
-    IGL_FACE_DATA=/work/shared/data python benchmarks/apps.py [--carry both|yes|no]
+    IGL_FACE_DATA=../shared/data python benchmarks/apps.py [--carry both|yes|no]
 
 For each pair, igl-face's ``swap_mouth`` against the seed's method in the same run on the same
 fits and correspondence (the source's pixels pasted into the pixel mask without colour matching
