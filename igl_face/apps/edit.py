@@ -165,9 +165,35 @@ def edit_photo(
     mesh = fit.mesh
     F = np.asarray(model.faces)
     V0 = np.asarray(fit.vertices, np.float64)
-    V0_img = cam.to_image(V0)
-    rest = rasterize(V0_img, F, (w, h))
+    starts, ends = D[:, :2], D[:, 2:]
+    handles = drag_handles(fit, D, anchors, (w, h), cls.capabilities, anchor_radius, anchor_weight)
+    prepared = deformer.prepare(mesh, handles)
+    V1 = np.asarray(prepared.solve(handles.targets), np.float64)
+    achieved = cam.project(handles.points(V1)[: len(D)])
 
+    try:
+        region = mouth_region(model)
+    except ModelError:  # a model without lip landmarks: no mouth hole to close
+        V0c, V1c, Fc = V0, V1, F
+    else:
+        V0c, Fc = mouth_cap(V0, F, region)
+        V1c, _ = mouth_cap(V1, F, region)
+    disp = warp_field(cam.to_image(V1c), cam.project(V0c), Fc, (w, h), fade)
+    out = warp_image(img, disp)
+    return EditResult(out, fit, V1, handles, starts, ends, achieved, disp, method, deformer.get_params())
+
+
+def drag_handles(fit: Any, D: np.ndarray, anchors: Any, size: tuple[int, int], capabilities: frozenset[str],
+                 anchor_radius: float | None, anchor_weight: float) -> Handles:
+    """The handles of photo drags ``D (k,4)`` on a fit: each drag start's visible surface point (groups
+    1..k) goes to the same-depth point under its end; ``anchors`` (pixels) and, for the deformers
+    that take them, the vertices far from every drag stay still (group 0)."""
+    model = fit_model(fit)
+    cam = fit.camera
+    F = np.asarray(model.faces)
+    V0 = np.asarray(fit.vertices, np.float64)
+    V0_img = cam.to_image(V0)
+    rest = rasterize(V0_img, F, size)
     starts, ends = D[:, :2], D[:, 2:]
     fid, bary = lookup(rest, starts)
     if (fid < 0).any():
@@ -189,28 +215,14 @@ def edit_photo(
         h_bary.append(abary)
         h_targets.append(np.einsum("kj,kjd->kd", abary, V0[F[afid]]))
         groups.append(np.zeros(len(A), np.int64))
-    soft = "needs_model" in cls.capabilities and "soft_handles" in cls.capabilities
-    if anchor_radius is not None and ("needs_model" not in cls.capabilities or soft):
+    soft = "needs_model" in capabilities and "soft_handles" in capabilities
+    if anchor_radius is not None and ("needs_model" not in capabilities or soft):
         handle_pts = np.einsum("kj,kjd->kd", bary, V0[F[fid]])
         vert_anchor = default_anchors(model, V0, handle_pts, float(anchor_radius))
         vert_anchor = vert_anchor[~np.isin(vert_anchor, F[np.concatenate(h_faces)])]
-    handles = _handles(F, np.concatenate(h_faces), np.concatenate(h_bary), np.concatenate(h_targets),
-                       np.concatenate(groups), vert_anchor, V0, "surface_handles" in cls.capabilities,
-                       anchor_weight if soft else None)
-    prepared = deformer.prepare(mesh, handles)
-    V1 = np.asarray(prepared.solve(handles.targets), np.float64)
-    achieved = cam.project(handles.points(V1)[: len(D)])
-
-    try:
-        region = mouth_region(model)
-    except ModelError:  # a model without lip landmarks: no mouth hole to close
-        V0c, V1c, Fc = V0, V1, F
-    else:
-        V0c, Fc = mouth_cap(V0, F, region)
-        V1c, _ = mouth_cap(V1, F, region)
-    disp = warp_field(cam.to_image(V1c), cam.project(V0c), Fc, (w, h), fade)
-    out = warp_image(img, disp)
-    return EditResult(out, fit, V1, handles, starts, ends, achieved, disp, method, deformer.get_params())
+    return _handles(F, np.concatenate(h_faces), np.concatenate(h_bary), np.concatenate(h_targets),
+                    np.concatenate(groups), vert_anchor, V0, "surface_handles" in capabilities,
+                    anchor_weight if soft else None)
 
 
 def _handles(F: np.ndarray, fid: np.ndarray, bary: np.ndarray, targets: np.ndarray, groups: np.ndarray,

@@ -264,25 +264,13 @@ def swap_mouth(
         target_fit = fit_photo(target_img, target_lm, model, "target landmarks", **fp)
     model = fit_model(target_fit)
     region = mouth_region(model, float(margin))
-    F = np.asarray(model.faces)
     Vt = carried_expression(target_fit, source_fit, region) if carry_expression else np.asarray(
         target_fit.vertices, np.float64)
     t_col, t_alpha = colour_layout(target_img, "target image")
     s_col, _ = colour_layout(source_img, "source image")
-    th, tw = t_col.shape[:2]
-    sh, sw = s_col.shape[:2]
-
-    Vtc, Fc = mouth_cap(Vt, F, region)
-    Vsc, _ = mouth_cap(np.asarray(source_fit.vertices, np.float64), F, region)
-    Vs_img = source_fit.camera.to_image(Vsc)
-    rs = rasterize(Vs_img, Fc, (sw, sh))
-    rfaces = region_faces(region, len(F))
-    r0_img = None
-    if carry_expression:
-        V0c, _ = mouth_cap(np.asarray(target_fit.vertices, np.float64), F, region)
-        r0_img = target_fit.camera.to_image(V0c)
-    cor = correspondence(target_fit.camera.to_image(Vtc), r0_img, Fc, rs, Vs_img, rfaces, len(F),
-                         (tw, th), depth_tolerance * source_fit.camera.depth_scale)
+    # 1. where each target pixel of the region comes from in the source photo
+    cor = _correspond(source_fit, target_fit, Vt, region, carry_expression, s_col.shape[:2],
+                      t_col.shape[:2], depth_tolerance)
     mask = cor.distance > erode
     mouth_px = _mouth_width(target_fit, Vt)
     alpha_width = max(1.5, feather * mouth_px)
@@ -290,7 +278,48 @@ def swap_mouth(
     s_px = source_scale(cor.pos, mask)
     inner = plan_inner_mouth(np.asarray(target_lm, np.float64), np.asarray(source_lm, np.float64), s_px,
                              cor.inner, mask, carry_expression, mouth_px)
+    # 2. the carried pixels, toned like the target, blended in
+    out, transferred, match, grey = _composite(s_col, t_col, cor, mask, alpha, inner, s_px, blend,
+                                               match_colour)
+    # 3. what was done
+    info = _describe(region, mask, cor, inner, s_px, match, grey, blend, carry_expression, alpha_width,
+                     model, source_fit, target_fit)
+    return MouthResult(
+        image=recombine(out, t_alpha, np.asarray(target_img)),
+        mask=mask,
+        alpha=np.where(mask, alpha, 0.0).astype(np.float32),
+        transferred=recombine(transferred, t_alpha, np.asarray(target_img)),
+        info=info,
+        source_fit=source_fit,
+        target_fit=target_fit,
+        target_vertices=Vt,
+    )
 
+
+def _correspond(source_fit: Any, target_fit: Any, Vt: np.ndarray, region: MouthRegion, carry: bool,
+                source_hw: tuple[int, ...], target_hw: tuple[int, ...], depth_tolerance: float) -> Any:
+    """The pixel correspondence of the region (``correspondence``), the mouth holes capped."""
+    model = fit_model(target_fit)
+    F = np.asarray(model.faces)
+    (sh, sw), (th, tw) = source_hw, target_hw
+    Vtc, Fc = mouth_cap(Vt, F, region)
+    Vsc, _ = mouth_cap(np.asarray(source_fit.vertices, np.float64), F, region)
+    Vs_img = source_fit.camera.to_image(Vsc)
+    rs = rasterize(Vs_img, Fc, (sw, sh))
+    rfaces = region_faces(region, len(F))
+    r0_img = None
+    if carry:
+        V0c, _ = mouth_cap(np.asarray(target_fit.vertices, np.float64), F, region)
+        r0_img = target_fit.camera.to_image(V0c)
+    return correspondence(target_fit.camera.to_image(Vtc), r0_img, Fc, rs, Vs_img, rfaces, len(F),
+                          (tw, th), depth_tolerance * source_fit.camera.depth_scale)
+
+
+def _composite(s_col: np.ndarray, t_col: np.ndarray, cor: Any, mask: np.ndarray, alpha: np.ndarray,
+               inner: Any, s_px: float, blend: str, match_colour: bool,
+               ) -> tuple[np.ndarray, np.ndarray, Any, bool]:
+    """The target with the carried pixels (toned to the target in Lab, then blended) in ``mask``;
+    the carried pixels alone (``transferred``); the colour match; whether the target is grey."""
     hi = 65535.0 if t_col.dtype == np.uint16 else 255.0
     grey = is_grey(t_col)
     t3 = t_col.astype(np.float32)
@@ -313,10 +342,17 @@ def swap_mouth(
     out, transferred = t_col.copy(), t_col.copy()
     out[mask] = res[mask]
     transferred[mask] = trans[mask]
+    return out, transferred, match, grey
 
+
+def _describe(region: MouthRegion, mask: np.ndarray, cor: Any, inner: Any, s_px: float, match: Any,
+              grey: bool, blend: str, carry: bool, alpha_width: float, model: MorphableModel,
+              source_fit: Any, target_fit: Any) -> dict[str, Any]:
+    """The side JSON of a swap: the region, the pixels replaced and left out, and how."""
     ys, xs = np.nonzero(mask)
     factor = 1.0 / s_px if s_px > 0 else 1.0
-    info = {
+    names = model.expression_names
+    return {
         "region": region.to_dict(),
         "pixels": int(mask.sum()),
         "bbox": [int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1] if xs.size else None,
@@ -327,7 +363,7 @@ def swap_mouth(
             "eroded_rim": int((cor.mask & ~mask).sum()),
         },
         "hidden_in_source_filled": int((mask & ~cor.visible).sum()),
-        "carry_expression": bool(carry_expression),
+        "carry_expression": bool(carry),
         "blend": blend,
         "feather_px": round(float(alpha_width), 3),
         "colour_match": match.to_dict() if match is not None else None,
@@ -336,21 +372,9 @@ def swap_mouth(
                        "kind": "upsampled (bilinear)" if factor > 1.25 else
                                "low-passed and downsampled" if s_px > 1.25 else "about 1:1"},
         "inner_mouth": {**inner.to_dict(), "cap_pixels": int((cor.inner & mask).sum())},
-        "source_expression": dict(zip(model.expression_names, np.asarray(source_fit.expression).tolist(),
-                                      strict=False)),
-        "target_expression": dict(zip(model.expression_names, np.asarray(target_fit.expression).tolist(),
-                                      strict=False)),
+        "source_expression": dict(zip(names, np.asarray(source_fit.expression).tolist(), strict=False)),
+        "target_expression": dict(zip(names, np.asarray(target_fit.expression).tolist(), strict=False)),
     }
-    return MouthResult(
-        image=recombine(out, t_alpha, np.asarray(target_img)),
-        mask=mask,
-        alpha=np.where(mask, alpha, 0.0).astype(np.float32),
-        transferred=recombine(transferred, t_alpha, np.asarray(target_img)),
-        info=info,
-        source_fit=source_fit,
-        target_fit=target_fit,
-        target_vertices=Vt,
-    )
 
 
 def _carried_pixels(s_col: np.ndarray, pos: np.ndarray, mask: np.ndarray, s_px: float,
