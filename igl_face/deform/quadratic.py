@@ -118,87 +118,17 @@ class _Core:
             self.factor = CholeskyFactor(sp.csr_matrix(Q + CtW @ C), "system matrix with soft handles")
             return
 
-        C = sp.csr_matrix(C)
-        C.sum_duplicates()
-        C.eliminate_zeros()
-        nnz_row = np.diff(C.indptr)
-        if (nnz_row == 0).any():
-            raise HandleError(f"handle {int(np.flatnonzero(nnz_row == 0)[0])} has all-zero weights")
-        # Rows with one nonzero fix an unknown.
-        rk = np.flatnonzero(nnz_row == 1)
-        kcol = C.indices[C.indptr[rk]]
-        kval = C.data[C.indptr[rk]]
-        uniq, cnt = np.unique(kcol, return_counts=True)
-        if (cnt > 1).any():
-            raise HandleError(f"conflicting handles: vertex {int(uniq[cnt > 1][0])} is constrained twice")
-        known = np.zeros(N, bool)
-        known[kcol] = True
-        # The other rows (surface points) each make one free unknown dependent.
-        rs = np.flatnonzero(nnz_row > 1)
-        taken = known.copy()
-        dcol = np.empty(len(rs), np.int64)
-        Cs = C[rs]
-        n_cand = np.array(
-            [int((~known[Cs.indices[Cs.indptr[i]:Cs.indptr[i + 1]]]).sum()) for i in range(len(rs))],
-            dtype=np.int64,
-        )
-        for i in np.argsort(n_cand, kind="stable"):
-            cols = Cs.indices[Cs.indptr[i]:Cs.indptr[i + 1]]
-            vals = np.abs(Cs.data[Cs.indptr[i]:Cs.indptr[i + 1]])
-            free = ~taken[cols]
-            if not free.any():
-                raise HandleError(
-                    f"over-determined handles: surface handle {int(rs[i])} has no free vertex "
-                    f"(vertices {cols.tolist()} are all fixed by other handles)"
-                )
-            j = cols[free][np.argmax(vals[free])]
-            dcol[i] = j
-            taken[j] = True
-        free_cols = np.flatnonzero(~taken)
+        rk, kcol, kval, rs, dcol, free_cols, Cs = _classify_unknowns(C, N)
         self.kcol, self.dcol, self.fcol = kcol, dcol, free_cols
         self.rk, self.rs = rk, rs
-
-        # x_K = S T,  x_D = G_T T - G_F x_F
-        S = sp.csr_matrix((1.0 / kval, (np.arange(len(rk)), rk)), shape=(len(rk), K))
-        Cs = sp.csc_matrix(Cs)
-        C_DD = Cs[:, dcol].tocsc()
-        C_SK = Cs[:, kcol]
-        C_SF = Cs[:, free_cols]
-        E_S = sp.csr_matrix((np.ones(len(rs)), (np.arange(len(rs)), rs)), shape=(len(rs), K))
-        rhs_T = sp.csr_matrix(E_S - C_SK @ S)
-        if len(rs) == 0:
-            G_T = sp.csr_matrix((0, K))
-            G_F = sp.csr_matrix((0, len(free_cols)))
-        elif C_DD.nnz == len(rs) and (C_DD.indices == np.arange(len(rs))).all():
-            inv = sp.diags(1.0 / C_DD.diagonal())
-            G_T = sp.csr_matrix(inv @ rhs_T)
-            G_F = sp.csr_matrix(inv @ C_SF)
-        else:
-            try:
-                lu = spla.splu(C_DD)
-            except RuntimeError:
-                raise HandleError(
-                    "surface handles are not independent (they over-constrain the same vertices)"
-                ) from None
-            G_T = sp.csr_matrix(lu.solve(rhs_T.toarray()))
-            G_F = sp.csr_matrix(lu.solve(C_SF.toarray()))
-            G_T.eliminate_zeros()
-            G_F.eliminate_zeros()
-        self.S, self.G_T, self.G_F = S, G_T, G_F
-        nf = len(free_cols)
-        Nmat = sp.vstack([sp.eye(nf, format="csr"), -G_F]).tocsr()
-        order = np.concatenate([free_cols, dcol])
-        perm = sp.csr_matrix((np.ones(len(order)), (order, np.arange(len(order)))), shape=(N, nf + len(rs)))
-        self.N_mat = sp.csr_matrix(perm @ Nmat)  # (N, nf)
-        M = sp.vstack([sp.csr_matrix((nf, K)), G_T, S]).tocsr()
-        order = np.concatenate([free_cols, dcol, kcol])
-        perm = sp.csr_matrix((np.ones(N), (order, np.arange(N))), shape=(N, N))
-        self.M_mat = sp.csr_matrix(perm @ M)  # (N, K)
+        self.S, self.G_T, self.G_F = _eliminate(Cs, rk, kcol, kval, rs, dcol, free_cols, K)
+        self.N_mat, self.M_mat = _reduction(N, K, free_cols, dcol, kcol, self.S, self.G_T, self.G_F)
         self.NT = sp.csr_matrix(self.N_mat.T)
         self.R = sp.csr_matrix(self.NT @ (Q @ self.M_mat))  # (nf, K)
         self.simple = len(rs) == 0
         self.factor = (
-            CholeskyFactor(sp.csr_matrix(self.NT @ Q @ self.N_mat), "reduced system matrix") if nf else None
+            CholeskyFactor(sp.csr_matrix(self.NT @ Q @ self.N_mat), "reduced system matrix")
+            if len(free_cols) else None
         )
 
     def solve(self, T: np.ndarray, B: np.ndarray | None) -> np.ndarray:
@@ -222,6 +152,93 @@ class _Core:
         if len(self.dcol):
             x[self.dcol] = self.G_T @ T - self.G_F @ y
         return x
+
+
+def _classify_unknowns(C: sp.spmatrix, N: int) -> tuple[np.ndarray, ...]:
+    """Which unknowns the constraint rows ``C (K,N)`` fix, make dependent, or leave free.
+
+    A row with one nonzero fixes its unknown (``rk`` rows, ``kcol`` unknowns, ``kval`` weights);
+    every other row (a surface point) makes one free unknown dependent (``rs`` rows, ``dcol``), the
+    one of largest weight among those not yet taken, rows with fewest candidates first; ``fcol``
+    stay free. Returns ``(rk, kcol, kval, rs, dcol, fcol, C[rs])``.
+    """
+    C = sp.csr_matrix(C)
+    C.sum_duplicates()
+    C.eliminate_zeros()
+    nnz_row = np.diff(C.indptr)
+    if (nnz_row == 0).any():
+        raise HandleError(f"handle {int(np.flatnonzero(nnz_row == 0)[0])} has all-zero weights")
+    rk = np.flatnonzero(nnz_row == 1)
+    kcol = C.indices[C.indptr[rk]]
+    kval = C.data[C.indptr[rk]]
+    uniq, cnt = np.unique(kcol, return_counts=True)
+    if (cnt > 1).any():
+        raise HandleError(f"conflicting handles: vertex {int(uniq[cnt > 1][0])} is constrained twice")
+    known = np.zeros(N, bool)
+    known[kcol] = True
+    rs = np.flatnonzero(nnz_row > 1)
+    taken = known.copy()
+    dcol = np.empty(len(rs), np.int64)
+    Cs = C[rs]
+    n_cand = np.array(
+        [int((~known[Cs.indices[Cs.indptr[i]:Cs.indptr[i + 1]]]).sum()) for i in range(len(rs))],
+        dtype=np.int64,
+    )
+    for i in np.argsort(n_cand, kind="stable"):
+        cols = Cs.indices[Cs.indptr[i]:Cs.indptr[i + 1]]
+        vals = np.abs(Cs.data[Cs.indptr[i]:Cs.indptr[i + 1]])
+        free = ~taken[cols]
+        if not free.any():
+            raise HandleError(
+                f"over-determined handles: surface handle {int(rs[i])} has no free vertex "
+                f"(vertices {cols.tolist()} are all fixed by other handles)"
+            )
+        j = cols[free][np.argmax(vals[free])]
+        dcol[i] = j
+        taken[j] = True
+    return rk, kcol, kval, rs, dcol, np.flatnonzero(~taken), Cs
+
+
+def _eliminate(Cs: sp.spmatrix, rk: np.ndarray, kcol: np.ndarray, kval: np.ndarray, rs: np.ndarray,
+               dcol: np.ndarray, fcol: np.ndarray, K: int) -> tuple[sp.csr_matrix, ...]:
+    """``S, G_T, G_F`` with ``x_K = S T`` and ``x_D = G_T T - G_F x_F`` for targets ``T (K,m)``."""
+    S = sp.csr_matrix((1.0 / kval, (np.arange(len(rk)), rk)), shape=(len(rk), K))
+    Cs = sp.csc_matrix(Cs)
+    C_DD = Cs[:, dcol].tocsc()
+    C_SK = Cs[:, kcol]
+    C_SF = Cs[:, fcol]
+    E_S = sp.csr_matrix((np.ones(len(rs)), (np.arange(len(rs)), rs)), shape=(len(rs), K))
+    rhs_T = sp.csr_matrix(E_S - C_SK @ S)
+    if len(rs) == 0:
+        return S, sp.csr_matrix((0, K)), sp.csr_matrix((0, len(fcol)))
+    if C_DD.nnz == len(rs) and (C_DD.indices == np.arange(len(rs))).all():
+        inv = sp.diags(1.0 / C_DD.diagonal())
+        return S, sp.csr_matrix(inv @ rhs_T), sp.csr_matrix(inv @ C_SF)
+    try:
+        lu = spla.splu(C_DD)
+    except RuntimeError:
+        raise HandleError(
+            "surface handles are not independent (they over-constrain the same vertices)"
+        ) from None
+    G_T = sp.csr_matrix(lu.solve(rhs_T.toarray()))
+    G_F = sp.csr_matrix(lu.solve(C_SF.toarray()))
+    G_T.eliminate_zeros()
+    G_F.eliminate_zeros()
+    return S, G_T, G_F
+
+
+def _reduction(N: int, K: int, fcol: np.ndarray, dcol: np.ndarray, kcol: np.ndarray, S: sp.csr_matrix,
+               G_T: sp.csr_matrix, G_F: sp.csr_matrix) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """``x = N_mat x_F + M_mat T``: the unknowns from the free ones and the targets."""
+    nf = len(fcol)
+    Nmat = sp.vstack([sp.eye(nf, format="csr"), -G_F]).tocsr()
+    order = np.concatenate([fcol, dcol])
+    perm = sp.csr_matrix((np.ones(len(order)), (order, np.arange(len(order)))), shape=(N, nf + len(dcol)))
+    N_mat = sp.csr_matrix(perm @ Nmat)  # (N, nf)
+    M = sp.vstack([sp.csr_matrix((nf, K)), G_T, S]).tocsr()
+    order = np.concatenate([fcol, dcol, kcol])
+    perm = sp.csr_matrix((np.ones(N), (order, np.arange(N))), shape=(N, N))
+    return N_mat, sp.csr_matrix(perm @ M)  # (N, K)
 
 
 class ConstrainedQuadratic:
