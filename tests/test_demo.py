@@ -151,5 +151,5 @@ def test_compile_notice_once_and_only_on_a_terminal(monkeypatch, capsys):
 def test_kernels_cached_reads_the_numba_cache():
     from igl_face.deform import rotations
 
-    rotations.warm_up()
+    rotations.fit_rotations(np.eye(3)[None].repeat(2, axis=0))  # compiles or loads some kernels
     assert isinstance(progress.kernels_cached(), bool)

@@ -34,12 +34,15 @@ from igl_face.apps.mouth import mouth_cap, mouth_region
 from igl_face.apps.photo import colour_layout, fit_model, fit_photo
 from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError, HandleError, ModelError
+from igl_face.fitting.landmarks import LEFT_EYE_OUTER, RIGHT_EYE_OUTER
 from igl_face.fitting.model import MorphableModel
 from igl_face.image.raster import interpolate, lookup, rasterize
 from igl_face.registry import registry
 
-APP_DEFAULTS: dict[str, dict[str, Any]] = {"face-ik": {"relative": True, "sigma": 0.05}}
-"""Deformer parameters this app uses unless the caller sets them."""
+EDIT_DEFAULTS: dict[str, dict[str, Any]] = {"face-ik": {"sigma": 0.05}}
+"""Deformer parameters photo editing uses unless the caller sets them: Face IK follows a drag to
+0.05 mm (its plugin default, 1 mm, suits drags on a mesh; a photo drag is one exact pixel). Shown in
+``igl-face edit --help`` and recorded in every ``EditResult.params``."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,7 +123,8 @@ def default_anchors(model: MorphableModel, V: np.ndarray, points: np.ndarray, ra
     """Vertices of ``V (N,3)`` farther than ``radius`` (a fraction of the outer-eye-corner distance)
     from every point of ``points (k,3)``."""
     lm = model.landmark_vertices
-    eyes = float(np.linalg.norm(model.mean[lm[36]] - model.mean[lm[45]])) if lm[36] >= 0 and lm[45] >= 0 \
+    a, b = lm[RIGHT_EYE_OUTER], lm[LEFT_EYE_OUTER]
+    eyes = float(np.linalg.norm(model.mean[a] - model.mean[b])) if a >= 0 and b >= 0 \
         else float(np.linalg.norm(np.ptp(model.mean, axis=0))) / 2
     d = np.min(np.linalg.norm(V[:, None, :] - points[None, :, :], axis=2), axis=1)
     return np.flatnonzero(d > radius * eyes)
@@ -150,7 +154,7 @@ def edit_photo(
     drags : (k,4) float64, each ``(x0, y0, x1, y1)`` in pixels: from a point on the face to its target
     method : a registered deformer's name (``igl-face plugins --kind deformer``)
     anchors : (a,2) float64 pixels on the face whose surface points stay still
-    params : the deformer's parameters (over ``APP_DEFAULTS``)
+    params : the deformer's parameters (over ``EDIT_DEFAULTS``)
     model : the morphable model (default ``load_model("sfm")``)
     anchor_radius : for methods without ``needs_model``: fix the vertices farther than this from
         all drags (a fraction of the outer-eye-corner distance); None: only ``anchors``
@@ -178,16 +182,42 @@ def edit_photo(
         fit = fit_photo(img, landmarks, model, "landmarks", **(fit_params or {}))
     model = fit_model(fit)
     cls = registry.get("deformer", method)
-    defaults = {k: v for k, v in APP_DEFAULTS.get(method, {}).items() if k in cls.param_names()}
+    defaults = {k: v for k, v in EDIT_DEFAULTS.get(method, {}).items() if k in cls.param_names()}
     p = {**defaults, **(params or {})}
     deformer = registry.create("deformer", method, **p)
     cam = fit.camera
     mesh = fit.mesh
     F = np.asarray(model.faces)
     V0 = np.asarray(fit.vertices, np.float64)
-    V0_img = cam.to_image(V0)
-    rest = rasterize(V0_img, F, (w, h))
+    starts, ends = D[:, :2], D[:, 2:]
+    handles = drag_handles(fit, D, anchors, (w, h), cls.capabilities, anchor_radius, anchor_weight)
+    prepared = deformer.prepare(mesh, handles)
+    V1 = np.asarray(prepared.solve(handles.targets), np.float64)
+    achieved = cam.project(handles.points(V1)[: len(D)])
 
+    try:
+        region = mouth_region(model)
+    except ModelError:  # a model without lip landmarks: no mouth hole to close
+        V0c, V1c, Fc = V0, V1, F
+    else:
+        V0c, Fc = mouth_cap(V0, F, region)
+        V1c, _ = mouth_cap(V1, F, region)
+    disp = warp_field(cam.to_image(V1c), cam.project(V0c), Fc, (w, h), fade)
+    out = warp_image(img, disp)
+    return EditResult(out, fit, V1, handles, starts, ends, achieved, disp, method, deformer.get_params())
+
+
+def drag_handles(fit: Any, D: np.ndarray, anchors: Any, size: tuple[int, int], capabilities: frozenset[str],
+                 anchor_radius: float | None, anchor_weight: float) -> Handles:
+    """The handles of photo drags ``D (k,4)`` on a fit: each drag start's visible surface point (groups
+    1..k) goes to the same-depth point under its end; ``anchors`` (pixels) and, for the deformers
+    that take them, the vertices far from every drag stay still (group 0)."""
+    model = fit_model(fit)
+    cam = fit.camera
+    F = np.asarray(model.faces)
+    V0 = np.asarray(fit.vertices, np.float64)
+    V0_img = cam.to_image(V0)
+    rest = rasterize(V0_img, F, size)
     starts, ends = D[:, :2], D[:, 2:]
     fid, bary = lookup(rest, starts)
     if (fid < 0).any():
@@ -209,28 +239,14 @@ def edit_photo(
         h_bary.append(abary)
         h_targets.append(np.einsum("kj,kjd->kd", abary, V0[F[afid]]))
         groups.append(np.zeros(len(A), np.int64))
-    soft = "needs_model" in cls.capabilities and "soft_handles" in cls.capabilities
-    if anchor_radius is not None and ("needs_model" not in cls.capabilities or soft):
+    soft = "needs_model" in capabilities and "soft_handles" in capabilities
+    if anchor_radius is not None and ("needs_model" not in capabilities or soft):
         handle_pts = np.einsum("kj,kjd->kd", bary, V0[F[fid]])
         vert_anchor = default_anchors(model, V0, handle_pts, float(anchor_radius))
         vert_anchor = vert_anchor[~np.isin(vert_anchor, F[np.concatenate(h_faces)])]
-    handles = _handles(F, np.concatenate(h_faces), np.concatenate(h_bary), np.concatenate(h_targets),
-                       np.concatenate(groups), vert_anchor, V0, "surface_handles" in cls.capabilities,
-                       anchor_weight if soft else None)
-    prepared = deformer.prepare(mesh, handles)
-    V1 = np.asarray(prepared.solve(handles.targets), np.float64)
-    achieved = cam.project(handles.points(V1)[: len(D)])
-
-    try:
-        region = mouth_region(model)
-    except ModelError:  # a model without lip landmarks: no mouth hole to close
-        V0c, V1c, Fc = V0, V1, F
-    else:
-        V0c, Fc = mouth_cap(V0, F, region)
-        V1c, _ = mouth_cap(V1, F, region)
-    disp = warp_field(cam.to_image(V1c), cam.project(V0c), Fc, (w, h), fade)
-    out = warp_image(img, disp)
-    return EditResult(out, fit, V1, handles, starts, ends, achieved, disp, method, deformer.get_params())
+    return _handles(F, np.concatenate(h_faces), np.concatenate(h_bary), np.concatenate(h_targets),
+                    np.concatenate(groups), vert_anchor, V0, "surface_handles" in capabilities,
+                    anchor_weight if soft else None)
 
 
 def _handles(F: np.ndarray, fid: np.ndarray, bary: np.ndarray, targets: np.ndarray, groups: np.ndarray,

@@ -6,8 +6,9 @@
     igl-face fit-multi --image A --landmarks A.pts --image B --landmarks B.pts --out DIR
 
 ``fit`` writes ``DIR/mesh.obj`` (the fitted shape in model space), ``DIR/fit.json`` (camera,
-coefficients, per-landmark residuals, iterations, timings) and ``DIR/overlay.png`` (the photo with
-the input landmarks in green, their fitted projections in red and the projected mesh).
+coefficients, per-landmark residuals, iterations, timings) and ``DIR/overlay.png`` (the photo
+cropped to the face, ``--full`` for all of it: the projected mesh, the given landmarks as blue discs,
+their fitted points as orange crosses, a legend and the rms residual).
 ``fit-multi`` fits one identity to every photo: ``DIR/mesh.obj`` is the identity with a neutral
 expression, and each photo ``k`` gets ``mesh_k.obj`` (its expression) and ``overlay_k.png``.
 Outputs are written atomically and never replace an input.
@@ -80,6 +81,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--tolerance", type=number(0, 1, lo_open=True), default=1e-2,
                        help="stop when the coefficients change by less than this (relative, in (0, 1]; "
                        "default 1e-2)")
+        p.add_argument("--full", action="store_true",
+                       help="draw the overlay over the whole photo (default: cropped to the face)")
         p.add_argument("--noise", type=number(0, 10, lo_open=True), default=None,
                        help="landmark noise as a fraction of the model's eye-corner distance, in (0, 10], "
                        "for every stage that has it (default: each stage's own)")
@@ -160,7 +163,7 @@ def run_fit(args: argparse.Namespace) -> int:
     with StagedOutputs(out) as stage:  # all three files or none
         save_mesh(r.mesh, stage.path(mesh_p.name))
         write_text(stage.path(json_p.name), json.dumps(d, indent=1))
-        write_image(stage.path(over_p.name), draw_fit(img, r))
+        write_image(stage.path(over_p.name), draw_fit(img, r, full=args.full))
     state = "converged" if r.converged else "not converged"
     print(f"fit {display_path(args.image)}: {r.iterations} iterations ({state}), "
           f"rms residual {r.rms_residual_px:.2f} px, {1e3 * r.timings['total']:.1f} ms "
@@ -192,7 +195,7 @@ def run_multi(args: argparse.Namespace) -> int:
         views = zip(imgs, r.views, strict=True)
         for k, (img, v) in enumerate(progress(views, total=n, desc="writing views", quiet=args.quiet)):
             save_mesh(v.mesh, stage.path(paths[2 + k].name))
-            write_image(stage.path(paths[2 + n + k].name), draw_fit(img, v))
+            write_image(stage.path(paths[2 + n + k].name), draw_fit(img, v, full=args.full))
     rms = ", ".join(f"{v.rms_residual_px:.2f}" for v in r.views)
     print(f"fit-multi {n} photos: {r.iterations} iterations, rms residuals {rms} px -> {out}")
     return 0
