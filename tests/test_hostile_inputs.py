@@ -40,6 +40,9 @@ from igl_face.cli import main
 from igl_face.fitting.model_io import clear_model_cache
 
 TIMEOUT = 60  # seconds per case: a case that takes longer hangs
+URL = {"sfm": ""}  # the loopback server's address, for fetch-model (set by the server fixture)
+
+pytestmark = pytest.mark.filterwarnings("error")  # a warning would be a second line on stderr
 
 
 # ---- the inputs ---------------------------------------------------------------------------------
@@ -108,6 +111,11 @@ COMMANDS = [
             {"out": "copy.npz"}),
     Command("demo", ["demo", "--out", "{out}", "--steps", "samples", "--offline"], {}, {"out": "demo/"},
             {"--timeout": [*FLOATS, "0", "100000"]}),
+    Command("plugins", ["plugins", "--kind", "deformer"], {}, {}, {"--kind": ["deformers", "", "nan"]}),
+    Command("fetch-model", ["fetch-model", "sfm", "--url", "{url}", "--dest", "{out}"], {},
+            {"out": "models/"},
+            {"--url": ["notaurl", "http://127.0.0.1:1/share", "file:///dev/zero", "ftp://127.0.0.1:1/x"]},
+            needs_data=True),
     Command("fit", ["fit", "--image", "{image}", "--landmarks", "{pts}", "--out", "{out}"],
             {"image": "image_0010.png", "pts": "image_0010.pts"}, {"out": "fit/"},
             {"--max-iterations": [*COUNTS, "0", "100000"], "--tolerance": [*FLOATS, "0", "2"],
@@ -297,6 +305,7 @@ def _setup(case: Case, inputs: Path, root: Path, monkeypatch) -> list[str]:
         L = load_landmarks(inp / "image_0010.pts") * 10.0  # landmarks of a 10x larger photo
         lines = ["version: 1", "n_points: 68", "{", *(f"{x} {y}" for x, y in L), "}"]
         (inp / "image_0010.pts").write_text("\n".join(lines) + "\n")
+    values["url"] = URL["sfm"]
     argv = [a.format(**values) for a in argv]
     if "--out" in argv and case.command.name == "demo":
         pass
@@ -332,7 +341,23 @@ def _hold(case: Case, inputs: Path, root: Path, monkeypatch) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def base_ok(inputs, tmp_path_factory):
+def sfm_server(tmp_path_factory):
+    """A loopback server holding the shared model files (fetch-model's source), when they exist."""
+    if not _have_data():
+        yield None
+        return
+    from loopback import serve
+
+    root = tmp_path_factory.mktemp("server")
+    shutil.copytree(Path(os.environ["IGL_FACE_DATA"]) / "sfm", root / "share")
+    with serve(root) as (url, _):
+        URL["sfm"] = url + "/share"
+        yield URL["sfm"]
+    URL["sfm"] = ""
+
+
+@pytest.fixture(scope="module")
+def base_ok(inputs, sfm_server, tmp_path_factory):
     """Each command's unchanged base case succeeds (so that a hostile case fails for its change)."""
     ok: dict[str, str] = {}
     for c in COMMANDS:

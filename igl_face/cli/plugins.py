@@ -20,7 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    kinds = [args.kind] if args.kind else registry.kinds()
+    kinds = [args.kind] if args.kind is not None else registry.kinds()
     table = {k: [registry.describe(k, n) for n in registry.names(k)] for k in kinds}
     failures = [f for f in registry.failures() if f.kind in kinds]
     if args.json:

@@ -262,7 +262,8 @@ def check_reach(V: np.ndarray, targets: np.ndarray, source: str = "handles") -> 
     V = np.asarray(V, np.float64)
     lo, hi = V.min(axis=0), V.max(axis=0)
     diag = float(np.linalg.norm(hi - lo)) or 1.0
-    d = np.linalg.norm(np.asarray(targets, np.float64) - (lo + hi) / 2, axis=1)
+    with np.errstate(over="ignore", invalid="ignore"):  # 1e300 squared: inf, refused below
+        d = np.linalg.norm(np.asarray(targets, np.float64) - (lo + hi) / 2, axis=1)
     far = np.flatnonzero(~(d <= MAX_REACH * diag))
     if far.size:
         i = int(far[0])
