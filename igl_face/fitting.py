@@ -192,6 +192,11 @@ class Fitter:
     camera, contour, expression, identity : a stage of that kind (a plugin instance)
     refine : a refine stage, or None for none
     max_iterations : int >= 1, tolerance : float > 0 on the relative change of the coefficients
+    loss : ``"squared"`` (least squares), ``"huber"`` or ``"tukey"`` (robust to outlier landmarks,
+        by iteratively reweighted least squares: after each contour stage every landmark's
+        weight is its confidence times ``robust_weights`` of its current residual)
+    loss_scale : the robust loss's threshold in units of the residual scale (None: 1.345 for
+        Huber, 4.685 for Tukey, 95% efficiency under Gaussian noise)
     """
 
     KINDS = ("camera", "contour", "expression", "identity", "refine")
@@ -206,6 +211,8 @@ class Fitter:
         refine: Plugin | None,
         max_iterations: int = 10,
         tolerance: float = 1e-2,
+        loss: str = "squared",
+        loss_scale: float | None = None,
     ) -> None:
         self.camera = camera
         self.contour = contour
@@ -214,6 +221,8 @@ class Fitter:
         self.refine = refine
         self.max_iterations = max_iterations
         self.tolerance = tolerance
+        self.loss = loss
+        self.loss_scale = loss_scale
 
     @property
     def stages(self) -> dict[str, Plugin | None]:
@@ -223,6 +232,10 @@ class Fitter:
         """Iterate the stages on ``states`` (one per view); returns states, history, converged,
         timings."""
         states = tuple(states)
+        # a landmark's weight is its confidence (initial_state) times its robust weight; contour
+        # stages reset the outline weights, so both are re-applied after every contour stage
+        confidence = tuple(s.weights.copy() for s in states)
+        unit = tuple(np.where(c > 0, 1.0, 0.0) for c in confidence)
         times = dict.fromkeys(self.KINDS, 0.0)
         history: list[dict] = []
         prev = _coefficients(states)
@@ -236,7 +249,8 @@ class Fitter:
                 states = tuple(self.camera.run(s) for s in states)
             t1 = clock()
             before = states
-            states = tuple(self.contour.run(s) for s in states)
+            states = tuple(self.contour.run(s.replace(weights=u)) for s, u in zip(states, unit, strict=True))
+            states = tuple(self._reweight(s, c) for s, c in zip(states, confidence, strict=True))
             t2 = clock()
             if it > 0 and not linear and all(_settled(a, b) for a, b in zip(before, states, strict=True)):
                 # the refine stage has converged for exactly these correspondences: a fixed point
@@ -263,6 +277,42 @@ class Fitter:
                 converged = True
                 break
         return states, history, converged, times
+
+
+    def _reweight(self, s: FitState, confidence: np.ndarray) -> FitState:
+        """``s`` with each landmark's weight times its confidence and its robust weight."""
+        factor = confidence.copy()
+        if self.loss != "squared" and s.camera is not None:
+            from igl_face.stages import noise_pixels
+
+            r = _residuals(s)
+            ok = (s.correspondences >= 0) & (s.weights > 0) & np.isfinite(r)
+            # the residual scale's floor: 1% of the eye-corner distance, so that near-exact
+            # landmarks do not make every ordinary residual an outlier
+            factor[ok] *= robust_weights(r[ok], self.loss, noise_pixels(s, 0.01), self.loss_scale)
+        return s.replace(weights=s.weights * factor)
+
+
+def robust_weights(r: np.ndarray, loss: str, floor: float, k: float | None = None) -> np.ndarray:
+    """``(n,)`` iteratively-reweighted-least-squares weights of residuals ``r (n,)`` (pixels).
+
+    The residual scale is ``1.4826 * median(|r|)`` (the normalised median absolute deviation, robust
+    to half the points being outliers), at least ``floor`` pixels. With ``u = |r| / (k * scale)``:
+    Huber ``min(1, 1/u)`` (quadratic inside, linear outside; Huber 1964), Tukey's biweight
+    ``(1 - u^2)^2`` for ``u < 1``, else 0 (outliers get no weight; Beaton and Tukey 1974).
+    ``k`` defaults to 1.345 (Huber) or 4.685 (Tukey).
+    """
+    r = np.abs(np.asarray(r, np.float64))
+    if r.size == 0:
+        return np.ones(0)
+    scale = max(1.4826 * float(np.median(r)), float(floor), 1e-9)
+    if loss == "huber":
+        u = r / ((1.345 if k is None else k) * scale)
+        return np.minimum(1.0, 1.0 / np.maximum(u, 1e-12))
+    if loss == "tukey":
+        u = r / ((4.685 if k is None else k) * scale)
+        return np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
+    raise PluginError(f"fit: loss must be 'squared', 'huber' or 'tukey', not {loss!r}")
 
 
 def _settled(before: FitState, after: FitState) -> bool:
@@ -348,6 +398,8 @@ def make_fitter(
     tolerance: float = 1e-2,
     noise: float | None = None,
     noise_px: float | None = None,
+    loss: str = "squared",
+    loss_scale: float | None = None,
 ) -> Fitter:
     """The ``Fitter`` for these stage choices; ``expression=None`` follows the model's kind.
 
@@ -357,9 +409,14 @@ def make_fitter(
         raise PluginError(f"fit: max_iterations must be an integer >= 1, got {max_iterations!r}")
     if not (isinstance(tolerance, (int, float)) and tolerance > 0):
         raise PluginError(f"fit: tolerance must be a positive number, got {tolerance!r}")
+    if loss not in ("squared", "huber", "tukey"):
+        raise PluginError(f"fit: loss must be 'squared', 'huber' or 'tukey', not {loss!r}")
+    if loss_scale is not None and not (isinstance(loss_scale, (int, float)) and loss_scale > 0):
+        raise PluginError(f"fit: loss_scale must be a positive number, got {loss_scale!r}")
     if expression is None:
         expression = model.expression_kind
-    key = (camera, contour, expression, identity, refine, max_iterations, tolerance, noise, noise_px)
+    key = (camera, contour, expression, identity, refine, max_iterations, tolerance, noise, noise_px,
+           loss, loss_scale)
     try:
         hash(key)
     except TypeError:  # parameters given as dicts: build afresh
@@ -367,7 +424,7 @@ def make_fitter(
     if key is not None and key in _FITTERS and all(s is None or isinstance(s, str) for s in key[:5]):
         return _FITTERS[key]
     fitter = _build_fitter(camera, contour, expression, identity, refine, max_iterations, tolerance,
-                           noise, noise_px)
+                           noise, noise_px, loss, loss_scale)
     if key is not None and all(s is None or isinstance(s, str) for s in key[:5]):
         if len(_FITTERS) > 64:
             _FITTERS.clear()
@@ -380,7 +437,7 @@ _FITTERS: dict[tuple, Fitter] = {}
 
 def _build_fitter(camera: StageSpec, contour: StageSpec, expression: StageSpec, identity: StageSpec,
                   refine: StageSpec, max_iterations: int, tolerance: float, noise: float | None,
-                  noise_px: float | None) -> Fitter:
+                  noise_px: float | None, loss: str = "squared", loss_scale: float | None = None) -> Fitter:
     ov = {"noise": noise, "noise_px": noise_px}
     return Fitter(
         camera=make_stage("camera", camera, **ov),
@@ -390,6 +447,8 @@ def _build_fitter(camera: StageSpec, contour: StageSpec, expression: StageSpec, 
         refine=make_stage("refine", refine, **ov),
         max_iterations=int(max_iterations),
         tolerance=float(tolerance),
+        loss=loss,
+        loss_scale=loss_scale,
     )
 
 
@@ -428,12 +487,15 @@ def _check_model(model: Any) -> MorphableModel:
 
 
 def initial_state(
-    landmarks: Any, image_size: Any, model: MorphableModel, *, name: str = "landmarks"
+    landmarks: Any, image_size: Any, model: MorphableModel, *, name: str = "landmarks",
+    weights: Any = None,
 ) -> FitState:
     """The starting ``FitState`` of one view (mean shape, no camera), after validating the input.
 
-    Raises ``LandmarkError`` for a wrong shape, infinite values, fewer than 4 usable landmarks
-    with model vertices, or landmarks that are (nearly) collinear.
+    ``weights (68,)``: each landmark's confidence, >= 0 (None: 1 each), for example a detector's
+    per-point confidence; the energy weighs each landmark's squared residual by it. Raises
+    ``LandmarkError`` for a wrong shape, infinite values, bad weights, fewer than 4 usable
+    landmarks with model vertices, or landmarks that are (nearly) collinear.
     """
     from igl_face.landmarks import as_landmarks
 
@@ -442,7 +504,8 @@ def initial_state(
     L.setflags(write=False)
     size = _image_size(image_size, name)
     corr = fixed_correspondences(model)
-    usable = np.isfinite(L[:, 0]) & (corr >= 0)
+    conf = _confidence(weights, name)
+    usable = np.isfinite(L[:, 0]) & (corr >= 0) & (conf > 0)
     k = int(usable.sum())
     if k < 4:
         raise LandmarkError(
@@ -460,12 +523,28 @@ def initial_state(
         raise ModelError(
             f"model '{model.name}': the model vertices of the {k} usable landmarks are collinear"
         )
-    weights = np.where(usable, 1.0, 0.0)
+    weights = np.where(usable, conf, 0.0)
     corr = np.where(usable, corr, -1)
     c = contour_landmarks()
     corr[c] = -1
+    # outline landmarks have no vertex yet: their weight holds the confidence until a contour stage
+    weights[c] = np.where(np.isfinite(L[c, 0]), conf[c], 0.0)
     p, q = model.n_identity, model.n_expression
     return FitState(model, L, size, None, np.zeros(p), np.zeros(q), corr, weights)
+
+
+def _confidence(weights: Any, name: str) -> np.ndarray:
+    if weights is None:
+        return np.ones(68)
+    try:
+        w = np.array(weights, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise LandmarkError(f"{name}: weights must be 68 numbers >= 0") from None
+    if w.size != 68 or not np.isfinite(w).all() or (w < 0).any():
+        raise LandmarkError(f"{name}: weights must be 68 finite numbers >= 0 (got {w.size} values)")
+    if not (w > 0).any():
+        raise LandmarkError(f"{name}: every landmark weight is 0")
+    return w
 
 
 def _result(s: FitState, iterations: int, converged: bool, history: Sequence[dict],
@@ -499,6 +578,9 @@ def fit(
     tolerance: float = 1e-2,
     noise: float | None = None,
     noise_px: float | None = None,
+    weights: Any = None,
+    loss: str = "squared",
+    loss_scale: float | None = None,
 ) -> FitResult:
     """Fit the morphable model to the 68 ibug landmarks of one photo.
 
@@ -515,6 +597,11 @@ def fit(
         Model's vertices by about 0.01 mm from the fully converged fit
     noise, noise_px : the landmark noise for every stage that has it (a fraction of the model's
         eye-corner distance, or pixels)
+    weights : (68,) float >= 0, each landmark's confidence (a detector's, ``Detection.
+        ibug68_confidence()``), multiplying its term of the energy; None: 1 each
+    loss : ``"squared"``, ``"huber"`` or ``"tukey"``: the robust losses lower the weight of
+        landmarks whose residual is large against the others' (outliers, a detector's misses), by
+        iteratively reweighted least squares (``robust_weights``); ``loss_scale`` their threshold
 
     Returns
     -------
@@ -525,9 +612,9 @@ def fit(
     fitter = make_fitter(
         model, camera=camera, contour=contour, expression=expression, identity=identity,
         refine=refine, max_iterations=max_iterations, tolerance=tolerance, noise=noise,
-        noise_px=noise_px,
+        noise_px=noise_px, loss=loss, loss_scale=loss_scale,
     )
-    state = initial_state(landmarks, image_size, model)
+    state = initial_state(landmarks, image_size, model, weights=weights)
     fit_cache(model)
     with _single_thread():
         (state,), history, converged, times = fitter.run([state])
@@ -549,9 +636,13 @@ def fit_multi(
     tolerance: float = 1e-2,
     noise: float | None = None,
     noise_px: float | None = None,
+    weights_list: Sequence[Any] | None = None,
+    loss: str = "squared",
+    loss_scale: float | None = None,
 ) -> MultiFitResult:
     """Fit one identity shared by several photos of one person, with a camera and an expression
-    per photo. Arguments as ``fit``; ``landmarks_list`` and ``image_sizes`` have one entry per photo.
+    per photo. Arguments as ``fit``; ``landmarks_list``, ``image_sizes`` and ``weights_list`` (each
+    entry as ``fit``'s ``weights``) have one entry per photo.
     """
     t0 = time.perf_counter()
     if isinstance(landmarks_list, (str, np.ndarray)) or len(landmarks_list) == 0:
@@ -564,10 +655,13 @@ def fit_multi(
     fitter = make_fitter(
         model, camera=camera, contour=contour, expression=expression, identity=identity,
         refine=refine, max_iterations=max_iterations, tolerance=tolerance, noise=noise,
-        noise_px=noise_px,
+        noise_px=noise_px, loss=loss, loss_scale=loss_scale,
     )
-    states = [initial_state(lm, sz, model, name=f"landmarks[{i}]")
-              for i, (lm, sz) in enumerate(zip(landmarks_list, sizes, strict=False))]
+    wl = [None] * n if weights_list is None else list(weights_list)
+    if len(wl) != n:
+        raise LandmarkError(f"fit_multi: {n} landmark sets but {len(wl)} weight sets")
+    states = [initial_state(lm, sz, model, name=f"landmarks[{i}]", weights=w)
+              for i, (lm, sz, w) in enumerate(zip(landmarks_list, sizes, wl, strict=False))]
     fit_cache(model)
     with _single_thread():
         states, history, converged, times = fitter.run(states)

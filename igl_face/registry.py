@@ -1,4 +1,5 @@
-"""The plugin registry: every deformer, fitter stage and model loader, found by kind and name.
+"""The plugin registry: every deformer, fitter stage, model loader and landmark detector, found by
+kind and name.
 
 Plugins are discovered through ``importlib.metadata`` entry points, one group per kind
 (``igl_face.deformer``, ``igl_face.camera``, ...). The built-in plugins register through the
@@ -27,6 +28,7 @@ KINDS: dict[str, str] = {
     "identity": "fitter stage: solve the identity coefficients (shared across views)",
     "refine": "fitter stage: jointly refine camera and coefficients",
     "model": "morphable model loaders",
+    "detector": "landmark detectors: faces and their landmarks in a photo",
 }
 
 

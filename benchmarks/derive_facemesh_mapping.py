@@ -1,0 +1,150 @@
+"""Derive the FaceMesh (468) -> ibug-68 mapping from geometry, and print it as the table of
+``igl_face.detection``.
+
+    IGL_FACE_DATA=/work/shared/data python benchmarks/derive_facemesh_mapping.py [--photos a,b,c]
+        [--leave-one-out]
+
+For each photo: the Surrey Face Model is fitted to the photo's ibug annotations (``igl_face.fit``,
+the default stages), and FaceMesh runs on the photo (the ``mediapipe`` detector). Each inner ibug
+point's fitted model vertex, projected into the photo, falls in one triangle of the Delaunay
+triangulation of the 468 FaceMesh points: its barycentric coordinates there are the point's blend.
+Each jaw point (ibug 1-17, the face's silhouette) is the nearest point of FaceMesh's face oval
+below the eyes, a blend of the two oval points around it. The per-photo blends (468-vectors
+summing to 1) are averaged over the photos, weights below 0.02 dropped and the rest renormalised.
+The model, not the annotation, gives the target, so that the annotators' scatter is smoothed by
+the model's prior; no point is tuned by hand. The contour stage runs on both sides of the face
+(``sides="both"``), so that every jaw point has a model vertex; the two inner mouth corners
+(ibug 61, 65), which have no vertex in the Surrey Face Model, take the annotation itself.
+
+``--leave-one-out`` prints, for each photo, the error of the mapping derived from the others on it
+(mean distance to the annotations over the outer eye-corner distance, per group), the honest
+estimate of how the table does on a photo it was not derived from.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import numpy as np
+from scipy.spatial import Delaunay
+
+import igl_face as ig
+from igl_face.detection import FACEMESH_OVAL, detect_faces
+from igl_face.image import image_size, read_image
+from igl_face.landmarks import load_landmarks
+
+PHOTOS = ("image_0010.png", "einstein.jpg", "takeo.ppm")
+GROUPS = {"jaw": range(17), "brows": range(17, 27), "nose": range(27, 36), "eyes": range(36, 48),
+          "mouth": range(48, 68)}
+# The oval below the eye line: from the face's left temple (454 is level with the eyes) over the
+# chin to the right temple (234); the forehead part is never an ibug jaw point.
+_START, _END = FACEMESH_OVAL.index(454), FACEMESH_OVAL.index(234)
+JAW_OVAL = FACEMESH_OVAL[_START : _END + 1]
+
+
+def photo_data(name: str, data: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Annotations (68,2), fitted model projections (68,2) and FaceMesh points (468,2) of a photo."""
+    img = read_image(os.path.join(data, "faces", name))
+    ann = load_landmarks(os.path.join(data, "faces", os.path.splitext(name)[0] + ".pts"))
+    r = ig.fit(ann, image_size(img), contour=("model-contour", {"sides": "both"}))
+    faces = detect_faces(img)
+    if not faces:
+        raise SystemExit(f"{name}: no face detected")
+    target = np.asarray(r.projected).copy()
+    missing = ~np.isfinite(target).all(axis=1)
+    target[missing] = ann[missing]
+    return ann, target, faces[0].landmarks
+
+
+def blends(target: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """``(68,468)``: the blend of FaceMesh points ``P`` that reproduces each ``target`` point."""
+    W = np.zeros((68, P.shape[0]))
+    tri = Delaunay(P)
+    for i in range(17, 68):
+        s = int(tri.find_simplex(target[i]))
+        if s < 0:
+            raise SystemExit(f"ibug {i + 1}: its model point lies outside the FaceMesh points")
+        T = tri.transform[s]
+        b = T[:2] @ (target[i] - T[2])
+        W[i, tri.simplices[s]] = [b[0], b[1], 1.0 - b.sum()]
+    loop = np.array(JAW_OVAL)
+    A, B = P[loop[:-1]], P[loop[1:]]
+    for i in range(17):
+        d = B - A
+        t = np.clip(((target[i] - A) * d).sum(1) / (d * d).sum(1), 0.0, 1.0)
+        q = A + t[:, None] * d
+        j = int(np.argmin(((q - target[i]) ** 2).sum(1)))
+        W[i, loop[j]] += 1.0 - t[j]
+        W[i, loop[j + 1]] += t[j]
+    return W
+
+
+def average(Ws: list[np.ndarray], drop: float = 0.02) -> np.ndarray:
+    W = np.mean(Ws, axis=0)
+    W[np.abs(W) < drop] = 0.0
+    return W / W.sum(1, keepdims=True)
+
+
+def errors(W: np.ndarray, ann: np.ndarray, P: np.ndarray) -> np.ndarray:
+    eye = float(np.linalg.norm(ann[36] - ann[45]))
+    return np.linalg.norm(W @ P - ann, axis=1) / eye
+
+
+def table(W: np.ndarray) -> str:
+    """The table as Python source, lines within 100 characters."""
+    import textwrap
+
+    rows = []
+    for i in range(68):
+        nz = np.flatnonzero(W[i])
+        items = " ".join(f"({j}, {W[i, j]:.4f})," for j in nz)
+        lines = textwrap.wrap(f"({items}),", 92)
+        lines[0] = f"{lines[0]}  # ibug {i + 1}" if len(lines) == 1 else f"# ibug {i + 1}\n    {lines[0]}"
+        rows.append("    " + "\n        ".join(lines))
+    return ("FACEMESH_TO_IBUG68: tuple[tuple[tuple[int, float], ...], ...] = (\n" + "\n".join(rows)
+            + "\n)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--photos", default=",".join(PHOTOS))
+    ap.add_argument("--leave-one-out", action="store_true")
+    args = ap.parse_args(argv)
+    data = os.environ.get("IGL_FACE_DATA")
+    if not data:
+        print("set IGL_FACE_DATA to the shared data folder", file=sys.stderr)
+        return 2
+    names = args.photos.split(",")
+    got = {n: photo_data(n, data) for n in names}
+    Ws = {n: blends(fitted, P) for n, (ann, fitted, P) in got.items()}
+    W = average(list(Ws.values()))
+    # reliability: inverse variance of each point's blend against the fitted model point
+    res = np.array([np.linalg.norm(W @ P - fitted, axis=1) / np.linalg.norm(ann[36] - ann[45])
+                    for ann, fitted, P in got.values()])
+    s_i = np.sqrt((res**2).mean(0))
+    s = float(np.median(s_i[17:]))
+    rel = np.clip((s / np.maximum(s_i, 1e-9)) ** 2, 0.1, 1.0)
+    print(table(W))
+    import textwrap
+
+    body = textwrap.fill(", ".join(f"{v:.3f}" for v in rel), 96, initial_indent="    ",
+                         subsequent_indent="    ")
+    print(f"FACEMESH_IBUG68_RELIABILITY: tuple[float, ...] = (\n{body},\n)")
+    print("\n# mapped error / outer eye-corner distance (mapping from every photo listed)")
+    for n, (ann, _f, P) in got.items():
+        e = errors(W, ann, P)
+        print(f"# {n:16s} all {e.mean():.4f}  inner {e[17:].mean():.4f}  "
+              + "  ".join(f"{g} {e[list(ix)].mean():.4f}" for g, ix in GROUPS.items()))
+    if args.leave_one_out and len(names) > 1:
+        print("# leave one out (mapping from the other photos)")
+        for n, (ann, _f, P) in got.items():
+            e = errors(average([Ws[m] for m in names if m != n]), ann, P)
+            print(f"# {n:16s} all {e.mean():.4f}  inner {e[17:].mean():.4f}  "
+                  + "  ".join(f"{g} {e[list(ix)].mean():.4f}" for g, ix in GROUPS.items()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

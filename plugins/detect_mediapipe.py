@@ -1,0 +1,422 @@
+"""The ``mediapipe`` landmark detector: BlazeFace face detection, then the 468-point FaceMesh.
+
+Google MediaPipe's models, run with LiteRT (``ai-edge-litert``, the TensorFlow Lite runtime)
+alone, written from their published descriptions (the model cards and the calculator options of
+MediaPipe's face-detection and face-landmark graphs):
+
+1. **BlazeFace** (Bazarevsky et al., "BlazeFace: Sub-millisecond Neural Face Detection on Mobile
+   GPUs", 2019). The photo is letterboxed (scaled to fit, aspect kept, zero borders) into the
+   model's square input, RGB in [-1, 1]. Each output row belongs to an SSD anchor
+   (``anchor_centres``): 16 regressors (box centre offset and size, then 6 keypoints: the eyes,
+   the nose tip, the mouth centre, the ear tragions) in input pixels relative to the anchor's
+   centre, and a logit. Rows whose sigmoid score passes ``min_score`` are merged by weighted
+   non-maximum suppression (``weighted_nms``): every box overlapping the best remaining one by
+   more than ``nms_threshold`` (intersection over union) is averaged into it, weighted by score.
+   The short-range model (128x128, faces within about 2 m) runs first; the full-range model
+   (192x192, small or distant faces) runs when it finds none (``models="auto"``).
+2. **FaceMesh** (Kartynnik et al., "Real-time Facial Surface Geometry from Monocular Video on
+   Mobile GPUs", 2019). Each face's region is the detection box's centre, a square of 1.5 times
+   its longer side, turned so that the line between the eye keypoints is horizontal
+   (``face_crop``). That region is resampled to 192x192, RGB in [0, 1]; the model returns 468
+   points ``(x, y, z)`` in crop pixels and a face-presence logit. The points are mapped back into
+   the photo through the crop's transform. With ``refine_crop`` the region is taken a second time
+   from the first pass's points (the eye corners for the angle, their bounding box for the size),
+   as the face-mesh graph does from one video frame to the next, which centres the face better
+   than the detector's box.
+
+Pixel coordinates follow the project's convention: x to the right, y down, the origin at the
+top-left corner of the top-left pixel (a pixel's centre is at ``(j + 0.5, i + 0.5)``).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from igl_face.detection import (
+    DETECTOR_MODEL_FILES,
+    Detection,
+    Detector,
+    detector_model_dir,
+    image_for_detection,
+)
+from igl_face.errors import IglFaceError, ModelError, PluginError
+
+SHORT_RANGE = {
+    "file": "face_detection_short_range.tflite",
+    "input_size": 128,
+    "strides": (8, 16, 16, 16),
+    "interpolated": True,
+}
+"""BlazeFace short range: four anchor layers (strides 8, 16, 16, 16), two anchors per layer and
+cell (aspect ratio 1 and the interpolated scale): 16x16x2 + 8x8x6 = 896 anchors."""
+
+FULL_RANGE = {
+    "file": "face_detection_full_range.tflite",
+    "input_size": 192,
+    "strides": (4,),
+    "interpolated": False,
+}
+"""BlazeFace full range: one anchor layer of stride 4, one anchor per cell: 48x48 = 2304 anchors."""
+
+MESH_FILE = "face_landmark.tflite"
+MESH_INPUT = 192
+N_KEYPOINTS = 6
+EYE_KEYPOINTS = (0, 1)
+"""BlazeFace keypoints 0 and 1: the subject's right eye (image left) and left eye."""
+MESH_EYE_CORNERS = (33, 263)
+"""FaceMesh points at the subject's right and left outer eye corners (the tracking angle)."""
+CROP_SCALE = 1.5
+
+
+# ---- BlazeFace: anchors, decoding, suppression ----------------------------------------------
+def anchor_centres(input_size: int, strides: tuple[int, ...], interpolated: bool = True) -> np.ndarray:
+    """``(n,2) float64``: SSD anchor centres ``(x, y)`` in [0, 1] of the model's square input.
+
+    Consecutive layers of one stride share a feature map of ``ceil(input_size / stride)`` cells a
+    side; each cell holds, for each of those layers, one anchor of aspect ratio 1 and, if
+    ``interpolated``, one more of the interpolated scale. BlazeFace uses fixed-size anchors, so
+    only the centres matter: the cell centre ``((x + 0.5) / w, (y + 0.5) / h)``. Anchors are
+    ordered by feature map, then by row, column and anchor, as the model's outputs are.
+    """
+    out = []
+    i = 0
+    while i < len(strides):
+        j = i
+        while j < len(strides) and strides[j] == strides[i]:
+            j += 1
+        per_cell = (j - i) * (2 if interpolated else 1)
+        cells = math.ceil(input_size / strides[i])
+        c = (np.arange(cells, dtype=np.float64) + 0.5) / cells
+        yy, xx = np.meshgrid(c, c, indexing="ij")
+        xy = np.stack([xx.ravel(), yy.ravel()], axis=1)
+        out.append(np.repeat(xy, per_cell, axis=0))
+        i = j
+    return np.concatenate(out, axis=0)
+
+
+def decode_boxes(raw: np.ndarray, anchors: np.ndarray, input_size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes and keypoints of BlazeFace's regressors, in [0, 1] input coordinates.
+
+    Parameters
+    ----------
+    raw : (n,16) float regressors: centre offset ``(dx, dy)``, size ``(w, h)``, then 6 keypoint
+        offsets ``(dx, dy)``, all in input pixels, offsets relative to the anchor's centre
+    anchors : (n,2) anchor centres in [0, 1] (``anchor_centres``)
+    input_size : the model's input side in pixels
+
+    Returns ``boxes (n,4) float64`` as ``(x0, y0, x1, y1)`` and ``keypoints (n,6,2) float64``.
+    """
+    r = np.asarray(raw, np.float64) / float(input_size)
+    centre = r[:, 0:2] + anchors
+    half = 0.5 * r[:, 2:4]
+    boxes = np.concatenate([centre - half, centre + half], axis=1)
+    kp = r[:, 4 : 4 + 2 * N_KEYPOINTS].reshape(-1, N_KEYPOINTS, 2) + anchors[:, None, :]
+    return boxes, kp
+
+
+def sigmoid_scores(logits: np.ndarray) -> np.ndarray:
+    """``(n,) float64`` scores ``1 / (1 + exp(-clip(logit, -100, 100)))``."""
+    z = np.clip(np.asarray(logits, np.float64).reshape(-1), -100.0, 100.0)
+    return 1.0 / (1.0 + np.exp(-z))
+
+
+def box_iou(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """``(n,)``: intersection over union of ``box (4,)`` with each of ``boxes (n,4)`` (x0,y0,x1,y1)."""
+    lo = np.maximum(box[:2], boxes[:, :2])
+    hi = np.minimum(box[2:], boxes[:, 2:])
+    inter = np.prod(np.clip(hi - lo, 0.0, None), axis=1)
+    area = np.prod(np.clip(box[2:] - box[:2], 0.0, None))
+    areas = np.prod(np.clip(boxes[:, 2:] - boxes[:, :2], 0.0, None), axis=1)
+    union = area + areas - inter
+    return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+
+
+def weighted_nms(
+    boxes: np.ndarray, keypoints: np.ndarray, scores: np.ndarray, threshold: float = 0.3
+) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """Weighted non-maximum suppression (BlazeFace's "blending" variant).
+
+    Repeatedly takes the highest-scoring remaining box; every remaining box whose intersection
+    over union with it exceeds ``threshold`` (the box itself included) is removed and averaged
+    into it, boxes and keypoints weighted by their scores. The merged detection keeps the best
+    score. Returns ``[(box (4,), keypoints (k,2), score)]``, best first.
+    """
+    order = np.argsort(-np.asarray(scores, np.float64), kind="stable")
+    boxes, keypoints, scores = boxes[order], keypoints[order], np.asarray(scores, np.float64)[order]
+    out = []
+    alive = np.ones(len(order), bool)
+    for i in range(len(order)):
+        if not alive[i]:
+            continue
+        cand = np.flatnonzero(alive)
+        group = cand[box_iou(boxes[i], boxes[cand]) > threshold]
+        group = np.union1d(group, [i])
+        w = scores[group] / scores[group].sum()
+        out.append((w @ boxes[group], np.tensordot(w, keypoints[group], axes=1), float(scores[i])))
+        alive[group] = False
+    return out
+
+
+# ---- geometry of the model inputs ------------------------------------------------------------
+def letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """The photo scaled to fit a ``size`` square (aspect kept, centred, zero borders).
+
+    Returns ``square (size,size,3) uint8`` and ``A (2,3)``, the affine map from the square's
+    pixel coordinates to the photo's (both with the top-left-corner origin): ``p = A @ [u, v, 1]``.
+    Downscaling uses pixel-area averaging, so small inputs do not alias.
+    """
+    h, w = image.shape[:2]
+    k = size / max(w, h)
+    nw, nh = max(1, round(w * k)), max(1, round(h * k))
+    interp = cv2.INTER_AREA if k < 1 else cv2.INTER_LINEAR
+    small = cv2.resize(image, (nw, nh), interpolation=interp)
+    ox, oy = (size - nw) // 2, (size - nh) // 2
+    out = np.zeros((size, size, 3), np.uint8)
+    out[oy : oy + nh, ox : ox + nw] = small
+    kx, ky = w / nw, h / nh
+    return out, np.array([[kx, 0.0, -ox * kx], [0.0, ky, -oy * ky]])
+
+
+def face_crop(centre: np.ndarray, side: float, angle: float, size: int = MESH_INPUT) -> np.ndarray:
+    """``A (2,3)``: the affine map from a ``size`` square crop's pixel coordinates to the photo's.
+
+    The crop is a square of ``side`` photo pixels centred at ``centre (2,)``, its x axis along
+    ``(cos angle, sin angle)`` in the photo (y down, so a positive angle turns clockwise on
+    screen): ``p = centre + side * ((u / size - 1/2) ex + (v / size - 1/2) ey)``.
+    """
+    c, s = math.cos(angle), math.sin(angle)
+    k = side / size
+    R = np.array([[c, -s], [s, c]]) * k
+    t = np.asarray(centre, np.float64) - R @ np.array([size / 2.0, size / 2.0])
+    return np.column_stack([R, t])
+
+
+def warp_crop(image: np.ndarray, A: np.ndarray, size: int) -> np.ndarray:
+    """``(size,size,3) uint8``: the photo resampled through ``A`` (``face_crop``), zero outside.
+
+    OpenCV indexes pixel centres at integers, the project's coordinates put them at half
+    integers: the map OpenCV receives is ``T(-1/2) A T(+1/2)``. A crop much smaller than its
+    region is resampled from an area-averaged copy of the photo, so that it does not alias.
+    """
+    k = math.hypot(A[0, 0], A[1, 0])
+    src = image
+    f = int(k / 1.5)
+    if f >= 2:
+        h, w = image.shape[:2]
+        sw, sh = max(1, round(w / f)), max(1, round(h / f))
+        src = cv2.resize(image, (sw, sh), interpolation=cv2.INTER_AREA)
+        A = np.diag([sw / w, sh / h]) @ A
+    M = A.copy()
+    M[:, 2] += A[:, :2] @ np.array([0.5, 0.5]) - 0.5
+    return cv2.warpAffine(src, M, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def apply_affine(A: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """``(..., 2)``: points ``xy (..., 2)`` mapped by ``A (2,3)``."""
+    return xy @ A[:, :2].T + A[:, 2]
+
+
+# ---- the runtime -----------------------------------------------------------------------------
+def _litert() -> Any:
+    try:
+        from ai_edge_litert.interpreter import Interpreter
+    except ImportError:
+        raise PluginError(
+            "detector plugin 'mediapipe' needs the LiteRT runtime: pip install \"igl-face[detect]\" "
+            "(the ai-edge-litert package; wheels exist for Python 3.10-3.13)"
+        ) from None
+    return Interpreter
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@functools.lru_cache(maxsize=8)
+def _interpreter(path: str, threads: int) -> Any:
+    """One LiteRT interpreter per model file and thread count, for the whole process."""
+    Interpreter = _litert()
+    p = Path(path)
+    want = DETECTOR_MODEL_FILES[p.name]
+    if _sha256(p) != want:
+        raise ModelError(f"{path}: SHA-256 mismatch (expected {want}); the model file is corrupted or "
+                         "not the pinned one: run igl-face fetch-model detector")
+    try:
+        it = Interpreter(model_path=path, num_threads=threads)
+        it.allocate_tensors()
+    except (ValueError, RuntimeError) as exc:
+        raise ModelError(f"{path}: LiteRT cannot load the model: {exc}") from None
+    return it
+
+
+class _Model:
+    """A loaded model: its interpreter and tensor indices, by output shape."""
+
+    def __init__(self, path: Path, threads: int) -> None:
+        self.it = _interpreter(os.fspath(path), threads)
+        self.input = self.it.get_input_details()[0]["index"]
+        self.outputs = sorted(self.it.get_output_details(), key=lambda d: -int(np.prod(d["shape"])))
+
+    def __call__(self, x: np.ndarray) -> list[np.ndarray]:
+        self.it.set_tensor(self.input, x[None].astype(np.float32, copy=False))
+        self.it.invoke()
+        return [self.it.get_tensor(d["index"]) for d in self.outputs]
+
+
+class MediaPipe(Detector):
+    """Google MediaPipe's BlazeFace detector and 468-point FaceMesh, with LiteRT (offline).
+
+    Parameters
+    ----------
+    models : ``"auto"`` (short-range model, then full-range when it finds no face), ``"short"``,
+        ``"full"`` or ``"both"`` (every face either finds, merged)
+    min_score : BlazeFace score threshold (0.5, as MediaPipe)
+    nms_threshold : intersection over union above which detections are merged (0.3)
+    min_presence : FaceMesh face-presence threshold; detections below it are dropped (0.5)
+    refine_crop : take the FaceMesh region a second time from the first pass's points
+    max_faces : at most this many faces, largest first (None: every face)
+    threads : LiteRT threads (1: the machine's cores are shared)
+    model_dir : folder of the ``.tflite`` files (None: ``IGL_FACE_DATA/detector``, then the cache)
+    """
+
+    name = "mediapipe"
+    scheme = "facemesh468"
+    capabilities = frozenset({"facemesh468", "multi_face", "rotation"})
+
+    def __init__(
+        self,
+        *,
+        models: str = "auto",
+        min_score: float = 0.5,
+        nms_threshold: float = 0.3,
+        min_presence: float = 0.5,
+        refine_crop: bool = True,
+        max_faces: int | None = None,
+        threads: int = 1,
+        model_dir: str | None = None,
+    ) -> None:
+        self.models = models
+        self.min_score = min_score
+        self.nms_threshold = nms_threshold
+        self.min_presence = min_presence
+        self.refine_crop = refine_crop
+        self.max_faces = max_faces
+        self.threads = threads
+        self.model_dir = model_dir
+
+    # -- availability and models --
+    @classmethod
+    def unavailable(cls) -> str | None:
+        try:
+            _litert()
+        except IglFaceError as exc:
+            return str(exc)
+        if detector_model_dir() is None:
+            return ("the detector's model files are not found under IGL_FACE_DATA/detector or the cache: "
+                    "run igl-face fetch-model detector")
+        return None
+
+    def _model(self, file: str) -> _Model:
+        folder = Path(self.model_dir) if self.model_dir else detector_model_dir()
+        if folder is None or not (folder / file).is_file():
+            where = os.fspath(folder / file) if folder else f"detector/{file}"
+            raise ModelError(f"{where}: the detector's model file is missing; "
+                             "run igl-face fetch-model detector (or set IGL_FACE_DATA)")
+        return _Model(folder / file, int(self.threads))
+
+    # -- the two stages --
+    def find_faces(self, rgb: np.ndarray, spec: dict) -> list[tuple[np.ndarray, np.ndarray, float]]:
+        """BlazeFace on an RGB uint8 photo: ``[(box (4,), keypoints (6,2), score)]`` in photo pixels."""
+        n = spec["input_size"]
+        model = self._model(spec["file"])
+        square, A = letterbox(rgb, n)
+        x = square.astype(np.float32) * np.float32(1 / 127.5) - np.float32(1.0)
+        raw, logits = model(x)
+        anchors = _anchors(n, spec["strides"], spec["interpolated"])
+        scores = sigmoid_scores(logits)
+        keep = np.flatnonzero(scores >= self.min_score)
+        if keep.size == 0:
+            return []
+        boxes, kp = decode_boxes(raw.reshape(-1, 4 + 2 * N_KEYPOINTS)[keep], anchors[keep], n)
+        out = []
+        for box, k, s in weighted_nms(boxes, kp, scores[keep], self.nms_threshold):
+            corners = apply_affine(A, box.reshape(2, 2) * n).ravel()
+            out.append((corners, apply_affine(A, k * n), s))
+        return out
+
+    def face_mesh(self, rgb: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, float]:
+        """FaceMesh on the crop ``A`` (``face_crop``): ``(468,3)`` photo pixels (z in x's unit,
+        smaller nearer the camera) and the face-presence score."""
+        model = self._model(MESH_FILE)
+        crop = warp_crop(rgb, A, MESH_INPUT)
+        pts, flag = model(crop.astype(np.float32) * np.float32(1 / 255.0))
+        P = pts.reshape(-1, 3).astype(np.float64)
+        xy = apply_affine(A, P[:, :2])
+        z = P[:, 2] * math.hypot(A[0, 0], A[1, 0])
+        return np.column_stack([xy, z]), float(sigmoid_scores(flag)[0])
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        ranges = {"auto": ("short",), "short": ("short",), "full": ("full",), "both": ("short", "full")}
+        if self.models not in ranges:
+            raise PluginError(f"detector plugin 'mediapipe': models must be auto, short, full or both, "
+                              f"not {self.models!r}")
+        rgb = image_for_detection(image)
+        faces: list[tuple[np.ndarray, np.ndarray, float]] = []
+        for r in ranges[self.models]:
+            faces += self.find_faces(rgb, SHORT_RANGE if r == "short" else FULL_RANGE)
+        if not faces and self.models == "auto":
+            faces = self.find_faces(rgb, FULL_RANGE)
+        if len(ranges[self.models]) > 1 and faces:
+            b = np.array([f[0] for f in faces])
+            faces = weighted_nms(b, np.array([f[1] for f in faces]), np.array([f[2] for f in faces]),
+                                 self.nms_threshold)
+        out = []
+        for box, kp, score in faces:
+            d = self._mesh_detection(rgb, box, kp, score)
+            if d is not None:
+                out.append(d)
+        out.sort(key=lambda d: -d.area)
+        return out[: self.max_faces] if self.max_faces is not None else out
+
+    def _mesh_detection(self, rgb: np.ndarray, box: np.ndarray, kp: np.ndarray,
+                        score: float) -> Detection | None:
+        eyes = kp[list(EYE_KEYPOINTS)]
+        angle = math.atan2(eyes[1, 1] - eyes[0, 1], eyes[1, 0] - eyes[0, 0])
+        centre = 0.5 * (box[:2] + box[2:])
+        side = CROP_SCALE * float(max(box[2] - box[0], box[3] - box[1]))
+        P, presence = self.face_mesh(rgb, face_crop(centre, side, angle))
+        if self.refine_crop and presence >= self.min_presence:
+            P, presence = self.face_mesh(rgb, _crop_from_points(P[:, :2]))
+        if presence < self.min_presence:
+            return None
+        return Detection(box=box, score=score, landmarks=P[:, :2], scheme=self.scheme,
+                         confidence=np.full(P.shape[0], presence), depth=P[:, 2], keypoints=kp)
+
+
+def _crop_from_points(xy: np.ndarray) -> np.ndarray:
+    """The FaceMesh crop from a previous pass's points: the angle of the outer eye corners, the
+    centre and longer side of the points' bounding box in that rotated frame, times 1.5."""
+    a, b = xy[list(MESH_EYE_CORNERS)]
+    angle = math.atan2(b[1] - a[1], b[0] - a[0])
+    c, s = math.cos(angle), math.sin(angle)
+    R = np.array([[c, s], [-s, c]])  # photo -> rotated frame
+    q = xy @ R.T
+    lo, hi = q.min(axis=0), q.max(axis=0)
+    centre = R.T @ (0.5 * (lo + hi))
+    return face_crop(centre, CROP_SCALE * float(max(hi - lo)), angle)
+
+
+@functools.lru_cache(maxsize=4)
+def _anchors(n: int, strides: tuple[int, ...], interpolated: bool) -> np.ndarray:
+    a = anchor_centres(n, strides, interpolated)
+    a.setflags(write=False)
+    return a
