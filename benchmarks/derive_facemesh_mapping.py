@@ -1,5 +1,5 @@
 """Derive the FaceMesh (468) -> ibug-68 mapping from geometry, and print it as the table of
-``igl_face.detection``.
+``igl_face.image.detection``.
 
     IGL_FACE_DATA=/work/shared/data python benchmarks/derive_facemesh_mapping.py [--photos a,b,c]
         [--leave-one-out]
@@ -31,9 +31,9 @@ import numpy as np
 from scipy.spatial import Delaunay
 
 import igl_face as ig
-from igl_face.detection import FACEMESH_OVAL, detect_faces
+from igl_face.fitting.landmarks import load_landmarks
 from igl_face.image import image_size, read_image
-from igl_face.landmarks import load_landmarks
+from igl_face.image.detection import FACEMESH_OVAL, detect_faces
 
 PHOTOS = ("image_0010.png", "einstein.jpg", "takeo.ppm")
 GROUPS = {"jaw": range(17), "brows": range(17, 27), "nose": range(27, 36), "eyes": range(36, 48),

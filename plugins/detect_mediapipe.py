@@ -40,14 +40,14 @@ from typing import Any
 import cv2
 import numpy as np
 
-from igl_face.detection import (
+from igl_face.errors import IglFaceError, ModelError, PluginError
+from igl_face.image.detection import (
     DETECTOR_MODEL_FILES,
     Detection,
     Detector,
     detector_model_dir,
     image_for_detection,
 )
-from igl_face.errors import IglFaceError, ModelError, PluginError
 
 SHORT_RANGE = {
     "file": "face_detection_short_range.tflite",
