@@ -282,6 +282,8 @@ def _blend_matrix(table: Sequence[Sequence[tuple[int, float]]], n: int) -> np.nd
     for i, row in enumerate(table):
         for j, w in row:
             W[i, j] += w
+    if len(table):
+        W /= W.sum(axis=1, keepdims=True)  # the table's 4-digit weights, summing to 1 exactly
     W.setflags(write=False)
     return W
 
@@ -329,7 +331,7 @@ def to_ibug68_confidence(confidence: np.ndarray, scheme: str) -> np.ndarray:
     c = np.asarray(confidence, np.float64).reshape(-1)
     if c.shape != (s.n_points,):
         raise LandmarkError(f"{scheme}: expected {s.n_points} confidences, got {c.size}")
-    return c.copy() if s.to_ibug68 is None else (s.to_ibug68 @ c) * s.reliability
+    return c.copy() if s.to_ibug68 is None else np.clip((s.to_ibug68 @ c) * s.reliability, 0.0, 1.0)
 
 
 # ---- using a detector ------------------------------------------------------------------------
