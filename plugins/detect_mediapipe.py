@@ -35,7 +35,7 @@ import hashlib
 import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
@@ -48,6 +48,7 @@ from igl_face.image.detection import (
     detector_model_dir,
     image_for_detection,
 )
+from igl_face.plugin import Param
 
 SHORT_RANGE = {
     "file": "face_detection_short_range.tflite",
@@ -290,6 +291,20 @@ class MediaPipe(Detector):
 
     name = "mediapipe"
     scheme = "facemesh468"
+    schema: ClassVar[dict[str, Param]] = {
+        "models": Param(str, "which BlazeFace models run (auto: short range, then full range if no face)",
+                        choices=("auto", "short", "full", "both")),
+        "min_score": Param(float, "BlazeFace score threshold", low=0.0, high=1.0),
+        "nms_threshold": Param(float, "intersection over union above which detections merge",
+                               low=0.0, high=1.0),
+        "min_presence": Param(float, "FaceMesh face-presence threshold", low=0.0, high=1.0),
+        "refine_crop": Param(bool, "take the FaceMesh region again from the first pass's points"),
+        "max_faces": Param(int, "at most this many faces, largest first (None: all)", low=1,
+                           optional=True),
+        "threads": Param(int, "LiteRT threads", low=1, high=64),
+        "model_dir": Param(str, "folder of the .tflite files (None: IGL_FACE_DATA/detector, then the "
+                           "cache)", optional=True),
+    }
     capabilities = frozenset({"facemesh468", "multi_face", "rotation"})
 
     def __init__(
