@@ -30,10 +30,13 @@ top-left corner of the top-left pixel (a pixel's centre is at ``(j + 0.5, i + 0.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import math
 import os
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -252,11 +255,31 @@ def _interpreter(path: str, threads: int) -> Any:
         raise ModelError(f"{path}: SHA-256 mismatch (expected {want}); the model file is corrupted or "
                          "not the pinned one: run igl-face fetch-model detector")
     try:
-        it = Interpreter(model_path=path, num_threads=threads)
-        it.allocate_tensors()
+        with _quiet_stderr():
+            it = Interpreter(model_path=path, num_threads=threads)
+            it.allocate_tensors()
     except (ValueError, RuntimeError) as exc:
         raise ModelError(f"{path}: LiteRT cannot load the model: {exc}") from None
     return it
+
+
+@contextlib.contextmanager
+def _quiet_stderr() -> Iterator[None]:
+    """Silence the runtime's native start-up banner (``INFO: Created TensorFlow Lite XNNPACK
+    delegate``), written to file descriptor 2 by C++; Python exceptions still carry the errors."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 class _Model:

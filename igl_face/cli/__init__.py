@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "igl_face.cli.mesh",
     "igl_face.cli.deform",
     "igl_face.cli.fit",
+    "igl_face.cli.detect",
     "igl_face.cli.model",
     "igl_face.cli.apps",
 )

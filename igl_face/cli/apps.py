@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from igl_face.cli.detect import DEFAULT_DETECTOR, add_detector_option, photo_landmarks
 from igl_face.cli.params import plugin_params
 from igl_face.errors import HandleError, IglFaceError, PluginError
 from igl_face.files import refuse_overwrite, write_text
@@ -24,9 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "(which region was replaced).",
     )
     p.add_argument("--source", required=True, metavar="IMG", help="photo the mouth comes from")
-    p.add_argument("--source-landmarks", required=True, metavar="PTS", help="its 68 ibug landmarks")
+    p.add_argument("--source-landmarks", metavar="PTS", help="its 68 ibug landmarks (default: detected)")
     p.add_argument("--target", required=True, metavar="IMG", help="photo whose mouth is replaced")
-    p.add_argument("--target-landmarks", required=True, metavar="PTS", help="its 68 ibug landmarks")
+    p.add_argument("--target-landmarks", metavar="PTS", help="its 68 ibug landmarks (default: detected)")
     p.add_argument("--out", required=True, metavar="OUT.png", help="the result (target's size and mode)")
     p.add_argument("--preview", metavar="PATH", help="also write a before/after picture")
     p.add_argument("--no-expression", action="store_true",
@@ -36,6 +37,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--margin", type=float, default=0.2,
                    help="region margin around the mouth, fraction of the mouth width (default 0.2)")
     p.add_argument("--model", default="sfm", help="morphable model name or .npz file (default: sfm)")
+    add_detector_option(p, face=False)
+    p.add_argument("--source-face", type=int, default=None, metavar="K",
+                   help="without --source-landmarks: the K-th largest face of the source (default: largest)")
+    p.add_argument("--target-face", type=int, default=None, metavar="K",
+                   help="without --target-landmarks: the K-th largest face of the target (default: largest)")
     p.set_defaults(func=run_swap_mouth)
 
     e = sub.add_parser(
@@ -44,7 +50,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "mesh with a deformer plugin and warp the photo by the mesh's motion.",
     )
     e.add_argument("--image", required=True, metavar="IMG")
-    e.add_argument("--landmarks", required=True, metavar="PTS")
+    e.add_argument("--landmarks", metavar="PTS", help="its 68 ibug landmarks (default: detected)")
     e.add_argument("--drag", required=True, action="append", metavar="X0,Y0:X1,Y1",
                    help="move the face point under pixel (X0,Y0) to (X1,Y1); repeatable")
     e.add_argument("--anchor", action="append", default=[], metavar="X,Y",
@@ -57,14 +63,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the edited photo; with --method all, OUT-<method>.png per deformer")
     e.add_argument("--preview", metavar="PATH", help="also write original, edited and handles side by side")
     e.add_argument("--model", default="sfm", help="morphable model name or .npz file (default: sfm)")
+    add_detector_option(e)
     e.set_defaults(func=run_edit)
 
 
-def _load_inputs(image: str, landmarks: str) -> tuple[np.ndarray, np.ndarray]:
-    from igl_face.fitting.landmarks import load_landmarks
+def _load_inputs(image: str, landmarks: str | None, detector: str = DEFAULT_DETECTOR,
+                 face: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The photo and its landmarks: read from ``landmarks``, or detected when it is None."""
     from igl_face.image import read_image
 
-    return read_image(image), load_landmarks(landmarks)
+    img = read_image(image)
+    return img, photo_landmarks(img, image, landmarks, detector, face)[0]
 
 
 def side_file(out: str | os.PathLike[str]) -> Path:
@@ -77,12 +86,12 @@ def run_swap_mouth(args: argparse.Namespace) -> int:
     from igl_face.fitting.model_io import load_model
     from igl_face.image import write_image
 
-    inputs = (args.source, args.source_landmarks, args.target, args.target_landmarks)
+    inputs = [p for p in (args.source, args.source_landmarks, args.target, args.target_landmarks) if p]
     outs = [args.out, side_file(args.out)] + ([args.preview] if args.preview else [])
     for o in outs:
         refuse_overwrite(o, *inputs)
-    src, src_lm = _load_inputs(args.source, args.source_landmarks)
-    tgt, tgt_lm = _load_inputs(args.target, args.target_landmarks)
+    src, src_lm = _load_inputs(args.source, args.source_landmarks, args.detector, args.source_face)
+    tgt, tgt_lm = _load_inputs(args.target, args.target_landmarks, args.detector, args.target_face)
     model = load_model(args.model)
     res = swap_mouth(src, src_lm, tgt, tgt_lm, model=model, carry_expression=not args.no_expression,
                      blend=args.blend, margin=args.margin)
@@ -156,8 +165,8 @@ def run_edit(args: argparse.Namespace) -> int:
     params = plugin_params("deformer", args.method, args.param) if args.method != "all" else {}
     outs = method_outputs(args.out, methods)
     for o in [*outs.values(), *([args.preview] if args.preview else [])]:
-        refuse_overwrite(o, args.image, args.landmarks)
-    img, lm = _load_inputs(args.image, args.landmarks)
+        refuse_overwrite(o, *[p for p in (args.image, args.landmarks) if p])
+    img, lm = _load_inputs(args.image, args.landmarks, args.detector, args.face)
     model = load_model(args.model)
     fit = fit_photo(img, lm, model)
     results = {}

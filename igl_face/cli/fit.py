@@ -2,8 +2,12 @@
 
 ::
 
-    igl-face fit --image IMG --landmarks PTS --out DIR [--model sfm] [--contour convex-hull] ...
-    igl-face fit-multi --image A --landmarks A.pts --image B --landmarks B.pts --out DIR
+    igl-face fit --image IMG [--landmarks PTS] --out DIR [--model sfm] [--contour convex-hull] ...
+    igl-face fit-multi --image A [--landmarks A.pts] --image B [--landmarks B.pts] --out DIR
+
+Without ``--landmarks`` the landmarks are detected in the photo (``--detector``, default
+``mediapipe``; the largest face, or ``--face K``), each weighted by the detector's confidence and
+fitted with the Huber loss (``--loss``), and the overlay marks them as detected (orange crosses).
 
 ``fit`` writes ``DIR/mesh.obj`` (the fitted shape in model space), ``DIR/fit.json`` (camera,
 coefficients, per-landmark residuals, iterations, timings) and ``DIR/overlay.png`` (the photo with
@@ -56,8 +60,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         action = "append" if multi else "store"
         p.add_argument("--image", required=True, action=action, metavar="IMG", help="photo")
-        p.add_argument("--landmarks", required=True, action=action, metavar="PTS",
-                       help="its 68 ibug landmarks (.pts, .ljson, .json, .csv)")
+        p.add_argument("--landmarks", action=action, metavar="PTS",
+                       help="its 68 ibug landmarks (.pts, .ljson, .json, .csv); without it they are detected"
+                       + (" (give it for every photo or for none)" if multi else ""))
+        from igl_face.cli.detect import add_detector_option
+
+        add_detector_option(p)
+        p.add_argument("--loss", choices=("squared", "huber", "tukey"), default=None,
+                       help="landmark loss (default: huber for detected landmarks, squared for given ones)")
         p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
         p.add_argument("--model", default="sfm", help="model name or .npz path (default: sfm)")
         for kind in STAGE_KINDS:
@@ -97,24 +107,29 @@ def _options(args: argparse.Namespace, model: object) -> dict:
     return {**stages, "max_iterations": args.max_iterations, "tolerance": args.tolerance, "noise": args.noise}
 
 
-def _prepare(args: argparse.Namespace, images: list[str], landmarks: list[str]) -> tuple[Path, list, list]:
-    from igl_face.fitting.landmarks import load_landmarks
-    from igl_face.image import image_size, read_image
+def _loss(args: argparse.Namespace, detected: bool) -> str:
+    return args.loss if args.loss is not None else ("huber" if detected else "squared")
 
-    if len(images) != len(landmarks):
+
+def _prepare(args: argparse.Namespace, images: list[str],
+             landmarks: list[str] | None) -> tuple[Path, list, list, list, bool]:
+    """``(out, images, landmarks, weights, detected)``; landmarks detected when none are given."""
+    from igl_face.cli.detect import photo_landmarks
+    from igl_face.image import read_image
+
+    if landmarks is not None and len(images) != len(landmarks):
         raise IglFaceError(
-            f"{len(images)} --image but {len(landmarks)} --landmarks; give one of each per photo"
+            f"{len(images)} --image but {len(landmarks)} --landmarks; give one of each per photo, "
+            "or none to detect them"
         )
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise IglFaceError(f"--out {args.out!r} exists and is not a folder")
     imgs = [read_image(p) for p in images]
-    lms = [load_landmarks(p) for p in landmarks]
-    for p, img, lm in zip(images, imgs, lms, strict=True):
-        from igl_face.fitting.landmarks import check_landmarks_in_image
-
-        check_landmarks_in_image(lm, image_size(img), name=os.fspath(p))
-    return out, imgs, lms
+    given = landmarks if landmarks is not None else [None] * len(images)
+    got = [photo_landmarks(img, p, lp, args.detector, args.face)
+           for p, img, lp in zip(images, imgs, given, strict=True)]
+    return out, imgs, [g[0] for g in got], [g[1] for g in got], landmarks is None
 
 
 def _outputs(out: Path, names: list[str], inputs: list[str]) -> list[Path]:
@@ -137,15 +152,19 @@ def run_fit(args: argparse.Namespace) -> int:
     from igl_face.image.overlay import draw_fit
     from igl_face.mesh import save_mesh
 
-    out, (img,), (lm,) = _prepare(args, [args.image], [args.landmarks])
+    given = None if args.landmarks is None else [args.landmarks]
+    out, (img,), (lm,), (w,), detected = _prepare(args, [args.image], given)
     mesh_p, json_p, over_p = _outputs(out, ["mesh.obj", "fit.json", "overlay.png"],
-                                      [args.image, args.landmarks])
+                                      [args.image, *(given or [])])
     model = _load_model(args.model)
-    r = fit(lm, image_size(img), model=model, **_options(args, model))
+    r = fit(lm, image_size(img), model=model, weights=w, loss=_loss(args, detected), **_options(args, model))
     save_mesh(r.mesh, mesh_p)
-    d = {"image_path": os.fspath(args.image), "landmarks_path": os.fspath(args.landmarks), **r.to_dict()}
+    d = {"image_path": os.fspath(args.image),
+         "landmarks_path": None if detected else os.fspath(args.landmarks),
+         **({"landmarks_detector": args.detector, "landmark_weights": w.tolist()} if detected else {}),
+         **r.to_dict()}
     write_text(json_p, json.dumps(d, indent=1))
-    write_image(over_p, draw_fit(img, r))
+    write_image(over_p, draw_fit(img, r, detected=detected))
     print(f"fit {args.image}: {r.iterations} iterations ({'converged' if r.converged else 'not converged'}), "
           f"rms residual {r.rms_residual:.2f} px, {1e3 * r.timings['total']:.1f} ms -> {out}")
     return 0
@@ -157,21 +176,25 @@ def run_multi(args: argparse.Namespace) -> int:
     from igl_face.image.overlay import draw_fit
     from igl_face.mesh import save_mesh
 
-    out, imgs, lms = _prepare(args, args.image, args.landmarks)
+    out, imgs, lms, ws, detected = _prepare(args, args.image, args.landmarks)
     n = len(imgs)
     names = ["mesh.obj", "fit.json", *(f"mesh_{k}.obj" for k in range(n)),
              *(f"overlay_{k}.png" for k in range(n))]
-    paths = _outputs(out, names, [*args.image, *args.landmarks])
+    paths = _outputs(out, names, [*args.image, *(args.landmarks or [])])
     model = _load_model(args.model)
-    r = fit_multi(lms, [image_size(i) for i in imgs], model=model, **_options(args, model))
+    r = fit_multi(lms, [image_size(i) for i in imgs], model=model, weights_list=ws,
+                  loss=_loss(args, detected), **_options(args, model))
     save_mesh(model.mesh(r.identity), paths[0])
     d = r.to_dict()
     for k, v in enumerate(d["views"]):
-        v["image_path"], v["landmarks_path"] = os.fspath(args.image[k]), os.fspath(args.landmarks[k])
+        v["image_path"] = os.fspath(args.image[k])
+        v["landmarks_path"] = None if detected else os.fspath(args.landmarks[k])
+        if detected:
+            v["landmarks_detector"] = args.detector
     write_text(paths[1], json.dumps(d, indent=1))
     for k, (img, v) in enumerate(zip(imgs, r.views, strict=True)):
         save_mesh(v.mesh, paths[2 + k])
-        write_image(paths[2 + n + k], draw_fit(img, v))
+        write_image(paths[2 + n + k], draw_fit(img, v, detected=detected))
     rms = ", ".join(f"{v.rms_residual:.2f}" for v in r.views)
     print(f"fit-multi {n} photos: {r.iterations} iterations, rms residuals {rms} px -> {out}")
     return 0
