@@ -1,0 +1,183 @@
+"""Landmark detection benchmark: accuracy on the shared photos, faceless photos, robust fitting, speed.
+
+    IGL_FACE_DATA=/work/shared/data python benchmarks/detect.py [--detector mediapipe] [--repeat 20]
+        [--seeds 10]
+
+Tables (errors are mean distances divided by the annotations' outer eye-corner distance):
+
+1. detection: per shared photo, the error of the 68 mapped points against the annotations, overall,
+   for the 51 inner points and per group (jaw, brows, nose, eyes, mouth).
+2. fitting: per photo, the landmark error (the fitted model's projected landmarks against the
+   annotations) of a fit to the annotations and of a fit to the detected landmarks (confidence
+   weights, Huber loss), and their ratio.
+3. faceless photos (a flat colour, noise, a shaded mesh rendering, the photos' own background):
+   the number of faces found.
+4. robust loss: 10% of the annotations (7 points) moved 30 px in random directions, ``--seeds``
+   draws per photo; the fit's landmark error against the clean annotations, per loss.
+5. speed: one 1280x1024 photo, one face (image_0010.png): the detector stage (letterbox,
+   BlazeFace, decoding, suppression) and the mesh stage (crops, FaceMesh, back-projection), medians
+   of ``--repeat`` runs after a warm-up, against the baseline of the same run: the bare LiteRT
+   invocations of the same models on the same tensors (``invoke`` only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+import igl_face as ig
+from igl_face.fitting.landmarks import load_landmarks
+from igl_face.image import image_size, read_image
+from igl_face.image.detection import create_detector, image_for_detection
+from igl_face.registry import registry
+from igl_face.testing.detector import faceless_images
+
+PHOTOS = ("image_0010.png", "einstein.jpg", "takeo.ppm")
+GROUPS = {"jaw": range(17), "brows": range(17, 27), "nose": range(27, 36), "eyes": range(36, 48),
+          "mouth": range(48, 68)}
+
+
+def _err(points: np.ndarray, ann: np.ndarray) -> np.ndarray:
+    e = np.linalg.norm(points - ann, axis=1) / np.linalg.norm(ann[36] - ann[45])
+    return e
+
+
+def _photos(data: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    out = {}
+    for n in PHOTOS:
+        img = read_image(os.path.join(data, "faces", n))
+        ann = load_landmarks(os.path.join(data, "faces", os.path.splitext(n)[0] + ".pts"))
+        out[n] = (img, ann)
+    return out
+
+
+def accuracy(det: object, photos: dict) -> dict:
+    print("1. detected landmarks vs annotations (mean distance / outer eye-corner distance)")
+    print(f"{'photo':16s} {'faces':>5s} {'all 68':>7s} {'inner51':>7s} "
+          + " ".join(f"{g:>6s}" for g in GROUPS))
+    found = {}
+    for n, (img, ann) in photos.items():
+        faces = det.detect(img)
+        if not faces:
+            print(f"{n:16s} {0:5d}  no face")
+            continue
+        d = faces[0]
+        e = _err(d.ibug68(), ann)
+        found[n] = d
+        print(f"{n:16s} {len(faces):5d} {e.mean():7.4f} {e[17:].mean():7.4f} "
+              + " ".join(f"{e[list(ix)].mean():6.4f}" for ix in GROUPS.values()))
+    return found
+
+
+def fitting(found: dict, photos: dict) -> None:
+    print("\n2. fit landmark error vs annotations: fit to annotations, fit to detected landmarks")
+    print(f"{'photo':16s} {'annotated':>9s} {'detected':>9s} {'ratio':>6s}")
+    for n, d in found.items():
+        img, ann = photos[n]
+        size = image_size(img)
+        ra = ig.fit(ann, size)
+        rd = ig.fit(d.ibug68(), size, weights=d.ibug68_confidence(), loss="huber")
+        ea, ed = np.nanmean(_err(ra.projected, ann)), np.nanmean(_err(rd.projected, ann))
+        print(f"{n:16s} {ea:9.4f} {ed:9.4f} {ed / ea:6.2f}")
+
+
+def faceless(det: object, photos: dict) -> None:
+    print("\n3. photos without a face: faces found")
+    imgs = dict(faceless_images())
+    img, ann = photos["image_0010.png"]
+    x1 = int(ann[:, 0].min()) - 150
+    imgs["image_0010 background (left of the face)"] = np.ascontiguousarray(img[:, : max(x1, 64)])
+    for what, im in imgs.items():
+        print(f"  {what:44s} {len(det.detect(im))}")
+
+
+def robust(photos: dict, seeds: int) -> None:
+    print(f"\n4. robust loss: 7 of 68 annotations moved 30 px, {seeds} draws per photo; fit landmark "
+          "error vs the clean annotations (mean over draws)")
+    losses = ("squared", "huber", "tukey")
+    print(f"{'photo':16s} {'clean':>7s} " + " ".join(f"{x:>8s}" for x in losses))
+    for n, (img, ann) in photos.items():
+        size = image_size(img)
+        clean = np.nanmean(_err(ig.fit(ann, size).projected, ann))
+        errs = {x: [] for x in losses}
+        for s in range(seeds):
+            rng = np.random.default_rng(s)
+            bad = rng.choice(68, 7, replace=False)
+            th = rng.uniform(0, 2 * np.pi, 7)
+            L = ann.copy()
+            L[bad] += 30.0 * np.column_stack([np.cos(th), np.sin(th)])
+            for x in losses:
+                errs[x].append(np.nanmean(_err(ig.fit(L, size, loss=x).projected, ann)))
+        print(f"{n:16s} {clean:7.4f} " + " ".join(f"{np.mean(errs[x]):8.4f}" for x in losses))
+
+
+def speed(det: object, photos: dict, repeat: int) -> None:
+    from igl_face_plugins import detect_mediapipe as mp
+
+    img, _ = photos["image_0010.png"]
+    rgb = image_for_detection(img)
+    print(f"\n5. speed, {img.shape[1]}x{img.shape[0]} photo, one face: median of {repeat} runs, ms")
+    det.detect(img)
+    spec = mp.SHORT_RANGE
+    box, kp, score = det.find_faces(rgb, spec)[0]
+
+    def t(fn: object) -> float:
+        fn()
+        ts = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+        return 1e3 * statistics.median(ts)
+
+    blaze = det._model(spec["file"])
+    mesh = det._model(mp.MESH_FILE)
+    x128 = np.zeros((128, 128, 3), np.float32)
+    x192 = np.zeros((192, 192, 3), np.float32)
+    t_det = t(lambda: det.find_faces(rgb, spec))
+    t_mesh = t(lambda: det._mesh_detection(rgb, box, kp, score))
+    t_all = t(lambda: det.detect(img))
+    b_det = t(lambda: blaze(x128))
+    b_mesh = t(lambda: (mesh(x192), mesh(x192)) if det.refine_crop else mesh(x192))
+    print(f"{'stage':28s} {'ours':>7s} {'invoke only':>11s} {'overhead':>8s}")
+    print(f"{'detection (BlazeFace)':28s} {t_det:7.2f} {b_det:11.2f} {t_det - b_det:8.2f}")
+    passes = 2 if det.refine_crop else 1
+    print(f"{f'mesh (FaceMesh x{passes})':28s} {t_mesh:7.2f} {b_mesh:11.2f} {t_mesh - b_mesh:8.2f}")
+    print(f"{'detect() total':28s} {t_all:7.2f} {b_det + b_mesh:11.2f} {t_all - b_det - b_mesh:8.2f}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--detector", default="mediapipe")
+    ap.add_argument("--repeat", type=int, default=20)
+    ap.add_argument("--seeds", type=int, default=10)
+    args = ap.parse_args(argv)
+    data = os.environ.get("IGL_FACE_DATA")
+    if not data:
+        print("set IGL_FACE_DATA to the shared data folder", file=sys.stderr)
+        return 2
+    why = registry.get("detector", args.detector).unavailable()
+    if why:
+        print(f"detector {args.detector}: {why}", file=sys.stderr)
+        return 2
+    det = create_detector(args.detector)
+    photos = _photos(data)
+    t0 = time.perf_counter()
+    det.detect(photos["image_0010.png"][0])
+    print(f"first detect() in this process (loads the models): {1e3 * (time.perf_counter() - t0):.1f} ms\n")
+    found = accuracy(det, photos)
+    fitting(found, photos)
+    faceless(det, photos)
+    robust(photos, args.seeds)
+    if args.detector == "mediapipe":
+        speed(det, photos, args.repeat)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,235 @@
+"""The mediapipe detector's algorithm on hand-made inputs (no runtime, no model files, no data):
+SSD anchors, box decoding, weighted non-maximum suppression, the letterbox and crop transforms and
+their pixel convention; the facemesh468 -> ibug68 mapping table; image validation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from igl_face_plugins.detect_mediapipe import (
+    FULL_RANGE,
+    SHORT_RANGE,
+    anchor_centres,
+    apply_affine,
+    box_iou,
+    decode_boxes,
+    face_crop,
+    letterbox,
+    sigmoid_scores,
+    warp_crop,
+    weighted_nms,
+)
+
+from igl_face.errors import ImageError, LandmarkError
+from igl_face.image.detection import (
+    DETECTOR_MODEL_FILES,
+    FACEMESH_OVAL,
+    FACEMESH_TO_IBUG68,
+    SCHEMES,
+    Detection,
+    image_for_detection,
+    to_ibug68,
+    to_ibug68_confidence,
+)
+
+
+# ---- anchors ---------------------------------------------------------------------------------
+def test_short_range_anchors():
+    a = anchor_centres(128, SHORT_RANGE["strides"], SHORT_RANGE["interpolated"])
+    assert a.shape == (896, 2)
+    # stride 8: a 16x16 grid, 2 anchors per cell, row-major
+    np.testing.assert_allclose(a[0], [0.5 / 16, 0.5 / 16])
+    np.testing.assert_allclose(a[1], a[0])
+    np.testing.assert_allclose(a[2], [1.5 / 16, 0.5 / 16])
+    np.testing.assert_allclose(a[32], [0.5 / 16, 1.5 / 16])
+    # three stride-16 layers share one 8x8 grid: 6 anchors per cell
+    np.testing.assert_allclose(a[512:518], np.tile([0.5 / 8, 0.5 / 8], (6, 1)))
+    np.testing.assert_allclose(a[518], [1.5 / 8, 0.5 / 8])
+    np.testing.assert_allclose(a[-1], [7.5 / 8, 7.5 / 8])
+
+
+def test_full_range_anchors():
+    a = anchor_centres(192, FULL_RANGE["strides"], FULL_RANGE["interpolated"])
+    assert a.shape == (2304, 2)
+    np.testing.assert_allclose(a[0], [0.5 / 48, 0.5 / 48])
+    np.testing.assert_allclose(a[1], [1.5 / 48, 0.5 / 48])
+    np.testing.assert_allclose(a[48], [0.5 / 48, 1.5 / 48])
+
+
+# ---- decoding --------------------------------------------------------------------------------
+def test_decode_against_hand_made_anchors():
+    anchors = np.array([[0.25, 0.5], [0.75, 0.25]])
+    raw = np.zeros((2, 16))
+    raw[0, :4] = [10, -5, 20, 30]                 # centre offset (10, -5) px, size 20 x 30 px
+    raw[0, 4:16] = np.arange(12)                  # keypoint offsets 0..11 px
+    raw[1, :4] = [0, 0, 50, 50]
+    boxes, kp = decode_boxes(raw, anchors, 100)
+    np.testing.assert_allclose(boxes[0], [0.25, 0.30, 0.45, 0.60])  # centre (0.35, 0.45)
+    np.testing.assert_allclose(boxes[1], [0.50, 0.00, 1.00, 0.50])
+    np.testing.assert_allclose(kp[0], np.arange(12).reshape(6, 2) / 100 + [0.25, 0.5])
+    np.testing.assert_allclose(kp[1], np.tile([0.75, 0.25], (6, 1)))
+
+
+def test_scores():
+    s = sigmoid_scores(np.array([[0.0], [1000.0], [-1000.0], [2.0]]))
+    np.testing.assert_allclose(s, [0.5, 1 / (1 + math.exp(-100)), 1 / (1 + math.exp(100)),
+                                   1 / (1 + math.exp(-2))])
+
+
+def test_iou():
+    b = np.array([0.0, 0.0, 2.0, 2.0])
+    others = np.array([[1.0, 0.0, 3.0, 2.0], [2.0, 2.0, 3.0, 3.0], [0.0, 0.0, 2.0, 2.0], [5, 5, 5, 5]])
+    np.testing.assert_allclose(box_iou(b, others), [2 / 6, 0.0, 1.0, 0.0])
+
+
+def test_weighted_nms_blends_overlapping_and_keeps_separate():
+    boxes = np.array([[0.0, 0.0, 1.0, 1.0],      # best
+                      [5.0, 5.0, 6.0, 6.0],      # separate
+                      [0.1, 0.0, 1.1, 1.0],      # IoU 0.9/1.1 with the best: merged into it
+                      [0.6, 0.0, 1.6, 1.0]])     # IoU 0.4/1.6 = 0.25 < 0.3: its own detection
+    kp = np.stack([np.full((6, 2), v) for v in (1.0, 7.0, 2.0, 3.0)])
+    scores = np.array([0.9, 0.8, 0.6, 0.55])
+    out = weighted_nms(boxes, kp, scores, 0.3)
+    assert [round(s, 6) for _, _, s in out] == [0.9, 0.8, 0.55]
+    box, k, _ = out[0]
+    np.testing.assert_allclose(box, (0.9 * boxes[0] + 0.6 * boxes[2]) / 1.5)
+    np.testing.assert_allclose(k, np.full((6, 2), (0.9 * 1 + 0.6 * 2) / 1.5))
+    np.testing.assert_allclose(out[1][0], boxes[1])
+    np.testing.assert_allclose(out[2][0], boxes[3])
+    # the best box absorbs the fourth too when the threshold is lower
+    assert len(weighted_nms(boxes, kp, scores, 0.2)) == 2
+
+
+def test_weighted_nms_is_order_independent():
+    rng = np.random.default_rng(3)
+    c = rng.uniform(0, 1, (30, 2))
+    boxes = np.concatenate([c - 0.1, c + 0.1], axis=1)
+    kp = rng.uniform(0, 1, (30, 6, 2))
+    scores = rng.uniform(0.5, 1, 30)
+    p = rng.permutation(30)
+    a, b = weighted_nms(boxes, kp, scores), weighted_nms(boxes[p], kp[p], scores[p])
+    assert len(a) == len(b)
+    for (ba, ka, sa), (bb, kb, sb) in zip(a, b, strict=True):
+        np.testing.assert_allclose(ba, bb)
+        np.testing.assert_allclose(ka, kb)
+        assert sa == sb
+
+
+# ---- transforms and the pixel convention -----------------------------------------------------
+def test_letterbox_maps_square_to_photo():
+    img = np.zeros((100, 200, 3), np.uint8)
+    img[:, :100] = 200                                  # the left half bright
+    square, A = letterbox(img, 128)
+    assert square.shape == (128, 128, 3)
+    # 200x100 -> 128x64, centred vertically: rows 32..95 hold the photo, the rest is border
+    assert (square[:32] == 0).all() and (square[96:] == 0).all()
+    assert (square[40:90, 5:60] == 200).all() and (square[40:90, 70:120] == 0).all()
+    np.testing.assert_allclose(apply_affine(A, np.array([[0.0, 32.0], [128.0, 96.0], [64, 64]])),
+                               [[0, 0], [200, 100], [100, 50]])
+
+
+def test_crop_puts_a_pixel_where_the_transform_says():
+    img = np.zeros((80, 120, 3), np.uint8)
+    img[40, 70] = 255                                   # pixel centre (70.5, 40.5)
+    A = face_crop(np.array([60.0, 40.0]), 64.0, 0.0, size=64)
+    crop = warp_crop(img, A, 64)
+    assert crop[32, 42, 0] == 255 and crop[:, :, 0].sum() == 255
+    np.testing.assert_allclose(apply_affine(A, np.array([42.5, 32.5])), [70.5, 40.5])
+    # turned by 90 degrees: the crop's x axis along the photo's y (down)
+    A = face_crop(np.array([60.0, 40.0]), 64.0, math.pi / 2, size=64)
+    crop = warp_crop(img, A, 64)
+    assert crop[21, 32, 0] == 255 and crop[:, :, 0].sum() == 255
+    np.testing.assert_allclose(apply_affine(A, np.array([32.5, 21.5])), [70.5, 40.5])
+
+
+def test_crop_of_a_large_region_averages_instead_of_aliasing():
+    img = np.zeros((400, 400, 3), np.uint8)
+    img[::2] = 255                                      # one-pixel stripes
+    A = face_crop(np.array([200.0, 200.0]), 384.0, 0.0, size=48)
+    crop = warp_crop(img, A, 48).astype(float)
+    # sampled point-wise, the stripes would give 0 or 255 (std ~127); averaged, about mid-grey
+    assert abs(crop[8:40, 8:40].mean() - 127.5) < 5 and crop[8:40, 8:40].std() < 30
+
+
+# ---- images ----------------------------------------------------------------------------------
+def test_image_for_detection_layouts():
+    g = np.arange(64 * 64, dtype=np.uint8).reshape(64, 64)
+    rgb = image_for_detection(g)
+    assert rgb.shape == (64, 64, 3) and (rgb[:, :, 1] == g).all()
+    np.testing.assert_array_equal(image_for_detection(g.astype(np.uint16) * 257), rgb)
+    np.testing.assert_array_equal(image_for_detection(np.dstack([rgb, np.zeros_like(g)])), rgb)
+    np.testing.assert_array_equal(image_for_detection(rgb / 255.0), rgb)
+
+
+@pytest.mark.parametrize(("bad", "match"), [
+    ("not an array", "expected an image array"),
+    (np.zeros((4, 4, 3), np.uint8), "too small"),
+    (np.zeros((64, 64, 2), np.uint8), "expected"),
+    (np.full((64, 64), 2.0), r"values in \[0, 1\]"),
+    (np.full((64, 64), np.nan), "NaN"),
+    (np.zeros((64, 64), np.int32), "uint8 or uint16"),
+    (np.zeros((64, 64), bool), "uint8 or uint16"),
+])
+def test_image_for_detection_errors(bad, match):
+    with pytest.raises(ImageError, match=match):
+        image_for_detection(bad)
+
+
+# ---- the mapping -----------------------------------------------------------------------------
+def test_mapping_table_is_well_formed():
+    assert len(FACEMESH_TO_IBUG68) == 68
+    W = SCHEMES["facemesh468"].to_ibug68
+    assert W.shape == (68, 468) and (W >= 0).all()
+    np.testing.assert_allclose(W.sum(axis=1), 1.0, atol=1e-12)
+    oval = set(FACEMESH_OVAL)
+    for i, row in enumerate(FACEMESH_TO_IBUG68):
+        idx = [j for j, _ in row]
+        assert len(idx) == len(set(idx)) and all(0 <= j < 468 for j in idx), f"ibug {i + 1}"
+        if i < 17:
+            assert set(idx) <= oval, f"jaw point ibug {i + 1} must blend face-oval points"
+    rel = SCHEMES["facemesh468"].reliability
+    assert rel.shape == (68,) and ((rel > 0) & (rel <= 1)).all()
+    # the chin (ibug 9) is FaceMesh's chin point (152); the two eyes' blends share no point
+    assert W[8].argmax() == 152
+    right_eye, left_eye = set(np.flatnonzero(W[36:42].sum(0))), set(np.flatnonzero(W[42:48].sum(0)))
+    assert right_eye and left_eye and not right_eye & left_eye
+
+
+def test_mapping_applies_the_blends():
+    rng = np.random.default_rng(0)
+    P = rng.uniform(0, 500, (468, 2))
+    L = to_ibug68(P, "facemesh468")
+    for i in (0, 8, 30, 36, 48, 67):
+        want = sum(w * P[j] for j, w in FACEMESH_TO_IBUG68[i])
+        np.testing.assert_allclose(L[i], want / sum(w for _, w in FACEMESH_TO_IBUG68[i]))
+    # affine maps commute with blends: the mapping does not depend on where the face is
+    M = np.array([[0.8, -0.3], [0.4, 1.1]])
+    np.testing.assert_allclose(to_ibug68(P @ M.T + [5, -7], "facemesh468"), L @ M.T + [5, -7])
+    np.testing.assert_array_equal(to_ibug68(L, "ibug68"), L)
+    c = to_ibug68_confidence(np.full(468, 0.8), "facemesh468")
+    np.testing.assert_allclose(c, 0.8 * SCHEMES["facemesh468"].reliability)
+    with pytest.raises(LandmarkError, match=r"expected \(468,2\)"):
+        to_ibug68(P[:100], "facemesh468")
+    with pytest.raises(LandmarkError, match="unknown landmark scheme"):
+        to_ibug68(P, "facemesh999")
+
+
+def test_detection_object():
+    P = np.random.default_rng(1).uniform(0, 100, (468, 2))
+    d = Detection(np.array([0.0, 0, 100, 100]), 0.9, P, "facemesh468", np.ones(468))
+    a = d.ibug68()
+    a[:] = 0
+    assert np.isfinite(d.ibug68()).all() and d.ibug68().any(), "ibug68() must return a copy"
+    assert d.area == 10000
+    doc = d.to_dict(native=True)
+    assert len(doc["landmarks"]) == 68 and len(doc["native"]["landmarks"]) == 468
+
+
+def test_model_checksums_pinned_once():
+    from igl_face.fitting.model_io import SOURCES
+
+    assert SOURCES["detector"]["files"] == DETECTOR_MODEL_FILES
+    assert all(len(v) == 64 for v in DETECTOR_MODEL_FILES.values())
+    assert len(SOURCES["detector"]["wheel"]["sha256"]) == 64
