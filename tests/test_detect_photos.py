@@ -1,0 +1,208 @@
+"""The mediapipe detector end to end on the shared photos, and ``igl-face detect`` / ``fit`` without
+landmarks. Needs the LiteRT runtime (``pip install "igl-face[detect]"``) and the shared data: skipped
+with the reason without them, except under CI (``CI=true``), where that is a failure.
+
+The accuracy bounds here guard against regressions at the levels measured (``benchmarks/detect.py``
+prints the numbers), with a margin; they are not the issue's goals, which the detector does not
+meet on every photo (see the benchmark)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+
+import numpy as np
+import pytest
+from conftest import _under_ci, data_path
+
+import igl_face as ig
+from igl_face.cli import main
+from igl_face.errors import ModelError, PluginError
+from igl_face.fitting.landmarks import load_landmarks
+from igl_face.image import image_size, read_image
+from igl_face.image.detection import DETECTOR_MODEL_FILES, detect_faces, detect_landmarks
+from igl_face.registry import registry
+
+pytestmark = pytest.mark.needs_data
+PHOTOS = ("image_0010.png", "einstein.jpg", "takeo.ppm")
+
+
+@pytest.fixture(scope="module")
+def available():
+    why = registry.get("detector", "mediapipe").unavailable()
+    if why:
+        if _under_ci():
+            pytest.fail(f"CI must run the detector: {why}")
+        pytest.skip(why)
+
+
+def _photo(name):
+    img = read_image(data_path(f"faces/{name}"))
+    ann = load_landmarks(data_path(f"faces/{name.rsplit('.', 1)[0]}.pts"))
+    return img, ann
+
+
+def _err(lm, ann):
+    return np.linalg.norm(lm - ann, axis=1) / np.linalg.norm(ann[36] - ann[45])
+
+
+def test_shared_model_files_match_their_pins():
+    d = data_path("detector")
+    for name, sha in DETECTOR_MODEL_FILES.items():
+        assert hashlib.sha256((d / name).read_bytes()).hexdigest() == sha, name
+    readme = data_path("README.md").read_text()
+    assert all(sha in readme for sha in DETECTOR_MODEL_FILES.values())
+
+
+@pytest.mark.parametrize("name", PHOTOS)
+def test_detects_the_face_of_each_shared_photo(available, name):
+    img, ann = _photo(name)
+    faces = detect_faces(img)
+    assert len(faces) == 1
+    e = _err(faces[0].ibug68(), ann)
+    assert e.mean() < 0.085 and e[17:].mean() < 0.08, (e.mean(), e[17:].mean())
+    assert e[36:48].mean() < 0.085 and e[48:68].mean() < 0.075
+    box = faces[0].box
+    assert (box[:2] <= ann.min(0) + 0.2 * np.ptp(ann, axis=0)).all()
+    assert (box[2:] >= ann.max(0) - 0.2 * np.ptp(ann, axis=0)).all()
+
+
+@pytest.mark.parametrize("name", PHOTOS)
+def test_fit_from_detected_landmarks_near_the_annotated_fit(available, name):
+    img, ann = _photo(name)
+    lm, conf, _ = detect_landmarks(img)
+    size = image_size(img)
+    ea = np.nanmean(_err(ig.fit(ann, size).projected, ann))
+    ed = np.nanmean(_err(ig.fit(lm, size, weights=conf, loss="huber").projected, ann))
+    assert ed < 2.1 * ea, (ea, ed)
+    # the weights and the robust loss do not make it worse than a plain fit of the same points
+    plain = np.nanmean(_err(ig.fit(lm, size).projected, ann))
+    assert ed <= plain + 1e-3
+
+
+def test_model_loaded_once_per_process(available):
+    from igl_face_plugins import detect_mediapipe as mp
+
+    img, _ = _photo("takeo.ppm")
+    mp.MediaPipe().detect(img)
+    before = mp._interpreter.cache_info()
+    mp.MediaPipe(min_score=0.6).detect(img)
+    after = mp._interpreter.cache_info()
+    assert after.misses == before.misses and after.hits > before.hits
+
+
+def test_corrupted_or_missing_model_file(available, tmp_path):
+    from igl_face_plugins import detect_mediapipe as mp
+
+    src = data_path("detector")
+    for f in DETECTOR_MODEL_FILES:
+        shutil.copy(src / f, tmp_path / f)
+    data = bytearray((tmp_path / "face_landmark.tflite").read_bytes())
+    data[5000] ^= 0xFF
+    (tmp_path / "face_landmark.tflite").write_bytes(bytes(data))
+    img, _ = _photo("takeo.ppm")
+    with pytest.raises(ModelError, match=r"face_landmark\.tflite: SHA-256 mismatch.*fetch-model detector"):
+        mp.MediaPipe(model_dir=str(tmp_path)).detect(img)
+    (tmp_path / "face_detection_short_range.tflite").unlink()
+    with pytest.raises(ModelError, match="model file is missing; run igl-face fetch-model detector"):
+        mp.MediaPipe(model_dir=str(tmp_path)).detect(img)
+
+
+def test_missing_runtime_says_what_to_install(monkeypatch, tmp_path, capsys):
+    import sys
+
+    from igl_face_plugins import detect_mediapipe as mp
+
+    monkeypatch.setitem(sys.modules, "ai_edge_litert", None)
+    monkeypatch.setitem(sys.modules, "ai_edge_litert.interpreter", None)
+    assert 'pip install "igl-face[detect]"' in mp.MediaPipe.unavailable()
+    with pytest.raises(PluginError, match=r'pip install "igl-face\[detect\]"'):
+        mp._litert()
+    mp._interpreter.cache_clear()
+    img = data_path("faces/takeo.ppm")
+    assert main(["detect", str(img), "--out", str(tmp_path / "x.pts")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("igl-face: error:") and "igl-face[detect]" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "x.pts").exists()
+    mp._interpreter.cache_clear()
+
+
+# ---- the command line ------------------------------------------------------------------------
+def test_cli_detect_outputs(available, tmp_path, capsys):
+    img = data_path("faces/image_0010.png")
+    _, ann = _photo("image_0010.png")
+    assert main(["detect", str(img)]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("version: 1\nn_points: 68\n{")
+    pts = tmp_path / "a.pts"
+    assert main(["detect", str(img), "--out", str(pts), "--preview", str(tmp_path / "p.png")]) == 0
+    lm = load_landmarks(pts)
+    assert _err(lm, ann).mean() < 0.085
+    prev = read_image(tmp_path / "p.png")
+    assert prev.shape[:2] == read_image(img).shape[:2]
+    js = tmp_path / "a.json"
+    assert main(["detect", str(img), "--out", str(js), "--all-faces"]) == 0
+    doc = json.loads(js.read_text())
+    assert doc["detector"] == "mediapipe" and len(doc["faces"]) == 1
+    f = doc["faces"][0]
+    np.testing.assert_allclose(np.array(f["landmarks"]), lm, atol=1e-5)
+    assert len(f["confidence"]) == 68 and len(f["native"]["landmarks"]) == 468
+    assert main(["detect", str(img), "--out", str(tmp_path / "many.pts"), "--all-faces"]) == 0
+    assert (tmp_path / "many_0.pts").is_file()
+
+
+def test_cli_detect_refusals(available, tmp_path, capsys):
+    img = data_path("faces/takeo.ppm")
+    existing = tmp_path / "takeo.pts"
+    existing.write_text("keep me")
+    assert main(["detect", str(img), "--out", str(existing)]) == 2
+    assert "exists" in capsys.readouterr().err and existing.read_text() == "keep me"
+    assert main(["detect", str(img), "--out", str(existing), "--force"]) == 0
+    assert load_landmarks(existing).shape == (68, 2)
+    flat = tmp_path / "flat.png"
+    ig.image.write_image(flat, np.full((200, 300, 3), 120, np.uint8))
+    capsys.readouterr()
+    assert main(["detect", str(flat), "--out", str(tmp_path / "none.pts")]) == 1
+    assert "no face found" in capsys.readouterr().err and not (tmp_path / "none.pts").exists()
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(b"not a png")
+    assert main(["detect", str(bad)]) == 2
+    assert "not a readable image" in capsys.readouterr().err
+    assert main(["detect", str(img), "--out", str(tmp_path / "x.txt")]) == 2
+    assert main(["detect", str(img), "--face", "3", "--out", str(tmp_path / "y.pts")]) == 2
+    assert "1 face(s) found" in capsys.readouterr().err
+    assert main(["detect", str(img), "--detector", "nope"]) == 2
+    assert "no detector plugin named 'nope'" in capsys.readouterr().err
+
+
+def test_cli_fit_without_landmarks(available, tmp_path, capsys):
+    data_path("sfm/sfm_shape_3448.bin")
+    img = data_path("faces/image_0010.png")
+    out = tmp_path / "fit"
+    assert main(["fit", "--image", str(img), "--out", str(out)]) == 0
+    doc = json.loads((out / "fit.json").read_text())
+    assert doc["landmarks_detector"] == "mediapipe" and doc["landmarks_path"] is None
+    assert len(doc["landmark_weights"]) == 68
+    over = read_image(out / "overlay.png")
+    assert over.shape[:2] == read_image(img).shape[:2]
+    # the overlay marks detected points (orange crosses), not given ones (green dots)
+    given = tmp_path / "given"
+    assert main(["fit", "--image", str(img), "--landmarks", str(data_path("faces/image_0010.pts")),
+                 "--out", str(given)]) == 0
+    g = read_image(given / "overlay.png").astype(int)
+    o = over.astype(int)
+    orange = (o[..., 0] > 230) & (abs(o[..., 1] - 160) < 25) & (o[..., 2] < 40)
+    green = (g[..., 0] < 40) & (g[..., 1] > 200) & (g[..., 2] < 40)
+    assert orange.sum() > 200 and green.sum() > 200
+    assert ((o[..., 0] < 40) & (o[..., 1] > 200) & (o[..., 2] < 40)).sum() < 0.05 * green.sum()
+    multi = tmp_path / "multi"
+    assert main(["fit-multi", "--image", str(img), "--image", str(data_path("faces/takeo.ppm")),
+                 "--out", str(multi)]) == 0
+    assert (multi / "overlay_1.png").is_file()
+    capsys.readouterr()
+    assert main(["fit-multi", "--image", str(img), "--image", str(img), "--landmarks",
+                 str(data_path("faces/image_0010.pts")), "--out", str(tmp_path / "m2")]) == 2
+    assert "give one of each per photo, or none" in capsys.readouterr().err
+    assert main(["fit", "--image", str(img), "--landmarks", str(data_path("faces/image_0010.pts")),
+                 "--face", "1", "--out", str(tmp_path / "f")]) == 2
