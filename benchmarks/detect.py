@@ -143,10 +143,10 @@ def speed(det: object, photos: dict, repeat: int) -> None:
     t_mesh = t(lambda: det._mesh_detection(rgb, box, kp, score))
     t_all = t(lambda: det.detect(img))
     b_det = t(lambda: blaze(x128))
-    b_mesh = t(lambda: (mesh(x192), mesh(x192)) if det.refine_crop else mesh(x192))
+    passes = 1 + det.crop_passes
+    b_mesh = t(lambda: [mesh(x192) for _ in range(passes)])
     print(f"{'stage':28s} {'ours':>7s} {'invoke only':>11s} {'overhead':>8s}")
     print(f"{'detection (BlazeFace)':28s} {t_det:7.2f} {b_det:11.2f} {t_det - b_det:8.2f}")
-    passes = 2 if det.refine_crop else 1
     print(f"{f'mesh (FaceMesh x{passes})':28s} {t_mesh:7.2f} {b_mesh:11.2f} {t_mesh - b_mesh:8.2f}")
     print(f"{'detect() total':28s} {t_all:7.2f} {b_det + b_mesh:11.2f} {t_all - b_det - b_mesh:8.2f}")
 

@@ -53,6 +53,11 @@ _LAZY = {
     "ExpressionStage": "igl_face.fitting.stages",
     "IdentityStage": "igl_face.fitting.stages",
     "RefineStage": "igl_face.fitting.stages",
+    # photos: landmark detection
+    "Detection": "igl_face.image.detection",
+    "Detector": "igl_face.image.detection",
+    "detect_faces": "igl_face.image.detection",
+    "detect_landmarks": "igl_face.image.detection",
     # photo applications
     "swap_mouth": "igl_face.apps.mouth",
     "edit_photo": "igl_face.apps.edit",

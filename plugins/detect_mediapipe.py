@@ -321,7 +321,8 @@ class MediaPipe(Detector):
         "nms_threshold": Param(float, "intersection over union above which detections merge",
                                low=0.0, high=1.0),
         "min_presence": Param(float, "FaceMesh face-presence threshold", low=0.0, high=1.0),
-        "refine_crop": Param(bool, "take the FaceMesh region again from the first pass's points"),
+        "crop_passes": Param(int, "FaceMesh passes after the first, each on the region of the previous "
+                             "pass's points", low=0, high=10),
         "max_faces": Param(int, "at most this many faces, largest first (None: all)", low=1,
                            optional=True),
         "threads": Param(int, "LiteRT threads", low=1, high=64),
@@ -337,7 +338,7 @@ class MediaPipe(Detector):
         min_score: float = 0.5,
         nms_threshold: float = 0.3,
         min_presence: float = 0.5,
-        refine_crop: bool = True,
+        crop_passes: int = 2,
         max_faces: int | None = None,
         threads: int = 1,
         model_dir: str | None = None,
@@ -346,7 +347,7 @@ class MediaPipe(Detector):
         self.min_score = min_score
         self.nms_threshold = nms_threshold
         self.min_presence = min_presence
-        self.refine_crop = refine_crop
+        self.crop_passes = crop_passes
         self.max_faces = max_faces
         self.threads = threads
         self.model_dir = model_dir
@@ -432,7 +433,9 @@ class MediaPipe(Detector):
         centre = 0.5 * (box[:2] + box[2:])
         side = CROP_SCALE * float(max(box[2] - box[0], box[3] - box[1]))
         P, presence = self.face_mesh(rgb, face_crop(centre, side, angle))
-        if self.refine_crop and presence >= self.min_presence:
+        for _ in range(self.crop_passes):
+            if presence < self.min_presence:
+                break
             P, presence = self.face_mesh(rgb, _crop_from_points(P[:, :2]))
         if presence < self.min_presence:
             return None

@@ -20,7 +20,7 @@ import igl_face as ig
 from igl_face.cli import main
 from igl_face.errors import ModelError, PluginError
 from igl_face.fitting.landmarks import load_landmarks
-from igl_face.image import image_size, read_image
+from igl_face.image import image_size, read_image, write_image
 from igl_face.image.detection import DETECTOR_MODEL_FILES, detect_faces, detect_landmarks
 from igl_face.registry import registry
 
@@ -161,7 +161,7 @@ def test_cli_detect_refusals(available, tmp_path, capsys):
     assert main(["detect", str(img), "--out", str(existing), "--force"]) == 0
     assert load_landmarks(existing).shape == (68, 2)
     flat = tmp_path / "flat.png"
-    ig.image.write_image(flat, np.full((200, 300, 3), 120, np.uint8))
+    write_image(flat, np.full((200, 300, 3), 120, np.uint8))
     capsys.readouterr()
     assert main(["detect", str(flat), "--out", str(tmp_path / "none.pts")]) == 1
     assert "no face found" in capsys.readouterr().err and not (tmp_path / "none.pts").exists()
