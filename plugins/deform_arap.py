@@ -21,11 +21,12 @@ from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.arap import ARAP_ENERGIES, arap_scatter, covariances
 from igl_face.deform.handles import Handles
 from igl_face.deform.laplacian import cotangent_weights, cotmatrix, laplacian_form
-from igl_face.deform.quadratic import ConstrainedQuadratic, single_blas_thread
+from igl_face.deform.quadratic import ConstrainedQuadratic
 from igl_face.deform.rotations import METHODS, fit_rotations_sparse, fit_rotations_svd, scatter_rotations
 from igl_face.errors import DeformError, PluginError
 from igl_face.mesh import Mesh
 from igl_face.plugin import Param
+from igl_face.threads import single_blas_thread
 
 MAX_ITERATIONS = 100_000
 """The most local/global iterations one solve may be asked for."""
@@ -124,16 +125,16 @@ class PreparedArap(PreparedDeformation):
         h = self.handles
         vi = self._vertex
         if vi.any():
-            U[h.vertices[vi, 0]] = targets[vi]
+            U[h.vertex_ids[vi, 0]] = targets[vi]
         if not vi.all():
             surf = ~vi
             disp = targets[surf] - h.points(self._V0)[surf]
-            idx = h.vertices[surf].ravel()
+            idx = h.vertex_ids[surf].ravel()
             wsum = np.bincount(idx, minlength=len(U)).astype(float)
             moved = np.zeros_like(U)
             np.add.at(moved, idx, np.repeat(disp, 3, axis=0))
             keep = np.ones(len(U), bool)
-            keep[h.vertices[vi, 0]] = False
+            keep[h.vertex_ids[vi, 0]] = False
             sel = (wsum > 0) & keep
             U[sel] += moved[sel] / wsum[sel, None]
         return U

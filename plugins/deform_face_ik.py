@@ -30,13 +30,13 @@ from typing import Any, ClassVar
 import numba
 import numpy as np
 import scipy.linalg as sla
-from threadpoolctl import threadpool_limits
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError
 from igl_face.mesh import Mesh
 from igl_face.plugin import Param
+from igl_face.threads import single_blas_thread
 
 
 class FaceIK(Deformer):
@@ -152,7 +152,7 @@ class PreparedFaceIK(PreparedDeformation):
         bounds = np.vstack([np.tile([-np.inf, np.inf], (p, 1)), model.expression_bounds])[self._free]
         J = np.flatnonzero(np.isfinite(bounds).any(axis=1)).astype(np.int64)
         self._J, self._lo, self._hi = J, bounds[J, 0].copy(), bounds[J, 1].copy()
-        with threadpool_limits(1):  # small dense algebra: one BLAS thread is far faster
+        with single_blas_thread():  # small dense algebra: one BLAS thread is far faster
             A = H.T @ (H * wrow[:, None]) + np.eye(d)
             try:
                 P = sla.cho_solve(sla.cho_factor(A), np.eye(d))
@@ -216,7 +216,7 @@ class PreparedFaceIK(PreparedDeformation):
 def _handle_rows(B: np.ndarray, handles: Handles) -> np.ndarray:
     """``(3k, d)``: the rows ``S B`` giving each handle point's coordinates from ``B (3N, d)``."""
     d = B.shape[1]
-    Bv = B.reshape(-1, 3, d)[handles.vertices]  # (k, 3 corners, 3 coords, d)
+    Bv = B.reshape(-1, 3, d)[handles.vertex_ids]  # (k, 3 corners, 3 coords, d)
     return np.einsum("kj,kjcd->kcd", handles.bary, Bv).reshape(-1, d)
 
 

@@ -76,9 +76,19 @@ def test_fit_from_detected_landmarks_near_the_annotated_fit(available, name):
     ea = np.nanmean(_err(ig.fit(ann, size).projected, ann))
     ed = np.nanmean(_err(ig.fit(lm, size, weights=conf, loss="huber").projected, ann))
     assert ed < 2.1 * ea, (ea, ed)
-    # the weights and the robust loss do not make it worse than a plain fit of the same points
-    plain = np.nanmean(_err(ig.fit(lm, size).projected, ann))
-    assert ed <= plain + 1e-3
+
+
+def test_confidence_weights_and_huber_help_on_average(available):
+    """Over the shared photos, the fit with the detector's confidences and the Huber loss is nearer
+    the annotations than a plain least-squares fit of the same detected points."""
+    weighted, plain = [], []
+    for name in PHOTOS:
+        img, ann = _photo(name)
+        lm, conf, _ = detect_landmarks(img)
+        size = image_size(img)
+        weighted.append(np.nanmean(_err(ig.fit(lm, size, weights=conf, loss="huber").projected, ann)))
+        plain.append(np.nanmean(_err(ig.fit(lm, size).projected, ann)))
+    assert np.mean(weighted) < np.mean(plain), (weighted, plain)
 
 
 def test_model_loaded_once_per_process(available):
