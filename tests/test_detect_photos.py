@@ -18,7 +18,7 @@ from conftest import _under_ci, data_path
 
 import igl_face as ig
 from igl_face.cli import main
-from igl_face.errors import ModelError, PluginError
+from igl_face.errors import LandmarkError, ModelError, PluginError
 from igl_face.fitting.landmarks import load_landmarks
 from igl_face.image import image_size, read_image, write_image
 from igl_face.image.detection import DETECTOR_MODEL_FILES, detect_faces, detect_landmarks
@@ -216,3 +216,55 @@ def test_cli_fit_without_landmarks(available, tmp_path, capsys):
     assert "give one of each per photo, or none" in capsys.readouterr().err
     assert main(["fit", "--image", str(img), "--landmarks", str(data_path("faces/image_0010.pts")),
                  "--face", "1", "--out", str(tmp_path / "f")]) == 2
+
+
+def _two_faces():
+    import cv2
+
+    from igl_face.image.detection import image_for_detection
+
+    a = image_for_detection(_photo("image_0010.png")[0])
+    b = image_for_detection(_photo("takeo.ppm")[0])
+    canvas = np.zeros((512, 1000, 3), np.uint8)
+    canvas[:, :640] = cv2.resize(a, (640, 512), interpolation=cv2.INTER_AREA)
+    canvas[31:481, 680:980] = cv2.resize(b, (300, 450))
+    return canvas
+
+
+def test_two_faces_largest_first_and_face_k(available, tmp_path, capsys):
+    canvas = _two_faces()
+    faces = detect_faces(canvas)
+    assert len(faces) == 2 and faces[0].area > faces[1].area
+    assert faces[0].box[0] > 640 and faces[1].box[2] < 640  # takeo (the larger here), then image_0010
+    lm1, _, d1 = detect_landmarks(canvas, face=1)
+    np.testing.assert_array_equal(lm1, faces[1].ibug68())
+    np.testing.assert_array_equal(d1.box, faces[1].box)
+    with pytest.raises(LandmarkError, match="face 2 asked for, but 2 face"):
+        detect_landmarks(canvas, face=2)
+    img = tmp_path / "two.png"
+    write_image(img, canvas)
+    assert main(["detect", str(img), "--out", str(tmp_path / "f.pts"), "--all-faces"]) == 0
+    assert (tmp_path / "f_0.pts").is_file() and (tmp_path / "f_1.pts").is_file()
+    np.testing.assert_allclose(load_landmarks(tmp_path / "f_1.pts"), lm1, atol=1e-5)
+    assert main(["fit", "--image", str(img), "--face", "1", "--out", str(tmp_path / "fit")]) == 0
+    doc = json.loads((tmp_path / "fit" / "fit.json").read_text())
+    assert np.allclose(np.array(doc["landmarks"], float), lm1, atol=1e-6)
+
+
+@pytest.mark.parametrize("angle", [30, 90])
+def test_turned_photo_gives_turned_landmarks(available, angle):
+    """The crop follows the eye keypoints: a photo turned in its plane gives the same points turned
+    (OpenCV's rotation, in its pixel-centre coordinates, converted to the corner convention)."""
+    import cv2
+
+    from igl_face.image.detection import image_for_detection
+
+    img = image_for_detection(_photo("image_0010.png")[0])
+    h, w = img.shape[:2]
+    base = detect_faces(img)[0].ibug68()
+    M = cv2.getRotationMatrix2D((w / 2 - 0.5, h / 2 - 0.5), angle, 1.0)
+    turned = detect_faces(cv2.warpAffine(img, M, (w, h)))
+    assert len(turned) == 1
+    want = (base - 0.5) @ M[:, :2].T + M[:, 2] + 0.5
+    eye = np.linalg.norm(base[36] - base[45])
+    assert np.linalg.norm(turned[0].ibug68() - want, axis=1).mean() < 0.03 * eye
