@@ -170,12 +170,25 @@ def weighted_nms(
 
 
 # ---- geometry of the model inputs ------------------------------------------------------------
+def area_downscale(image: np.ndarray, f: int) -> np.ndarray:
+    """The photo shrunk by the integer factor ``f`` by pixel-area averaging (OpenCV's fast path for
+    integer factors). The last ``h % f`` rows and ``w % f`` columns are dropped, so that a pixel
+    corner coordinate of the result times ``f`` is exactly the photo's."""
+    if f <= 1:
+        return image
+    h, w = image.shape[:2]
+    hh, ww = max(h // f, 1) * f, max(w // f, 1) * f
+    return cv2.resize(np.ascontiguousarray(image[:hh, :ww]), (ww // f, hh // f), interpolation=cv2.INTER_AREA)
+
+
 def letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
     """The photo scaled to fit a ``size`` square (aspect kept, centred, zero borders).
 
     Returns ``square (size,size,3) uint8`` and ``A (2,3)``, the affine map from the square's
     pixel coordinates to the photo's (both with the top-left-corner origin): ``p = A @ [u, v, 1]``.
-    Downscaling uses pixel-area averaging, so small inputs do not alias.
+    Downscaling averages pixel areas, so that small inputs do not alias. (Shrinking by an integer
+    factor first, ``area_downscale``, is three times faster on a 1280x1024 photo, but the detector's
+    box moves by a fraction of a pixel and the FaceMesh -> ibug-68 table was derived with this one.)
     """
     h, w = image.shape[:2]
     k = size / max(w, h)
@@ -214,10 +227,8 @@ def warp_crop(image: np.ndarray, A: np.ndarray, size: int) -> np.ndarray:
     src = image
     f = int(k / 1.5)
     if f >= 2:
-        h, w = image.shape[:2]
-        sw, sh = max(1, round(w / f)), max(1, round(h / f))
-        src = cv2.resize(image, (sw, sh), interpolation=cv2.INTER_AREA)
-        A = np.diag([sw / w, sh / h]) @ A
+        src = area_downscale(image, f)
+        A = A / f
     M = A.copy()
     M[:, 2] += A[:, :2] @ np.array([0.5, 0.5]) - 0.5
     return cv2.warpAffine(src, M, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,

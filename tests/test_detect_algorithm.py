@@ -233,3 +233,14 @@ def test_model_checksums_pinned_once():
     assert SOURCES["detector"]["files"] == DETECTOR_MODEL_FILES
     assert all(len(v) == 64 for v in DETECTOR_MODEL_FILES.values())
     assert len(SOURCES["detector"]["wheel"]["sha256"]) == 64
+
+
+def test_area_downscale_keeps_corner_coordinates():
+    from igl_face_plugins.detect_mediapipe import area_downscale
+
+    img = np.zeros((103, 157, 3), np.uint8)
+    img[40:44, 60:64] = 200                      # a 4x4 block, corners (60, 40) to (64, 44)
+    small = area_downscale(img, 4)
+    assert small.shape == (25, 39, 3)            # the last 3 rows and 1 column dropped
+    assert small[10, 15, 0] == 200 and small[:, :, 0].sum() == 200   # (60, 40) / 4 = (15, 10)
+    assert area_downscale(img, 1) is img
