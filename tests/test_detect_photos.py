@@ -184,6 +184,9 @@ def test_cli_detect_refusals(available, tmp_path, capsys):
     assert "1 face(s) found" in capsys.readouterr().err
     assert main(["detect", str(img), "--detector", "nope"]) == 2
     assert "no detector plugin named 'nope'" in capsys.readouterr().err
+    assert main(["detect", str(img), "--param", "crop_passes=20"]) == 2
+    assert "crop_passes=20: out of range" in capsys.readouterr().err
+    assert main(["detect", str(img), "--param", "models=full", "--out", str(tmp_path / "full.pts")]) == 0
 
 
 def test_cli_fit_without_landmarks(available, tmp_path, capsys):

@@ -3,6 +3,7 @@
 ::
 
     igl-face detect IMG [--out PTS|JSON] [--all-faces] [--face K] [--detector NAME] [--preview PNG]
+                        [--param NAME=VALUE ...]
 
 Writes the largest face's landmarks (or the ``--face K``-th largest, 0-based) as an ibug ``.pts``
 file, or, for an ``--out`` ending in ``.json``, every requested face with its box, score, 68 points
@@ -42,6 +43,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--face", type=int, default=None, metavar="K",
                    help="the K-th largest face (0-based; default: the largest)")
     add_detector_option(p, face=False)
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a detector parameter, by its schema (igl-face plugins --kind detector); repeatable")
     p.add_argument("--preview", metavar="PNG", help="also draw the detections on the photo")
     p.add_argument("--force", action="store_true",
                    help="replace output files that exist (never the photo); by default an existing "
@@ -106,8 +109,11 @@ def run_detect(args: argparse.Namespace) -> int:
         _check_output(out, args)
     if args.preview:
         _check_output(Path(args.preview), args)
+    from igl_face.cli.params import plugin_params
+
+    params = plugin_params("detector", args.detector, args.param)
     img = read_image(args.image)
-    det = create_detector(args.detector)
+    det = create_detector(args.detector, **params)
     faces = det.detect(img)
     if not faces:
         print(f"igl-face: {args.image}: no face found", file=sys.stderr)
