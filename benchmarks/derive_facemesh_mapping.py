@@ -1,7 +1,7 @@
 """Derive the FaceMesh (468) -> ibug-68 mapping from geometry, and print it as the table of
 ``igl_face.image.detection``.
 
-    IGL_FACE_DATA=/work/shared/data python benchmarks/derive_facemesh_mapping.py [--photos a,b,c]
+    IGL_FACE_DATA=../shared/data python benchmarks/derive_facemesh_mapping.py [--photos a,b,c]
         [--leave-one-out]
 
 For each photo: the Surrey Face Model is fitted to the photo's ibug annotations (``igl_face.fit``,

@@ -1,6 +1,6 @@
 """Landmark detection benchmark: accuracy on the shared photos, faceless photos, robust fitting, speed.
 
-    IGL_FACE_DATA=/work/shared/data python benchmarks/detect.py [--detector mediapipe] [--repeat 20]
+    IGL_FACE_DATA=../shared/data python benchmarks/detect.py [--detector mediapipe] [--repeat 20]
         [--seeds 10]
 
 Tables (errors are mean distances divided by the annotations' outer eye-corner distance):

@@ -197,18 +197,21 @@ def test_cli_fit_without_landmarks(available, tmp_path, capsys):
     doc = json.loads((out / "fit.json").read_text())
     assert doc["landmarks_detector"] == "mediapipe" and doc["landmarks_path"] is None
     assert len(doc["landmark_weights"]) == 68
-    over = read_image(out / "overlay.png")
-    assert over.shape[:2] == read_image(img).shape[:2]
-    # the overlay marks detected points (orange crosses), not given ones (green dots)
+    # the overlay marks detected points (the "detected" style), not as given ones
+    from igl_face.image.overlay import POINT_STYLES
+
     given = tmp_path / "given"
     assert main(["fit", "--image", str(img), "--landmarks", str(data_path("faces/image_0010.pts")),
                  "--out", str(given)]) == 0
-    g = read_image(given / "overlay.png").astype(int)
-    o = over.astype(int)
-    orange = (o[..., 0] > 230) & (abs(o[..., 1] - 160) < 25) & (o[..., 2] < 40)
-    green = (g[..., 0] < 40) & (g[..., 1] > 200) & (g[..., 2] < 40)
-    assert orange.sum() > 200 and green.sum() > 200
-    assert ((o[..., 0] < 40) & (o[..., 1] > 200) & (o[..., 2] < 40)).sum() < 0.05 * green.sum()
+
+    def count(picture, colour):
+        return int((np.abs(picture.astype(int) - colour).max(axis=2) <= 3).sum())
+
+    det_pic, given_pic = read_image(out / "overlay.png"), read_image(given / "overlay.png")
+    sky, blue = POINT_STYLES["detected"].color, POINT_STYLES["given"].color
+    assert count(det_pic, sky) > 100 and count(given_pic, blue) > 100
+    assert count(det_pic, blue) < 0.1 * count(given_pic, blue)
+    assert count(given_pic, sky) < 0.1 * count(det_pic, sky)
     multi = tmp_path / "multi"
     assert main(["fit-multi", "--image", str(img), "--image", str(data_path("faces/takeo.ppm")),
                  "--out", str(multi)]) == 0

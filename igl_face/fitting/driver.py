@@ -219,6 +219,7 @@ def _projected(s: FitState) -> np.ndarray:
 
 
 def _residuals(s: FitState) -> np.ndarray:
+    """``(68,)`` pixel distance of each landmark from its model point (NaN where it has none)."""
     return np.linalg.norm(_projected(s) - s.landmarks, axis=1)
 
 
