@@ -248,25 +248,35 @@ def draw_fit(
 
 
 def draw_detections(image: np.ndarray, detections: list, *, box_color: Color = OKABE_ITO["orange"],
-                    native_color: Color = (200, 200, 200)) -> np.ndarray:
-    """An RGB uint8 copy of ``image`` (full size) with each ``Detection``'s box and number (largest
+                    native_color: Color = (200, 200, 200),
+                    long_side: tuple[int, int] = (640, 2048)) -> np.ndarray:
+    """An RGB uint8 picture of the whole ``image`` with each ``Detection``'s box and number (largest
     first, from 0), its detector's own points (small grey dots) and its 68 ibug points in the
-    ``detected`` style."""
-    out = _to_uint8_rgb(image).copy()
-    h, w = out.shape[:2]
-    scale = float(np.clip(max(h, w) / 800.0, 0.8, 1.6))
+    ``detected`` style; resized (bilinear up, area averaging down) so that its longer side lies in
+    ``long_side``, as ``draw_fit`` does, so that the markers are readable."""
+    img = _to_uint8_rgb(image)
+    h, w = img.shape[:2]
+    s = float(np.clip(max(h, w), *long_side)) / max(h, w)
+    size = (max(1, round(w * s)), max(1, round(h * s)))
+    interp = cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR
+    out = np.ascontiguousarray(cv2.resize(img, size, interpolation=interp) if s != 1 else img.copy())
+    scale = float(np.clip(max(out.shape[:2]) / 800.0, 0.8, 1.6))
     t = max(1, round(scale))
+
+    def to_out(p: np.ndarray) -> np.ndarray:  # photo pixel coordinates -> OpenCV coordinates in `out`
+        return np.asarray(p, np.float64) * s - 0.5
+
+    st = POINT_STYLES["detected"]
     for k, d in enumerate(detections):
-        x0, y0, x1, y1 = (np.asarray(d.box, np.float64) - 0.5).tolist()
+        (x0, y0), (x1, y1) = to_out(np.asarray(d.box, np.float64).reshape(2, 2))
         cv2.rectangle(out, tuple(int(v) for v in _fixed((x0, y0))), tuple(int(v) for v in _fixed((x1, y1))),
                       box_color, t, cv2.LINE_AA, SHIFT)
         cv2.putText(out, str(k), (int(x0), max(int(y0) - 4, 12)), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale,
                     box_color, t, cv2.LINE_AA)
         if d.scheme != "ibug68":
-            for p in np.asarray(d.landmarks) - 0.5:
+            for p in to_out(d.landmarks):
                 cv2.circle(out, tuple(int(v) for v in _fixed(p)), _ONE, native_color, -1, cv2.LINE_AA, SHIFT)
-        size = float(np.clip(0.012 * (x1 - x0), 2.0, 6.0))
-        st = POINT_STYLES["detected"]
-        draw_marker(out, d.ibug68() - 0.5, PointStyle(st.color, st.marker, size, st.label), 1.0)
-    draw_legend(out, [(POINT_STYLES["detected"], POINT_STYLES["detected"].label)], "top-left", scale)
+        size_px = float(np.clip(0.012 * (x1 - x0) / scale, 2.0, st.size))
+        draw_marker(out, to_out(d.ibug68()), PointStyle(st.color, st.marker, size_px, st.label), scale)
+    draw_legend(out, [(st, st.label)], "top-left", scale)
     return out
