@@ -274,3 +274,23 @@ def test_turned_photo_gives_turned_landmarks(available, angle):
     want = (base - 0.5) @ M[:, :2].T + M[:, 2] + 0.5
     eye = np.linalg.norm(base[36] - base[45])
     assert np.linalg.norm(turned[0].ibug68() - want, axis=1).mean() < 0.03 * eye
+
+
+def test_readme_detection_block_runs(available, tmp_path):
+    """The README's detection example runs as written, from a folder that is not the checkout."""
+    import os
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    data_path("sfm/sfm_shape_3448.bin")
+    text = (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8")
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", text, flags=re.S) if "detect_faces" in b]
+    assert len(blocks) == 1
+    code = blocks[0] + "\nprint(len(faces), round(float(result.rms_residual_px), 2))\n"
+    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=600, env={**os.environ, "MPLBACKEND": "Agg"})
+    assert r.returncode == 0, r.stderr[-3000:]
+    n, rms = r.stdout.split()
+    assert n == "1" and 0 < float(rms) < 10

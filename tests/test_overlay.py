@@ -84,9 +84,9 @@ def test_another_kind_of_point_needs_a_style_and_joins_the_crop(fits):
     img, r = fits["image_0010"]
     far = np.array([[50.0, 60.0]])
     with pytest.raises(KeyError, match="no style"):
-        draw_fit(img, r, points={"detected": far})
-    style = PointStyle((0, 158, 115), "diamond", 4.0, "detected")
-    pic = draw_fit(img, r, points={"detected": far}, styles={"detected": style})
+        draw_fit(img, r, points={"annotator-2": far})
+    style = PointStyle((0, 158, 115), "diamond", 4.0, "annotator 2")
+    pic = draw_fit(img, r, points={"annotator-2": far}, styles={"annotator-2": style})
     x0, y0, x1, y1 = fit_box(r, (img.shape[1], img.shape[0]), extra=[far])
     assert x0 < 50 and y0 < 60
     assert pic.shape[1] / pic.shape[0] == pytest.approx((x1 - x0) / (y1 - y0), rel=0.02)
