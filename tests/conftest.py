@@ -35,6 +35,23 @@ def data_path(rel: str) -> Path:
     pytest.skip(reason)
 
 
+def _data_state() -> dict[str, tuple[int, int]]:
+    d = os.environ.get("IGL_FACE_DATA")
+    if not d or not Path(d).is_dir():
+        return {}
+    return {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(Path(d).rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _shared_data_stays_untouched():
+    """No test may write into the shared data set (it is read-only by licence and for the others)."""
+    before = _data_state()
+    yield
+    after = _data_state()
+    changed = sorted(k for k in set(before) | set(after) if before.get(k) != after.get(k))
+    assert not changed, f"the test run changed files of IGL_FACE_DATA: {changed[:5]}"
+
+
 @pytest.fixture
 def data_dir() -> Path:
     """The shared data folder (skips, or fails under CI, when absent)."""
