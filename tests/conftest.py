@@ -39,7 +39,8 @@ def _data_state() -> dict[str, tuple[int, int]]:
     d = os.environ.get("IGL_FACE_DATA")
     if not d or not Path(d).is_dir():
         return {}
-    return {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(Path(d).rglob("*")) if p.is_file()}
+    files = (p for p in sorted(Path(d).rglob("*")) if p.is_file())
+    return {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for p in files}
 
 
 @pytest.fixture(scope="session", autouse=True)
