@@ -43,6 +43,11 @@ CAPABILITIES: dict[str, dict[str, str]] = {
         "prior": "coefficients are regularised by a Gaussian prior",
         "joint": "camera and coefficients are refined together",
     },
+    "detector": {
+        "facemesh468": "detects MediaPipe FaceMesh's 468 points (mapped to ibug-68 by the core)",
+        "multi_face": "finds every face in a photo, not only the largest",
+        "rotation": "finds faces turned in the image plane (the photo need not be upright)",
+    },
     "model": {
         "ibug68": "the model maps the 68 ibug landmarks to vertices",
         "contours": "the model has contour candidate vertices for the face outline",
