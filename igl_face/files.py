@@ -147,6 +147,7 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     parent = target.parent if str(target.parent) else Path(".")
     if not parent.is_dir():
         raise IglFaceError(f"cannot write {os.fspath(path)!r}: folder {os.fspath(parent)!r} does not exist")
+    remove_stale_temporaries(parent)  # a killed run's leftovers go before they can be mistaken
     try:
         fd, tmp = tempfile.mkstemp(prefix=f"{TMP_PREFIX}{os.getpid()}-{target.name}.", suffix=target.suffix,
                                    dir=parent)

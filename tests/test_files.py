@@ -210,3 +210,14 @@ def test_non_utf8_names_work_for_photos(latin1, capsys):
     capsys.readouterr()
     assert (latin1 / "e.png").is_file() and (latin1 / "p.png").is_file()
     np.testing.assert_equal((latin1 / "fit" / "fit.json").read_text().count("caf\\\\xe9") >= 1, True)
+
+
+def test_a_killed_runs_temporary_beside_an_output_is_removed(tmp_path):
+    from igl_face.files import write_text
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    left = tmp_path / f"{TMP_PREFIX}{dead.pid}-mesh.obj.abcd.obj"  # what atomic_path leaves on SIGKILL
+    left.write_text("half a mesh")
+    write_text(tmp_path / "mesh.obj", "v 0 0 0\n")
+    assert sorted(os.listdir(tmp_path)) == ["mesh.obj"]
