@@ -71,6 +71,12 @@ class Camera:
         """``(k,)`` depth of ``points (k,3)`` in pixel units; larger is nearer the viewer."""
         return self.depth_scale * (np.asarray(points, np.float64) @ self.depth_axis)
 
+    def view_directions(self, points: np.ndarray) -> np.ndarray:
+        """``(k,3)`` unit vectors in model space from each of ``points (k,3)`` towards the viewer
+        (for this camera the same ``depth_axis`` for every point)."""
+        P = np.asarray(points, np.float64).reshape(-1, 3)
+        return np.broadcast_to(self.depth_axis, P.shape).copy()
+
     def to_image(self, points: np.ndarray) -> np.ndarray:
         """``(k,3)``: columns pixel x, pixel y, depth (larger nearer)."""
         return np.column_stack([self.project(points), self.depth(points)])

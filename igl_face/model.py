@@ -52,6 +52,11 @@ class MorphableModel:
     contour_right, contour_left : (c,) int64 candidate vertices of each side's outline
     expression_names : names of the expression components
     name, units : descriptive
+    symmetry : (N,) int64 or None, each vertex's mirror vertex
+    texcoords : (N,2) float64 or None, each vertex's texture coordinates ``(u, v)`` in ``[0, 1]``,
+        ``v`` growing downwards (texture row, eos's convention; an OBJ ``vt`` stores ``1 - v``)
+    albedo : (N,3) float64 or None, the mean per-vertex colour (RGB in ``[0, 1]``), where the
+        model has a colour model (the Basel Face Model)
     """
 
     mean: np.ndarray
@@ -68,6 +73,8 @@ class MorphableModel:
     name: str = "model"
     units: str = "mm"
     symmetry: np.ndarray | None = field(default=None, repr=False)
+    texcoords: np.ndarray | None = field(default=None, repr=False)
+    albedo: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         mean = _ro(self.mean, np.float64)
@@ -118,6 +125,16 @@ class MorphableModel:
             object.__setattr__(self, k, v)
         if self.symmetry is not None:
             object.__setattr__(self, "symmetry", _ro(self.symmetry, np.int64))
+        if self.texcoords is not None:
+            uv = _ro(self.texcoords, np.float64)
+            if uv.shape != (n, 2) or not np.isfinite(uv).all():
+                raise ModelError(f"model '{self.name}': texcoords must be ({n},2) finite, got {uv.shape}")
+            object.__setattr__(self, "texcoords", uv)
+        if self.albedo is not None:
+            alb = _ro(self.albedo, np.float64)
+            if alb.shape != (n, 3) or not np.isfinite(alb).all():
+                raise ModelError(f"model '{self.name}': albedo must be ({n},3) finite, got {alb.shape}")
+            object.__setattr__(self, "albedo", alb)
 
     @property
     def n_vertices(self) -> int:

@@ -136,6 +136,10 @@ def model_arrays(model: MorphableModel) -> dict[str, np.ndarray]:
     }
     if model.symmetry is not None:
         out["symmetry"] = np.asarray(model.symmetry, np.int64)
+    if model.texcoords is not None:
+        out["texcoords"] = np.asarray(model.texcoords, np.float64)
+    if model.albedo is not None:
+        out["albedo"] = np.asarray(model.albedo, np.float64)
     return out
 
 

@@ -24,6 +24,9 @@ landmark_vertices    (68,) int    vertex of each ibug-68 landmark, -1 where none
 contour_right        (c,) int     candidate vertices of the face's right outline (ibug 1-8)
 contour_left         (c,) int     candidate vertices of the face's left outline (ibug 10-17)
 symmetry             (N,) int     optional: each vertex's mirror vertex
+texcoords            (N,2) float  optional: each vertex's texture coordinates (u, v in [0, 1],
+                                  v growing downwards as texture rows)
+albedo               (N,3) float  optional: mean per-vertex colour, RGB in [0, 1]
 ==================== ============ =========================================================
 
 Floats may be stored as float32 or float64 and integers as any integer type; they are read as
@@ -99,6 +102,12 @@ def read_model_npz(path: str | os.PathLike[str]) -> MorphableModel:
         raise ModelError(f"{p}: expression_basis must be ({n3},q), got {eb.shape}")
     if "symmetry" in arrays and arrays["symmetry"].shape != (n3 // 3,):
         raise ModelError(f"{p}: symmetry must be ({n3 // 3},), got {arrays['symmetry'].shape}")
+    for k, cols in (("texcoords", 2), ("albedo", 3)):
+        if k in arrays:
+            a = arrays[k]
+            if a.dtype.kind not in "fiu" or a.shape != (n3 // 3, cols) or not np.isfinite(a).all():
+                raise ModelError(f"{p}: {k} must be ({n3 // 3},{cols}) finite numbers, "
+                                 f"got {a.shape} {a.dtype}")
     try:
         return MorphableModel(
             mean=arrays["mean"], identity_basis=arrays["identity_basis"], identity_std=std,
@@ -107,7 +116,8 @@ def read_model_npz(path: str | os.PathLike[str]) -> MorphableModel:
             expression_names=tuple(str(s) for s in names), faces=arrays["faces"],
             landmark_vertices=arrays["landmark_vertices"], contour_right=arrays["contour_right"],
             contour_left=arrays["contour_left"], name=str(arrays["name"]), units=str(arrays["units"]),
-            symmetry=arrays.get("symmetry"),
+            symmetry=arrays.get("symmetry"), texcoords=arrays.get("texcoords"),
+            albedo=arrays.get("albedo"),
         )
     except ModelError as exc:
         raise ModelError(f"{p}: {exc}") from None

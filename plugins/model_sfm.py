@@ -339,10 +339,13 @@ def load_sfm(path: str | os.PathLike[str] | None = None, *, expressions: bool = 
             raise ModelError(f"{src}: expressions contain NaN or infinite values (corrupted?)")
     lm = read_landmark_mapping(d / MAPPING_FILE, n)
     right, left = read_model_contours(d / CONTOURS_FILE, n)
+    uv = m["texcoords"]
+    if uv.shape != (n, 2) or not np.isfinite(uv).all():
+        uv = None  # a model without (usable) per-vertex texture coordinates: no texture layout
     return MorphableModel(
         mean=mean.reshape(n, 3), identity_basis=basis, identity_std=std, expression_basis=E,
         expression_kind=kind, expression_names=names, faces=F, landmark_vertices=lm,
-        contour_right=right, contour_left=left, name="sfm", units="mm",
+        contour_right=right, contour_left=left, name="sfm", units="mm", texcoords=uv,
     )
 
 

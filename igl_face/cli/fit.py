@@ -10,6 +10,11 @@ coefficients, per-landmark residuals, iterations, timings) and ``DIR/overlay.png
 the input landmarks in green, their fitted projections in red and the projected mesh).
 ``fit-multi`` fits one identity to every photo: ``DIR/mesh.obj`` is the identity with a neutral
 expression, and each photo ``k`` gets ``mesh_k.obj`` (its expression) and ``overlay_k.png``.
+With ``--texture`` the photo's colours are extracted into the model's UV layout: ``mesh.obj``
+gains texture coordinates and a material, ``mesh.mtl`` and ``texture.png`` (RGBA; alpha 0 where
+the photo does not see the face) sit beside it, and ``mesh.glb`` holds the same textured mesh for
+any glTF viewer. ``fit-multi --texture`` blends the photos' textures texel by texel, each weighted
+by how frontally its photo sees the texel, and also writes each photo's own ``texture_k.png``.
 Outputs are written atomically and never replace an input.
 """
 
@@ -46,6 +51,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="stop when the coefficients change by less than this (relative)")
         p.add_argument("--noise", type=float, default=None,
                        help="landmark noise as a fraction of the model's eye-corner distance")
+        p.add_argument("--texture", action="store_true",
+                       help="also extract the photo's texture (mesh.obj with uv, mesh.mtl, texture.png, "
+                       "mesh.glb)")
+        p.add_argument("--texture-size", type=int, default=1024, metavar="N",
+                       help="texture width and height in texels (default: 1024)")
+        p.add_argument("--max-angle", type=float, default=75.0, metavar="DEG",
+                       help="leave out surface seen more obliquely than this (default: 75 degrees)")
         p.set_defaults(func=run_multi if multi else run_fit)
 
 
@@ -98,17 +110,51 @@ def run_fit(args: argparse.Namespace) -> int:
     from igl_face.overlay import draw_fit
 
     out, (img,), (lm,) = _prepare(args, [args.image], [args.landmarks])
-    mesh_p, json_p, over_p = _outputs(out, ["mesh.obj", "fit.json", "overlay.png"],
-                                      [args.image, args.landmarks])
     model = _load_model(args.model)
+    _check_texture_args(args, model)
+    names = ["mesh.obj", "fit.json", "overlay.png", *(TEXTURE_FILES if args.texture else ())]
+    mesh_p, json_p, over_p, *_ = _outputs(out, names, [args.image, args.landmarks])
     r = fit(lm, image_size(img), model=model, **_options(args))
-    save_mesh(r.mesh, mesh_p)
     d = {"image_path": os.fspath(args.image), "landmarks_path": os.fspath(args.landmarks), **r.to_dict()}
+    extra = ""
+    if args.texture:
+        from igl_face.texture import extract_texture, texture_coverage
+
+        tex = extract_texture(r, img, size=args.texture_size, max_angle=args.max_angle)
+        cov = texture_coverage(tex, model)
+        _write_textured(mesh_p, r.vertices, model, tex)
+        d["texture"] = {"file": "texture.png", "size": args.texture_size, "max_angle": args.max_angle,
+                        "coverage": cov}
+        extra = f", texture coverage {100 * cov:.1f}%"
+    else:
+        save_mesh(r.mesh, mesh_p)
     write_text(json_p, json.dumps(d, indent=1))
     write_image(over_p, draw_fit(img, r))
     print(f"fit {args.image}: {r.iterations} iterations ({'converged' if r.converged else 'not converged'}), "
-          f"rms residual {r.rms_residual:.2f} px, {1e3 * r.timings['total']:.1f} ms -> {out}")
+          f"rms residual {r.rms_residual:.2f} px, {1e3 * r.timings['total']:.1f} ms{extra} -> {out}")
     return 0
+
+
+TEXTURE_FILES = ("mesh.mtl", "texture.png", "mesh.glb")
+
+
+def _check_texture_args(args: argparse.Namespace, model: object) -> None:
+    """Refuse texture options that cannot work before anything is fitted or written."""
+    if not args.texture:
+        return
+    if getattr(model, "texcoords", None) is None:
+        raise IglFaceError(f"--texture: the model '{model.name}' has no texture coordinates (UV layout)")
+    if not 16 <= args.texture_size <= 16384:
+        raise IglFaceError(f"--texture-size must be in [16, 16384], got {args.texture_size}")
+    if not 0 < args.max_angle <= 90:
+        raise IglFaceError(f"--max-angle must be in (0, 90] degrees, got {args.max_angle}")
+
+
+def _write_textured(mesh_p: Path, V: object, model: object, tex: object) -> None:
+    from igl_face.textured_io import write_glb, write_textured_obj
+
+    write_textured_obj(mesh_p, V, model.faces, model.texcoords, tex)
+    write_glb(mesh_p.with_suffix(".glb"), V, model.faces, model.texcoords, tex, units=model.units)
 
 
 def run_multi(args: argparse.Namespace) -> int:
@@ -119,19 +165,40 @@ def run_multi(args: argparse.Namespace) -> int:
 
     out, imgs, lms = _prepare(args, args.image, args.landmarks)
     n = len(imgs)
+    model = _load_model(args.model)
+    _check_texture_args(args, model)
     names = ["mesh.obj", "fit.json", *(f"mesh_{k}.obj" for k in range(n)),
              *(f"overlay_{k}.png" for k in range(n))]
+    if args.texture:
+        names += [*TEXTURE_FILES, *(f"texture_{k}.png" for k in range(n))]
     paths = _outputs(out, names, [*args.image, *args.landmarks])
-    model = _load_model(args.model)
     r = fit_multi(lms, [image_size(i) for i in imgs], model=model, **_options(args))
-    save_mesh(model.mesh(r.identity), paths[0])
     d = r.to_dict()
     for k, v in enumerate(d["views"]):
         v["image_path"], v["landmarks_path"] = os.fspath(args.image[k]), os.fspath(args.landmarks[k])
+    extra = ""
+    if args.texture:
+        from igl_face.texture import extract_texture, merge_textures, texture_coverage
+
+        texs, wts = zip(*(extract_texture(v, img, size=args.texture_size, max_angle=args.max_angle,
+                                          return_weight=True) for v, img in zip(r.views, imgs, strict=True)),
+                        strict=True)
+        merged = merge_textures(texs, wts)
+        covs = [texture_coverage(t, model) for t in texs]
+        cov = texture_coverage(merged, model)
+        _write_textured(paths[0], model.shape(r.identity), model, merged)
+        for k, t in enumerate(texs):
+            write_image(out / f"texture_{k}.png", t)
+        d["texture"] = {"file": "texture.png", "size": args.texture_size, "max_angle": args.max_angle,
+                        "coverage": cov, "coverage_per_photo": covs}
+        extra = (f", texture coverage {100 * cov:.1f}% (per photo "
+                 + ", ".join(f"{100 * c:.1f}%" for c in covs) + ")")
+    else:
+        save_mesh(model.mesh(r.identity), paths[0])
     write_text(paths[1], json.dumps(d, indent=1))
     for k, (img, v) in enumerate(zip(imgs, r.views, strict=True)):
         save_mesh(v.mesh, paths[2 + k])
         write_image(paths[2 + n + k], draw_fit(img, v))
     rms = ", ".join(f"{v.rms_residual:.2f}" for v in r.views)
-    print(f"fit-multi {n} photos: {r.iterations} iterations, rms residuals {rms} px -> {out}")
+    print(f"fit-multi {n} photos: {r.iterations} iterations, rms residuals {rms} px{extra} -> {out}")
     return 0
