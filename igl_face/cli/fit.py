@@ -70,8 +70,8 @@ def _options(args: argparse.Namespace) -> dict:
 
 
 def _prepare(args: argparse.Namespace, images: list[str], landmarks: list[str]) -> tuple[Path, list, list]:
+    from igl_face.fitting.landmarks import load_landmarks
     from igl_face.image import image_size, read_image
-    from igl_face.landmarks import load_landmarks
 
     if len(images) != len(landmarks):
         raise IglFaceError(
@@ -83,7 +83,7 @@ def _prepare(args: argparse.Namespace, images: list[str], landmarks: list[str]) 
     imgs = [read_image(p) for p in images]
     lms = [load_landmarks(p) for p in landmarks]
     for p, img, lm in zip(images, imgs, lms, strict=True):
-        from igl_face.landmarks import check_landmarks_in_image
+        from igl_face.fitting.landmarks import check_landmarks_in_image
 
         check_landmarks_in_image(lm, image_size(img), name=os.fspath(p))
     return out, imgs, lms
@@ -98,16 +98,16 @@ def _outputs(out: Path, names: list[str], inputs: list[str]) -> list[Path]:
 
 
 def _load_model(name: str):  # noqa: ANN202
-    from igl_face.models import load_model
+    from igl_face.fitting.model_io import load_model
 
     return load_model(name)
 
 
 def run_fit(args: argparse.Namespace) -> int:
-    from igl_face.fitting import fit
+    from igl_face.fitting.api import fit
     from igl_face.image import image_size, write_image
+    from igl_face.image.overlay import draw_fit
     from igl_face.mesh import save_mesh
-    from igl_face.overlay import draw_fit
 
     out, (img,), (lm,) = _prepare(args, [args.image], [args.landmarks])
     model = _load_model(args.model)
@@ -118,7 +118,7 @@ def run_fit(args: argparse.Namespace) -> int:
     d = {"image_path": os.fspath(args.image), "landmarks_path": os.fspath(args.landmarks), **r.to_dict()}
     extra = ""
     if args.texture:
-        from igl_face.texture import extract_texture, texture_coverage
+        from igl_face.fitting.texture import extract_texture, texture_coverage
 
         tex = extract_texture(r, img, size=args.texture_size, max_angle=args.max_angle)
         cov = texture_coverage(tex, model)
@@ -151,17 +151,17 @@ def _check_texture_args(args: argparse.Namespace, model: object) -> None:
 
 
 def _write_textured(mesh_p: Path, V: object, model: object, tex: object) -> None:
-    from igl_face.textured_io import write_glb, write_textured_obj
+    from igl_face.mesh.textured_io import write_glb, write_textured_obj
 
     write_textured_obj(mesh_p, V, model.faces, model.texcoords, tex)
     write_glb(mesh_p.with_suffix(".glb"), V, model.faces, model.texcoords, tex, units=model.units)
 
 
 def run_multi(args: argparse.Namespace) -> int:
-    from igl_face.fitting import fit_multi
+    from igl_face.fitting.api import fit_multi
     from igl_face.image import image_size, write_image
+    from igl_face.image.overlay import draw_fit
     from igl_face.mesh import save_mesh
-    from igl_face.overlay import draw_fit
 
     out, imgs, lms = _prepare(args, args.image, args.landmarks)
     n = len(imgs)
@@ -178,7 +178,7 @@ def run_multi(args: argparse.Namespace) -> int:
         v["image_path"], v["landmarks_path"] = os.fspath(args.image[k]), os.fspath(args.landmarks[k])
     extra = ""
     if args.texture:
-        from igl_face.texture import extract_texture, merge_textures, texture_coverage
+        from igl_face.fitting.texture import extract_texture, merge_textures, texture_coverage
 
         texs, wts = zip(*(extract_texture(v, img, size=args.texture_size, max_angle=args.max_angle,
                                           return_weight=True) for v, img in zip(r.views, imgs, strict=True)),

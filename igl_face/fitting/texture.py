@@ -34,7 +34,7 @@ import numba
 import numpy as np
 
 from igl_face.errors import IglFaceError, ImageError, ModelError
-from igl_face.raster import rasterize
+from igl_face.image.raster import rasterize
 
 MAX_LEVELS = 10
 
@@ -452,7 +452,7 @@ def render_texture(V: np.ndarray, F: np.ndarray, uv: np.ndarray, texture: np.nda
     Vi = camera.to_image(np.asarray(V, np.float64))
     Vi[:, :2] *= ss
     r = rasterize(Vi, F, (w * ss, h * ss))
-    from igl_face.raster import interpolate
+    from igl_face.image.raster import interpolate
 
     tex = np.asarray(texture)[:, :, :3].astype(np.float32)
     th, tw = tex.shape[:2]
