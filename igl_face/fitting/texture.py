@@ -13,7 +13,8 @@ projects it with the fitted camera, and keeps it when
 Colours are sampled from a box-filtered mip pyramid of the photo (trilinear: the level follows
 the texel's footprint in the photo, the larger singular value of the UV-to-image map of its
 triangle, so a face that is small in the photo is area-averaged rather than aliased), premultiplied
-by the fitted mesh's coverage mask, so that background pixels never bleed into the silhouette.
+by the fitted mesh's coverage mask eroded by one pixel (silhouette pixels of a photo mix face and
+background), so that background pixels never bleed into the silhouette.
 The alpha channel ramps from 255 to 0 (linearly in the cosine of the view angle) over the last
 ``ramp`` degrees before ``max_angle``; the
 optional weight (``return_weight=True``) is that ramp times the cosine of the view angle, which
@@ -167,7 +168,7 @@ def _texture_kernel(starts: np.ndarray, index: np.ndarray, bary: np.ndarray, F: 
             if m < 1e-3:
                 continue
             a = min(max((c - cos_max) * ramp, 0.0), 1.0) * min(max((m - 0.2) / 0.6, 0.0), 1.0)
-            if a <= 0.0:
+            if a < 0.5 / 255.0:
                 continue
             j = index[k]
             sc = 255.0 / m
@@ -373,7 +374,8 @@ def extract_texture(
     if x1 > x0 and y1 > y0:
         crop = Vi - [x0, y0, 0.0]
         r = rasterize(crop, F, (x1 - x0, y1 - y0))
-        mask = r.mask
+        # pixels on the fitted silhouette mix face and background in a real photo: leave them out
+        mask = cv2.erode(r.mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
         base = np.zeros((y1 - y0, x1 - x0, 4), np.float32)
         base[:, :, :3] = _as_float_image(img[y0:y1, x0:x1])
         base[~mask] = 0.0
