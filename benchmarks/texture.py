@@ -16,7 +16,8 @@ true shape and camera: the mean absolute colour error (8-bit RGB units, averaged
 channels) against the known texture over the texels the true face shows under 60 degrees (visible
 in the render and facing the camera within 60 degrees), for the texels each extractor fills, and
 the fraction of those texels it fills; the same over the texels both fill. Table 2: median time per
-extraction, wall and CPU (this thread), at 512 and 1024 texels, and the ratio to eos-py.
+extraction, wall and CPU (every thread of the process: eos-py may use several), at 512 and
+1024 texels, and the ratio to eos-py.
 Table 3: two photos of one face, frontal and a 70-degree profile, fitted jointly; the coverage of
 the model's texture layout (texels with alpha > 0) per photo and merged, and the merged texture's
 error over the texels that either photo shows under 60 degrees.
@@ -58,9 +59,9 @@ def median_time(f, repeats):
     f()
     wall, cpu = [], []
     for _ in range(repeats):
-        t, c = time.perf_counter(), time.thread_time()
+        t, c = time.perf_counter(), time.process_time()
         f()
-        cpu.append(time.thread_time() - c)
+        cpu.append(time.process_time() - c)
         wall.append(time.perf_counter() - t)
     return float(np.median(wall)), float(np.median(cpu))
 
@@ -182,7 +183,7 @@ def main(argv=None):
 
     r, img, rgba, mesh, rp = keep
     print()
-    print("| texture size | extractor | wall ms | CPU ms | CPU vs eos-py |")
+    print("| texture size | extractor | wall ms | CPU ms (process) | CPU vs eos-py |")
     print("|---|---|---|---|---|")
     for n in (512, 1024):
         extract_texture(r, img, size=n)  # the UV layout of this size, rasterised once per model

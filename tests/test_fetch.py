@@ -150,7 +150,29 @@ def test_environment_url_and_cli(served, empty_cache, monkeypatch, tmp_path, cap
 
 
 def test_cli_errors(empty_cache, capsys):
-    assert main(["fetch-model", "bfm"]) == 2
-    assert "no downloadable model named 'bfm'" in capsys.readouterr().err
+    assert main(["fetch-model", "nosuch"]) == 2
+    assert "no downloadable model named 'nosuch'" in capsys.readouterr().err
+    assert main(["fetch-model", "bfm2017"]) == 2
+    assert "not redistributable" in capsys.readouterr().err
     assert main(["fetch-model", "sfm", "--url", "notaurl"]) == 2
     assert "cannot download notaurl/" in capsys.readouterr().err
+
+
+def test_fetch_bfm_mappings_only(tmp_path, empty_cache):
+    """``fetch-model bfm`` fetches eos's mapping files for the Basel Face Models, never a model."""
+    root = tmp_path / "bfm-server"
+    shutil.copytree(data_path("bfm"), root)
+    requests: list[str] = []
+    handler = type("H", (_Quiet,), {"requests": requests})
+    serve = functools.partial(handler, directory=str(root))
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), serve)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        folder = fetch_model("bfm", base_url=f"http://127.0.0.1:{server.server_address[1]}")
+    finally:
+        server.shutdown()
+        server.server_close()
+        thread.join(5)
+    assert sorted(p.name for p in folder.iterdir()) == sorted(SOURCES["bfm"]["files"])
+    assert not any(r.endswith((".h5", ".mat")) for r in requests)

@@ -15,18 +15,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fetch-model", help="download a morphable model's files into the cache",
                        description="Download the model files at a pinned version, check each one's "
                        "SHA-256, and store them (default: the per-user cache, where load_model finds them).")
-    p.add_argument("name", help="model to fetch (sfm: the Surrey Face Model, from the eos repository)")
+    p.add_argument("name", help="model to fetch (sfm: the Surrey Face Model, from the eos repository; "
+                   "bfm: eos's landmark mappings for the Basel Face Models, never the models)")
     p.add_argument("--url", help="folder URL to download from instead (also: IGL_FACE_MODEL_URL)")
     p.add_argument("--dest", help="folder to store the files in (default: the cache folder)")
     p.set_defaults(func=run_fetch)
 
     p = sub.add_parser("model-info", help="vertex, component and landmark counts of a model")
-    p.add_argument("model", help="model loader name (sfm) or .npz file")
+    p.add_argument("model", help="model loader name (sfm) or model file (.npz; Basel Face Model "
+                   ".h5 2017, .mat 2009)")
     p.add_argument("--json", action="store_true", help="print the information as JSON")
     p.set_defaults(func=run_info)
 
     p = sub.add_parser("convert-model", help="write a model in igl-face's .npz format")
-    p.add_argument("model", help="model loader name (sfm) or .npz file")
+    p.add_argument("model", help="model loader name (sfm) or model file (.npz; Basel Face Model "
+                   ".h5 2017, .mat 2009)")
     p.add_argument("out", help="output .npz file")
     p.set_defaults(func=run_convert)
 

@@ -6,7 +6,8 @@ ending in ``.npz`` is read by the ``npz`` loader (the format is documented in
 parameters and the size and modification time of its files, since tests and fits load them often;
 models are immutable, so sharing one is safe.
 
-``fetch_model("sfm")`` downloads the model files from the eos repository at a pinned commit,
+``fetch_model("sfm")`` downloads the model files from the eos repository at a pinned commit
+(``fetch_model("bfm")`` the Basel Face Models' landmark mappings only, never a model),
 checks each against a pinned SHA-256 and moves it into ``cache_dir()/sfm``.
 """
 
@@ -59,12 +60,27 @@ SOURCES: dict[str, dict[str, Any]] = {
         },
         "licence": "Surrey Face Model: free for non-commercial use only (see the eos repository).",
     },
+    "bfm": {
+        "base_url": f"https://raw.githubusercontent.com/patrikhuber/eos/{EOS_COMMIT}/share",
+        "files": {
+            "ibug_to_bfm2017-1_bfm_nomouth.txt":
+                "419d1eea9de6f57f566dfc90a748d446a2af8ebc434d1ceeed4c124aa9ea06c5",
+            "bfm2017-1_bfm_nomouth_model_contours.json":
+                "9aabff00066875d5d6e4dba711919e30a60b43bfbf98ccbecb2ea8c0de33c0ea",
+            "ibug_to_bfm2009.txt": "42c9e50ce9ff37308fdd52f401c4572697c3473a4386dbbd11a7eb9613f4ad7f",
+            "bfm2009_model_contours.json": "fa9f773698b7952aa20d58ebaac700ea21a053eb0a7ad35ec9e9000757f852a9",
+        },
+        "licence": ("These are only eos's landmark mappings and contours for the Basel Face Models; the "
+                    "models themselves are not redistributable: download them from the University of "
+                    "Basel (https://faces.dmi.unibas.ch/bfm/) and give their path."),
+    },
 }
 """Downloadable models: where their files live and the SHA-256 of each."""
 
 
 def load_model(name_or_path: str | os.PathLike[str] = "sfm", **params: Any) -> MorphableModel:
-    """The morphable model of a registered loader (``"sfm"``, ``"npz"``, ...) or an ``.npz`` file.
+    """The morphable model of a registered loader (``"sfm"``, ``"npz"``, ...) or a model file:
+    ``.npz`` (igl-face's format), ``.h5`` (Basel Face Model 2017), ``.mat`` (Basel Face Model 2009).
 
     ``params`` go to the loader plugin (for example ``load_model("sfm", expressions=False)``).
     Raises ``ModelError`` when the model's files are missing, corrupted or inconsistent.
@@ -72,12 +88,15 @@ def load_model(name_or_path: str | os.PathLike[str] = "sfm", **params: Any) -> M
     from igl_face.registry import registry
 
     s = os.fspath(name_or_path)
-    if s.lower().endswith(".npz"):
+    by_suffix = {".npz": "npz", ".h5": "bfm2017", ".mat": "bfm2009"}
+    suffix = Path(s).suffix.lower()
+    if suffix in by_suffix:
         if "path" in params:
-            raise ModelError(f"load_model({s!r}): give the .npz file once, not also path=")
-        name, params = "npz", {**params, "path": s}
+            raise ModelError(f"load_model({s!r}): give the model file once, not also path=")
+        name, params = by_suffix[suffix], {**params, "path": s}
     elif os.sep in s or "/" in s or Path(s).suffix:
-        raise ModelError(f"{s}: not a model file igl-face can read (expected a .npz file or a model "
+        raise ModelError(f"{s}: not a model file igl-face can read (expected .npz, a Basel Face Model "
+                         f".h5 (2017) or .mat (2009) file, or a model "
                          f"name: {', '.join(registry.names('model'))}; for a folder of Surrey Face Model "
                          "files use load_model('sfm', path=FOLDER))")
     else:
@@ -175,6 +194,10 @@ def fetch_model(
     """
     from igl_face.data import cache_dir
 
+    if name in ("bfm2017", "bfm2009"):
+        raise ModelError(f"the Basel Face Model ({name}) is not redistributable: download it from "
+                         "https://faces.dmi.unibas.ch/bfm/ after agreeing to its licence and give its path; "
+                         "`igl-face fetch-model bfm` fetches its landmark mappings")
     if name not in SOURCES:
         raise ModelError(f"no downloadable model named {name!r}; known: {', '.join(SOURCES)}")
     src = SOURCES[name]

@@ -80,12 +80,18 @@ class FitCache:
     """Per-model data for fitting: the bases as per-vertex rows, memoised Gram tensors, outline
     candidates.
 
+    Only the vertices a landmark can be in correspondence with get rows: the fixed landmark
+    vertices and the contour candidates, and the outline candidates once a stage asks for them
+    (``outline_by_view``, appended after the others, so that rows once given never change). A fit
+    therefore touches a few hundred rows of the bases however large the model (the Basel Face
+    Model: 53 490 vertices, 199 components), and the full shape is built once, at the end.
+
     Attributes
     ----------
-    vertices : (N,) int64 model vertex ids of the rows (every vertex, in order)
-    row_of : (N,) int64, each vertex's row
-    mean : (N,3), identity : (N,3,p), expression : (N,3,q) float64, the model's arrays as rows;
-    coefficients : (N,3,p+q) the identity and expression bases side by side
+    vertices : (r,) int64 model vertex id of each row
+    row_of : (N,) int64, each vertex's row, -1 for a vertex without one
+    mean : (r,3), identity : (r,3,p), expression : (r,3,q) float64, the model's arrays as rows;
+    coefficients : (r,3,p+q) the identity and expression bases side by side
     contour_right, contour_left : (c,) int64 rows of the contour candidates
     outline : (h,) int64 rows of the vertices that can lie on the projected convex hull
     outline_by_view : ``{(yaw, pitch): rows}`` the same per 10-degree viewing direction
@@ -94,18 +100,17 @@ class FitCache:
 
     def __init__(self, model: MorphableModel) -> None:
         lm = model.landmark_vertices
-        ids = np.arange(model.n_vertices)
-        row_of = ids
         self.model = weakref.ref(model)
-        self.vertices = ids
-        self.row_of = row_of
-        n3 = model.n_vertices
-        self.mean = np.ascontiguousarray(model.mean[ids])
-        self.identity = np.ascontiguousarray(model.identity_basis.reshape(n3, 3, -1)[ids])
-        self.expression = np.ascontiguousarray(model.expression_basis.reshape(n3, 3, -1)[ids])
-        self.coefficients = np.ascontiguousarray(np.concatenate([self.identity, self.expression], axis=2))
-        self.contour_right = row_of[model.contour_right]
-        self.contour_left = row_of[model.contour_left]
+        self.vertices = np.zeros(0, np.int64)
+        self.row_of = np.full(model.n_vertices, -1, np.int64)
+        p, q = model.n_identity, model.n_expression
+        self.mean = np.zeros((0, 3))
+        self.identity = np.zeros((0, 3, p))
+        self.expression = np.zeros((0, 3, q))
+        self.coefficients = np.zeros((0, 3, p + q))
+        self.add_vertices(np.concatenate([lm[lm >= 0], model.contour_right, model.contour_left]))
+        self.contour_right = self.row_of[model.contour_right]
+        self.contour_left = self.row_of[model.contour_left]
         self._grams: dict[bytes, np.ndarray] = {}
         self._contour_mask = np.zeros(N_LANDMARKS, bool)
         self._contour_mask[contour_landmarks()] = True
@@ -115,12 +120,32 @@ class FitCache:
         else:
             self.eye_distance = 0.4 * float(np.ptp(model.mean[:, 0]))
 
+    def add_vertices(self, vertices: np.ndarray) -> np.ndarray:
+        """Give rows to ``vertices (k,) int`` that have none (appended: existing rows keep their
+        index); returns the rows of ``vertices``."""
+        v = np.asarray(vertices, np.int64).ravel()
+        new = np.unique(v[self.row_of[v] < 0])
+        if new.size:
+            model = self.model()
+            n = model.n_vertices
+            start = self.vertices.size
+            self.vertices = np.concatenate([self.vertices, new])
+            self.row_of[new] = np.arange(start, start + new.size)
+            ident = model.identity_basis.reshape(n, 3, -1)[new]
+            expr = model.expression_basis.reshape(n, 3, -1)[new]
+            self.mean = np.ascontiguousarray(np.concatenate([self.mean, model.mean[new]]))
+            self.identity = np.ascontiguousarray(np.concatenate([self.identity, ident]))
+            self.expression = np.ascontiguousarray(np.concatenate([self.expression, expr]))
+            self.coefficients = np.ascontiguousarray(
+                np.concatenate([self.coefficients, np.concatenate([ident, expr], axis=2)]))
+        return self.row_of[v]
+
     @functools.cached_property
     def outline_by_view(self) -> dict[tuple[int, int], np.ndarray]:
         """``outline_candidates_by_view`` of the model as rows (built on first use: it costs about
         a second and only the convex-hull contour needs it)."""
         model = self.model()
-        return {k: self.row_of[v] for k, v in outline_candidates_by_view(model).items()}
+        return {k: self.add_vertices(v) for k, v in outline_candidates_by_view(model).items()}
 
     @functools.cached_property
     def outline(self) -> np.ndarray:
