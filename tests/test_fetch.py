@@ -158,10 +158,15 @@ def test_cli_errors(empty_cache, capsys):
     assert "cannot download notaurl/" in capsys.readouterr().err
 
 
-def test_fetch_bfm_mappings_only(tmp_path, empty_cache):
+@pytest.fixture
+def shared_bfm():
+    return data_path("bfm")
+
+
+def test_fetch_bfm_mappings_only(tmp_path, shared_bfm, empty_cache):
     """``fetch-model bfm`` fetches eos's mapping files for the Basel Face Models, never a model."""
     root = tmp_path / "bfm-server"
-    shutil.copytree(data_path("bfm"), root)
+    shutil.copytree(shared_bfm, root)
     requests: list[str] = []
     handler = type("H", (_Quiet,), {"requests": requests})
     serve = functools.partial(handler, directory=str(root))
