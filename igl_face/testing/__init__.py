@@ -55,7 +55,7 @@ def _load_kind_checks() -> None:
     # Kind-specific checks live beside their interface, in igl_face.testing.<kind> modules.
     import importlib
 
-    for mod in ("igl_face.testing.deformer", "igl_face.testing.fitting"):
+    for mod in ("igl_face.testing.deformer", "igl_face.testing.fitting", "igl_face.testing.model_loader"):
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as exc:
