@@ -62,10 +62,12 @@ from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.arap import arap_terms, covariance_scatter, covariances
 from igl_face.deform.handles import Handles
 from igl_face.deform.laplacian import cotangent_operators, cotangent_weights
-from igl_face.deform.quadratic import ConstrainedQuadratic, check_constrained, single_blas_thread
+from igl_face.deform.quadratic import ConstrainedQuadratic, check_constrained
 from igl_face.deform.rotations import fit_rotations
 from igl_face.errors import DeformError, PluginError
 from igl_face.mesh import Mesh
+from igl_face.plugin import Param
+from igl_face.threads import single_blas_thread
 
 WEIGHTS = ("cotangent", "uniform")
 ROTATIONS = ("auto", "project", "blend")
@@ -105,6 +107,13 @@ class Laplacian(Deformer):
     """
 
     name: ClassVar[str] = "laplacian"
+    schema: ClassVar[dict[str, Param]] = {
+        "rotate": Param(bool, "turn the differential coordinates with the deformation (false: linear form)"),
+        "weights": Param(str, "Laplacian weights", choices=WEIGHTS),
+        "iterations": Param(int, "rounds of per-vertex rotation refits (rotated form)", low=0, high=1000),
+        "rotations": Param(str, "how the first solve spreads group rotations (see the class doc)",
+                           choices=ROTATIONS),
+    }
     capabilities: ClassVar[frozenset[str]] = frozenset(
         {"soft_handles", "surface_handles", "rigid_invariant", "iterative"}
     )

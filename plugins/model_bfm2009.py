@@ -24,9 +24,12 @@ import numpy as np
 from igl_face.errors import ModelError
 from igl_face.fitting.model import ModelLoader, MorphableModel
 from igl_face.fitting.pca_model import find_mapping_file, find_model_file, pca_model
+from igl_face.plugin import Param
 
 MAPPING_FILE = "ibug_to_bfm2009.txt"
 CONTOURS_FILE = "bfm2009_model_contours.json"
+LICENCE = ("Basel Face Model: non-commercial research use only, under the University of Basel's "
+           "licence agreement")
 HOW_TO_GET = ("the Basel Face Model 2009 is not redistributable: download 01_MorphableModel.mat "
               "from https://faces.dmi.unibas.ch/bfm/ and pass its path")
 _KEYS = ("shapeMU", "shapePC", "shapeEV", "tl")
@@ -63,7 +66,7 @@ def read_bfm2009(path: str | os.PathLike[str], *, mapping: str | os.PathLike[str
     return pca_model(src=src, name="bfm2009", mean=d["shapeMU"], basis=d["shapePC"], spread=d["shapeEV"],
                      spread_is_variance=False, faces=tl - 1, mapping=mapping_p, contours=contours_p,
                      colour=d.get("texMU") if colour else None, colour_scale=255.0,
-                     max_components=max_components)
+                     max_components=max_components, licence=LICENCE)
 
 
 class BaselFaceModel2009(ModelLoader):
@@ -79,6 +82,16 @@ class BaselFaceModel2009(ModelLoader):
     """
 
     name: ClassVar[str] = "bfm2009"
+    schema: ClassVar[dict[str, Param]] = {
+        "path": Param(str, "the model file (the model is not redistributable: your own copy)", optional=True),
+        "mapping": Param(str, "eos's ibug-68 mapping file (none: bfm/ under IGL_FACE_DATA or the cache)",
+                         optional=True),
+        "contours": Param(str, "eos's contour file (none: bfm/ under IGL_FACE_DATA or the cache)",
+                          optional=True),
+        "colour": Param(bool, "read the colour model's mean as the per-vertex albedo"),
+        "max_components": Param(int, "keep only the first components of each basis (none: all)", low=1,
+                                optional=True),
+    }
     capabilities: ClassVar[frozenset[str]] = frozenset({"contours", "ibug68", "albedo"})
 
     def __init__(self, *, path: str | None = None, mapping: str | None = None, contours: str | None = None,

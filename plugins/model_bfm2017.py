@@ -24,9 +24,12 @@ from typing import ClassVar
 from igl_face.errors import ModelError
 from igl_face.fitting.model import ModelLoader, MorphableModel
 from igl_face.fitting.pca_model import find_mapping_file, find_model_file, pca_model
+from igl_face.plugin import Param
 
 MAPPING_FILE = "ibug_to_bfm2017-1_bfm_nomouth.txt"
 CONTOURS_FILE = "bfm2017-1_bfm_nomouth_model_contours.json"
+LICENCE = ("Basel Face Model: non-commercial research use only, under the University of Basel's "
+           "licence agreement")
 HOW_TO_GET = ("the Basel Face Model 2017 is not redistributable: download model2017-1_bfm_nomouth.h5 "
               "from https://faces.dmi.unibas.ch/bfm/bfm2017.html and pass its path")
 
@@ -69,7 +72,7 @@ def read_bfm2017(path: str | os.PathLike[str], *, mapping: str | os.PathLike[str
         col = get("color/model/mean", required=False) if colour else None
     return pca_model(src=src, name="bfm2017", mean=mean, basis=basis, spread=var, spread_is_variance=True,
                      faces=cells, mapping=mapping_p, contours=contours_p, expression=expr, colour=col,
-                     colour_scale=1.0, max_components=max_components)
+                     colour_scale=1.0, max_components=max_components, licence=LICENCE)
 
 
 class BaselFaceModel2017(ModelLoader):
@@ -86,6 +89,17 @@ class BaselFaceModel2017(ModelLoader):
     """
 
     name: ClassVar[str] = "bfm2017"
+    schema: ClassVar[dict[str, Param]] = {
+        "path": Param(str, "the model file (the model is not redistributable: your own copy)", optional=True),
+        "mapping": Param(str, "eos's ibug-68 mapping file (none: bfm/ under IGL_FACE_DATA or the cache)",
+                         optional=True),
+        "contours": Param(str, "eos's contour file (none: bfm/ under IGL_FACE_DATA or the cache)",
+                          optional=True),
+        "expressions": Param(bool, "include the PCA expression model"),
+        "colour": Param(bool, "read the colour model's mean as the per-vertex albedo"),
+        "max_components": Param(int, "keep only the first components of each basis (none: all)", low=1,
+                                optional=True),
+    }
     capabilities: ClassVar[frozenset[str]] = frozenset({"pca", "contours", "ibug68", "albedo"})
 
     def __init__(self, *, path: str | None = None, mapping: str | None = None, contours: str | None = None,

@@ -44,6 +44,7 @@ from igl_face.files import read_input
 from igl_face.fitting.mapping import read_landmark_mapping as _read_mapping
 from igl_face.fitting.mapping import read_model_contours as _read_contours
 from igl_face.fitting.model import ModelLoader, MorphableModel
+from igl_face.plugin import Param
 
 SHAPE_FILE = "sfm_shape_3448.bin"
 BLENDSHAPES_FILE = "expression_blendshapes_3448.bin"
@@ -310,8 +311,12 @@ def load_sfm(path: str | os.PathLike[str] | None = None, *, expressions: bool = 
     return MorphableModel(
         mean=mean.reshape(n, 3), identity_basis=basis, identity_std=std, expression_basis=E,
         expression_kind=kind, expression_names=names, faces=F, landmark_vertices=lm,
-        contour_right=right, contour_left=left, name="sfm", units="mm", texcoords=uv,
+        contour_right=right, contour_left=left, name="sfm", units="mm", licence=LICENCE, texcoords=uv,
     )
+
+
+LICENCE = "Surrey Face Model: free for non-commercial use only (University of Surrey; see the eos repository)"
+"""The terms the model's outputs carry."""
 
 
 class SurreyFaceModel(ModelLoader):
@@ -325,6 +330,11 @@ class SurreyFaceModel(ModelLoader):
     """
 
     name: ClassVar[str] = "sfm"
+    schema: ClassVar[dict[str, Param]] = {
+        "path": Param(str, "folder of the eos SFM files (none: IGL_FACE_DATA's sfm/, then the cache)",
+                      optional=True),
+        "expressions": Param(bool, "include the expression blendshapes"),
+    }
     capabilities: ClassVar[frozenset[str]] = frozenset({"blendshapes", "contours", "ibug68"})
 
     def __init__(self, *, path: str | None = None, expressions: bool = True) -> None:

@@ -7,11 +7,12 @@ import itertools
 import numpy as np
 import pytest
 from conftest import data_path
-from igl_face_plugins.deform_face_ik import FaceIK, box_qp
+from igl_face_plugins.deform_face_ik import FaceIK
 from scipy.optimize import lsq_linear
 
-from igl_face import DeformError, Handles, Mesh, registry
+from igl_face import DeformError, Handles, Mesh, PluginError, registry
 from igl_face.fitting.model import MorphableModel
+from igl_face.fitting.solvers import bounded_least_squares
 
 
 def toy_model(p: int = 8, q: int = 4, kind: str = "blendshapes", seed: int = 0) -> MorphableModel:
@@ -102,7 +103,7 @@ def test_matches_brute_force_with_bounds_soft_and_surface_handles(toy, sigma):
     bary = rng.dirichlet(np.ones(3), size=3)
     surf = Handles.from_surface_points(mesh.F, fid, bary, np.zeros((3, 3)))
     verts = rng.choice(toy.n_vertices, 4, replace=False)
-    vertices = np.r_[surf.vertices, np.repeat(verts[:, None], 3, axis=1)]
+    vertices = np.r_[surf.vertex_ids, np.repeat(verts[:, None], 3, axis=1)]
     b = np.r_[surf.bary, np.tile([1.0, 0, 0], (4, 1))]
     handles = Handles(vertices, b, np.zeros((7, 3)), weights=rng.uniform(0.5, 2.0, 7))
     for trial in range(5):
@@ -232,7 +233,7 @@ def test_inputs_are_not_modified(toy):
 
 
 @pytest.mark.parametrize("seed", range(20))
-def test_box_qp_matches_lsq_linear(seed):
+def test_bounded_solver_matches_lsq_linear(seed):
     rng = np.random.default_rng(seed)
     m = int(rng.integers(1, 9))
     R = rng.normal(size=(m + 3, m))
@@ -240,7 +241,7 @@ def test_box_qp_matches_lsq_linear(seed):
     y0 = rng.normal(scale=2.0, size=m)
     lo = np.where(rng.random(m) < 0.8, rng.uniform(-1.0, 0.0, m), -np.inf)
     hi = np.where(rng.random(m) < 0.5, rng.uniform(0.2, 1.0, m), np.inf)
-    y = box_qp(Q, y0, lo, hi)
+    y = bounded_least_squares(Q, Q @ y0, lo, hi)
     Lc = np.linalg.cholesky(Q).T
     ref = lsq_linear(Lc, Lc @ y0, bounds=(lo, hi), method="bvls", tol=1e-15).x
     np.testing.assert_allclose(y, ref, atol=1e-9)
@@ -269,7 +270,7 @@ def test_surrey_face_model_ten_handles():
 @pytest.mark.parametrize("params", [{"sigma": 0.0}, {"sigma": "oops"}, {"sigma": True}, {"identity": "yes"}])
 def test_bad_parameters_are_named(toy, params):
     mesh = toy.mesh()
-    with pytest.raises(DeformError, match=next(iter(params))):
+    with pytest.raises(PluginError, match=f"parameter {next(iter(params))}="):
         FaceIK(**params).prepare(mesh, Handles.at_rest(mesh.V, [0]))
 
 

@@ -173,11 +173,11 @@ def test_fit_recovers_synthetic_face_touching_landmark_rows_only(which, request)
         L[ok] = cam.project(V[m.landmark_vertices[ok]])
         Ls.append(L)
     r = igl_face.fit(Ls[0], (640, 520), model=m, contour="none", noise_px=0.5)
-    assert r.rms_residual < 1.0
+    assert r.rms_residual_px < 1.0
     if m.n_expression:
         assert r.stages["expression"].name == "pca"
     mr = igl_face.fit_multi(Ls, [(640, 520)] * 3, model=m, contour="none", noise_px=0.5)
-    assert max(v.rms_residual for v in mr.views) < 1.0
+    assert max(v.rms_residual_px for v in mr.views) < 1.0
     err = np.linalg.norm(mr.views[1].vertices - V, axis=1).mean()
     err0 = np.linalg.norm(m.mean - V, axis=1).mean()
     assert err < 0.5 * err0, f"3D error {err:.2f} mm vs {err0:.2f} mm for the mean"

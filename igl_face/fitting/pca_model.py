@@ -103,6 +103,7 @@ def pca_model(
     colour: object = None,
     colour_scale: float = 1.0,
     max_components: int | None = None,
+    licence: str = "",
 ) -> MorphableModel:
     """Check and assemble a PCA face model; every problem raises ``ModelError`` naming ``src``.
 
@@ -160,7 +161,7 @@ def pca_model(
     return MorphableModel(
         mean=V, identity_basis=B, identity_std=std * scale, expression_basis=E,
         expression_kind="pca", faces=F, landmark_vertices=lm, contour_right=right, contour_left=left,
-        name=name, units="mm", albedo=albedo,
+        name=name, units="mm", albedo=albedo, licence=licence,
     )
 
 

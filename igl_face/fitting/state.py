@@ -16,14 +16,24 @@ from typing import Any
 import numpy as np
 
 from igl_face.fitting.camera import Camera
-from igl_face.fitting.model import N_LANDMARKS, MorphableModel
+from igl_face.fitting.landmarks import LEFT_EYE_OUTER, N_IBUG68, RIGHT_EYE_OUTER
+from igl_face.fitting.model import MorphableModel
 from igl_face.fitting.outline import contour_landmarks, outline_candidates_by_view
+from igl_face.plugin import Param
 
 DEFAULT_NOISE = 0.03
 """Landmark noise (standard deviation, per image axis) as a fraction of the model's outer
 eye-corner distance: about 2.8 mm on the Surrey Face Model, 4 px when the eyes are 130 px apart."""
 
-EYE_CORNERS = (36, 45)
+NOISE_SCHEMA = {
+    "noise": Param(float, "landmark noise (standard deviation) as a fraction of the outer eye-corner "
+                   "distance", low=0.0, low_open=True, high=1.0),
+    "noise_px": Param(float, "landmark noise in pixels, instead of noise (none: from noise)",
+                      low=0.0, low_open=True, optional=True),
+}
+"""The landmark-noise parameters of the stages that weigh landmarks against the prior."""
+
+EYE_CORNERS = (RIGHT_EYE_OUTER, LEFT_EYE_OUTER)
 """0-based ibug indices of the outer eye corners (ibug 37 and 46)."""
 
 
@@ -112,7 +122,7 @@ class FitCache:
         self.contour_right = self.row_of[model.contour_right]
         self.contour_left = self.row_of[model.contour_left]
         self._grams: dict[bytes, np.ndarray] = {}
-        self._contour_mask = np.zeros(N_LANDMARKS, bool)
+        self._contour_mask = np.zeros(N_IBUG68, bool)
         self._contour_mask[contour_landmarks()] = True
         a, b = lm[list(EYE_CORNERS)]
         if a >= 0 and b >= 0:

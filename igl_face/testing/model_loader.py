@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from igl_face.errors import ModelError
-from igl_face.fitting.model import N_LANDMARKS, MorphableModel
+from igl_face.fitting.landmarks import N_IBUG68
+from igl_face.fitting.model import MorphableModel
 from igl_face.registry import registry
 from igl_face.testing import check
 
@@ -28,7 +29,7 @@ def check_model_loader_loads_or_fails_cleanly(kind: str, name: str) -> None:
         assert msg and "\n" not in msg, f"ModelError message must be one non-empty line, got {msg!r}"
         return
     assert isinstance(m, MorphableModel), f"load() returned {type(m).__name__}, not a MorphableModel"
-    assert m.landmark_vertices.shape == (N_LANDMARKS,)
+    assert m.landmark_vertices.shape == (N_IBUG68,)
     assert m.identity_basis.shape == (3 * m.n_vertices, m.n_identity) and np.all(m.identity_std > 0)
     assert (m.texcoords is None or m.texcoords.shape == (m.n_vertices, 2))
     assert (m.albedo is None or m.albedo.shape == (m.n_vertices, 3))
