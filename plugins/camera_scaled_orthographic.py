@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from igl_face.fitting.camera import FLIP, Camera, affine_camera, nearest_scaled_rotation
+from igl_face.fitting.camera import scaled_orthographic_camera
 from igl_face.fitting.stages import CameraStage
 from igl_face.fitting.state import FitState, fit_cache
 from igl_face.plugin import Param
@@ -35,14 +35,4 @@ class ScaledOrthographic(CameraStage):
         P = cache.points(rows, state.identity, state.expression)
         L = state.landmarks[idx]
         w = state.weights[idx]
-        A, t = affine_camera(P, L, w)
-        s, R = nearest_scaled_rotation(A)
-        if self.refit_scale:
-            sw = w / w.sum()
-            pc, lc = sw @ P, sw @ L
-            Q = (P - pc) @ (FLIP @ R[:2]).T
-            s = max(float(sw @ ((L - lc) * Q).sum(1)) / float(sw @ (Q * Q).sum(1)), 1e-12)
-            t = lc - s * (FLIP @ R[:2]) @ pc
-        else:
-            t = (w @ (L - s * P @ (FLIP @ R[:2]).T)) / w.sum()
-        return state.replace(camera=Camera(s, R, t))
+        return state.replace(camera=scaled_orthographic_camera(P, L, w, refit_scale=self.refit_scale))

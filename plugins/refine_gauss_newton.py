@@ -4,8 +4,10 @@ A weak-perspective camera cannot tell face size from camera scale, so camera and
 coupled through the prior alone, and alternating them one at a time converges slowly. Solving
 all of them together converges in a few steps from a linear start. The energy is the fitter's
 MAP energy (``igl_face.fitting.stages``) over every view at once: one identity, and per view a camera
-(rotation as a left-multiplied rotation vector, log-scale and translation; or the six entries of
-an affine matrix and translation) and an expression. Bounded expression weights are handled by
+and an expression. Cameras enter through their parameterisation (``CameraModel`` in
+``igl_face.fitting.camera``: local parameters, projection Jacobians, update, own prior), so any
+camera plugin is refined without this stage knowing it; one scaled orthographic view takes a
+specialised path with the same iteration. Bounded expression weights are handled by
 a projected step over the free variables.
 """
 
@@ -17,7 +19,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from igl_face.fitting.camera import Camera, nearest_scaled_rotation
+from igl_face.errors import FitError
+from igl_face.fitting.camera import Camera
 from igl_face.fitting.solvers import bounded_least_squares, spd_solve
 from igl_face.fitting.stages import RefineStage
 from igl_face.fitting.state import DEFAULT_NOISE, NOISE_SCHEMA, FitState, fit_cache, noise_pixels
@@ -49,9 +52,9 @@ def _bounded_step(H: np.ndarray, g: np.ndarray, nu: int, lo: np.ndarray, hi: np.
 
 
 class _View:
-    """One view's fixed data and current parameters."""
+    """One view's fixed data and its current camera and expression."""
 
-    __slots__ = ("B", "E", "L", "R", "affine", "cam", "e", "mean", "npose", "s", "sigma", "state", "t", "ww")
+    __slots__ = ("B", "E", "L", "cam", "e", "mean", "npose", "sigma", "state", "ww")
 
     def __init__(self, state: FitState, sigma: float) -> None:
         cache = fit_cache(state.model)
@@ -62,21 +65,22 @@ class _View:
         self.mean, self.B, self.E = cache.mean[rows], cache.identity[rows], cache.expression[rows]
         self.L = state.landmarks[idx]
         self.ww = state.weights[idx] / sigma**2
-        cam = state.camera
-        self.affine = cam.affine is not None
-        self.npose = 8 if self.affine else 6
-        self.R, self.s, self.t = cam.rotation, cam.scale, cam.translation
-        self.cam = cam.affine if self.affine else None
+        self.cam = state.camera
+        self.npose = self.cam.n_params
         self.e = state.expression
 
-    def residuals(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Model points ``P (k,3)``, camera matrix ``M (2,3)``, projections and residuals ``(k,2)``."""
+    def points(self, a: np.ndarray) -> np.ndarray:
+        """Model points ``P (k,3)`` of the landmarks for identity ``a`` and this view's expression."""
         P = self.mean + self.B @ a
         if self.e.size:
             P = P + self.E @ self.e
-        M = self.cam if self.affine else self.s * np.array([self.R[0], -self.R[1]])
-        proj = P @ M.T + self.t
-        return P, M, proj, proj - self.L
+        return P
+
+    def energy(self, a: np.ndarray, lam: float) -> float:
+        """This view's data term, expression prior and camera prior."""
+        r = self.cam.project(self.points(a)) - self.L
+        pr, _ = self.cam.prior_residuals()
+        return float(self.ww @ (r * r).sum(1)) + lam * float(self.e @ self.e) + float(pr @ pr)
 
 
 class GaussNewton(RefineStage):
@@ -107,7 +111,8 @@ class GaussNewton(RefineStage):
         self.blendshape_regularisation = blendshape_regularisation
 
     def run(self, states: Sequence[FitState]) -> tuple[FitState, ...]:
-        if len(states) == 1 and states[0].camera.affine is None:
+        cam = states[0].camera
+        if len(states) == 1 and isinstance(cam, Camera) and cam.affine is None:
             return (self._run_single(states[0]),)
         return self._run_numpy(states)
 
@@ -221,6 +226,8 @@ class GaussNewton(RefineStage):
         return st.replace(camera=Camera(s, R, t), identity=x[:p], expression=x[p:], diagnostics=diag)
 
     def _run_numpy(self, states: Sequence[FitState]) -> tuple[FitState, ...]:
+        """Any number of views with any camera, through the camera's parameterisation
+        (``CameraModel``: ``param_jacobian``, ``point_jacobian``, ``updated``, ``prior_residuals``)."""
         model = states[0].model
         cache = fit_cache(model)
         p, q = model.n_identity, model.n_expression
@@ -236,46 +243,48 @@ class GaussNewton(RefineStage):
             prior[o + v.npose : o + v.npose + q] = lam
 
         def energy_of(a: np.ndarray) -> float:
-            E = float(a @ a)
-            for v in views:
-                r = v.residuals(a)[3]
-                E += float(v.ww @ (r * r).sum(1)) + lam * float(v.e @ v.e)
-            return E
+            return float(a @ a) + sum(v.energy(a, lam) for v in views)
 
         def normal_equations(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             H = np.zeros((n, n))
             g = np.zeros(n)
             g[:p] = a
             for o, v in zip(offsets[:-1], views, strict=False):
-                P, M, proj, r = v.residuals(a)
-                k, m = P.shape[0], v.npose + q
+                P = v.points(a)
+                cam = v.cam
+                r = cam.project(P) - v.L
+                k, m, npose = P.shape[0], v.npose + q, v.npose
                 Jr = np.zeros((k, 2, m))
-                if v.affine:
-                    Jr[:, 0, 0:3] = P
-                    Jr[:, 1, 3:6] = P
-                    Jr[:, 0, 6] = 1.0
-                    Jr[:, 1, 7] = 1.0
-                else:
-                    sq = v.s * (P @ v.R.T)
-                    Jr[:, 0, 1], Jr[:, 0, 2] = sq[:, 2], -sq[:, 1]
-                    Jr[:, 1, 0], Jr[:, 1, 2] = sq[:, 2], -sq[:, 0]
-                    Jr[:, :, 3] = proj - v.t
-                    Jr[:, 0, 4] = 1.0
-                    Jr[:, 1, 5] = 1.0
-                if q:
-                    Jr[:, :, v.npose :] = np.matmul(M, v.E)
+                Jr[:, :, :npose] = cam.param_jacobian(P)
                 rw = r * v.ww[:, None]
-                Jw = Jr * v.ww[:, None, None]
+                if cam.is_affine:  # one matrix for every point: the memoised Gram of the identity
+                    M = cam.matrix
+                    if q:
+                        Jr[:, :, npose:] = np.matmul(M, v.E)
+                    Jw = Jr * v.ww[:, None, None]
+                    H[:p, :p] += cache.identity_hessian(v.state, M, v.sigma)
+                    Hx = np.tensordot(v.B, np.einsum("ra,krm->kam", M, Jw), ((0, 1), (0, 1)))
+                    g[:p] += np.tensordot(v.B, rw @ M, ((0, 1), (0, 1)))
+                else:
+                    Jpt = cam.point_jacobian(P)
+                    if q:
+                        Jr[:, :, npose:] = np.matmul(Jpt, v.E)
+                    Jw = Jr * v.ww[:, None, None]
+                    JB = np.matmul(Jpt, v.B)
+                    H[:p, :p] += np.einsum("krp,krs->ps", JB * v.ww[:, None, None], JB)
+                    Hx = np.einsum("krp,krm->pm", JB, Jw)
+                    g[:p] += np.einsum("krp,kr->p", JB, rw)
                 sl = slice(o, o + m)
-                H[:p, :p] += cache.identity_hessian(v.state, M, v.sigma)
-                Hx = np.tensordot(v.B, np.einsum("ra,krm->kam", M, Jw), ((0, 1), (0, 1)))
                 H[:p, sl] = Hx
                 H[sl, :p] = Hx.T
                 H[sl, sl] = np.einsum("krm,krn->mn", Jw, Jr)
-                g[:p] += np.tensordot(v.B, rw @ M, ((0, 1), (0, 1)))
                 g[sl] = np.einsum("krm,kr->m", Jr, rw)
+                pr, pJ = cam.prior_residuals()
+                if pr.size:
+                    H[o : o + npose, o : o + npose] += pJ.T @ pJ
+                    g[o : o + npose] += pJ.T @ pr
                 if q:
-                    g[o + v.npose : o + m] += lam * v.e
+                    g[o + npose : o + m] += lam * v.e
             H[np.diag_indices(n)] += prior
             return H, g
 
@@ -297,20 +306,16 @@ class GaussNewton(RefineStage):
                 d = bounded_least_squares(Hd, -g, dlo, dhi, np.zeros(n))
             else:
                 d = -np.linalg.solve(Hd, g)
-            saved = (a, [(v.R, v.s, v.t, v.cam, v.e) for v in views])
+            saved = (a, [(v.cam, v.e) for v in views])
             a = a + d[:p]
-            for o, v in zip(offsets[:-1], views, strict=False):
-                dp = d[o : o + v.npose]
-                if v.affine:
-                    v.cam = v.cam + dp[:6].reshape(2, 3)
-                    v.t = v.t + dp[6:8]
-                else:
-                    v.R = rotation_vector_matrix(dp[:3]) @ v.R
-                    v.s = v.s * float(np.exp(dp[3]))
-                    v.t = v.t + dp[4:6]
-                if q:
-                    v.e = np.clip(v.e + d[o + v.npose : o + v.npose + q], lo, hi)
-            new_energy = energy_of(a)
+            try:
+                for o, v in zip(offsets[:-1], views, strict=False):
+                    v.cam = v.cam.updated(d[o : o + v.npose])
+                    if q:
+                        v.e = np.clip(v.e + d[o + v.npose : o + v.npose + q], lo, hi)
+                new_energy = energy_of(a)
+            except FitError:  # the step left a camera invalid (a point behind a pinhole camera)
+                new_energy = math.inf
             if new_energy <= energy:
                 done = energy - new_energy <= self.tolerance * energy
                 energy = new_energy
@@ -320,19 +325,14 @@ class GaussNewton(RefineStage):
                 H, g = normal_equations(a)
             else:
                 a = saved[0]
-                for v, (R, s, t, cam, e) in zip(views, saved[1], strict=False):
-                    v.R, v.s, v.t, v.cam, v.e = R, s, t, cam, e
+                for v, (cam, e) in zip(views, saved[1], strict=False):
+                    v.cam, v.e = cam, e
                 mu = 1e-3 if mu == 0.0 else mu * 10.0
                 if mu > 1e6:
                     break
         out = []
         for st, v in zip(states, views, strict=False):
-            if v.affine:
-                s, R = nearest_scaled_rotation(v.cam)
-                cam = Camera(s, R, v.t, affine=v.cam)
-            else:
-                cam = Camera(v.s, v.R, v.t)
             diag = {**st.diagnostics, "refine_steps": steps, "energy": energy,
                 "refine_converged": bool(done)}
-            out.append(st.replace(camera=cam, identity=a, expression=v.e, diagnostics=diag))
+            out.append(st.replace(camera=v.cam, identity=a, expression=v.e, diagnostics=diag))
         return tuple(out)

@@ -78,6 +78,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--noise", type=float, default=None,
                        help="landmark noise as a fraction of the model's eye-corner distance, for every "
                        "stage that has it (default: each stage's own)")
+        p.add_argument("--focal-mm", type=float, default=None, metavar="MM",
+                       help="lens focal length for --camera perspective (with --sensor-mm; default: the "
+                       "photo's EXIF FocalLengthIn35mmFilm, else estimated under a prior)")
+        p.add_argument("--sensor-mm", type=float, default=36.0, metavar="MM",
+                       help="sensor width for --focal-mm (default: 36, a full-frame or 35 mm equivalent)")
         p.add_argument("--texture", action="store_true",
                        help="also extract the photo's texture (mesh.obj with uv, mesh.mtl, texture.png, "
                        "mesh.glb)")
@@ -88,7 +93,29 @@ def register(sub: argparse._SubParsersAction) -> None:
         p.set_defaults(func=run_multi if multi else run_fit)
 
 
-def _options(args: argparse.Namespace, model: object) -> dict:
+def _camera_params(args: argparse.Namespace, images: list[str]) -> dict:
+    """The focal length a perspective camera stage gets from --focal-mm or the photos' EXIF."""
+    from igl_face.registry import registry
+
+    name = args.camera
+    if name not in registry.names("camera") or "perspective" not in registry.get("camera", name).capabilities:
+        if args.focal_mm is not None:
+            raise IglFaceError(f"--focal-mm is for a perspective camera (--camera perspective), not {name!r}")
+        return {}
+    if args.focal_mm is not None:
+        if not (args.focal_mm > 0 and args.sensor_mm > 0):
+            raise IglFaceError(f"--focal-mm {args.focal_mm} and --sensor-mm {args.sensor_mm} must be "
+                               "positive")
+        return {"focal_mm": args.focal_mm, "sensor_mm": args.sensor_mm}
+    from igl_face.image.exif import focal_length_35mm
+
+    found = {focal_length_35mm(p) for p in images}
+    if len(found) == 1 and None not in found:
+        return {"focal_35mm": found.pop()}
+    return {}
+
+
+def _options(args: argparse.Namespace, model: object, images: list[str] | None = None) -> dict:
     from igl_face.cli.params import grouped_params
     from igl_face.errors import PluginError
     from igl_face.fitting.driver import expression_stage
@@ -106,6 +133,10 @@ def _options(args: argparse.Namespace, model: object) -> dict:
             raise PluginError(f"--param {kind}.…: the {kind} stage is off")
         name = str(stages[kind])
         stages[kind] = (name, registry.get(kind, name).parse_params(texts))
+    extra = _camera_params(args, images or [])
+    if extra:
+        name, given = (stages["camera"], {}) if isinstance(stages["camera"], str) else stages["camera"]
+        stages["camera"] = (name, {**extra, **given})  # an explicit --param camera.... wins
     return {**stages, "max_iterations": args.max_iterations, "tolerance": args.tolerance, "noise": args.noise}
 
 
@@ -152,9 +183,10 @@ def run_fit(args: argparse.Namespace) -> int:
     out, (img,), (lm,) = _prepare(args, [args.image], [args.landmarks])
     model = _load_model(args.model)
     _check_texture_args(args, model)
+    opts = _options(args, model, [args.image])
     names = ["mesh.obj", "fit.json", "overlay.png", *(TEXTURE_FILES if args.texture else ())]
     mesh_p, json_p, over_p, *_ = _outputs(out, names, [args.image, args.landmarks])
-    r = fit(lm, image_size(img), model=model, **_options(args, model))
+    r = fit(lm, image_size(img), model=model, **opts)
     d = {"image_path": os.fspath(args.image), "landmarks_path": os.fspath(args.landmarks), **r.to_dict()}
     extra = ""
     if args.texture:
@@ -207,12 +239,13 @@ def run_multi(args: argparse.Namespace) -> int:
     n = len(imgs)
     model = _load_model(args.model)
     _check_texture_args(args, model)
+    opts = _options(args, model, args.image)
     names = ["mesh.obj", "fit.json", *(f"mesh_{k}.obj" for k in range(n)),
              *(f"overlay_{k}.png" for k in range(n))]
     if args.texture:
         names += [*TEXTURE_FILES, *(f"texture_{k}.png" for k in range(n))]
     paths = _outputs(out, names, [*args.image, *args.landmarks])
-    r = fit_multi(lms, [image_size(i) for i in imgs], model=model, **_options(args, model))
+    r = fit_multi(lms, [image_size(i) for i in imgs], model=model, **opts)
     d = r.to_dict()
     for k, v in enumerate(d["views"]):
         v["image_path"], v["landmarks_path"] = os.fspath(args.image[k]), os.fspath(args.landmarks[k])

@@ -9,11 +9,21 @@ A scaled orthographic camera maps a point ``p`` to ``s * D @ (R @ p)[:2] + t`` w
 diag(1, -1)`` (model y up, image y down); depth along the viewing axis is ``s * (R @ p)[2]``,
 larger meaning nearer the viewer. An affine camera replaces ``s * D @ R[:2]`` by any ``(2,3)``
 matrix ``A``; its depth axis is the unit normal of ``A``'s rows.
+
+``CameraModel`` is the interface every fitted camera implements: the projection contract
+(``project``, ``to_image``, ``depth``, ``view_directions``, ``depth_axis``, ``depth_scale``,
+``euler_angles``, ``to_dict``) and a parameterisation for joint refinement: ``n_params`` local
+parameters, ``param_jacobian`` and ``point_jacobian`` (the projection's derivatives with respect to
+them and to the model points), ``updated`` (the camera moved by a parameter step) and
+``prior_residuals`` (a camera's own prior, for example on a focal length). A refine stage works
+through it alone, so it serves every camera plugin (``Camera`` here; ``PerspectiveCamera`` in
+``igl_face.fitting.perspective``) and, batched, every view at once.
 """
 
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,14 +33,96 @@ from igl_face.errors import FitError
 FLIP = np.diag([1.0, -1.0])
 
 
+class CameraModel(ABC):
+    """The interface of a fitted camera: projection and a local parameterisation (see the module)."""
+
+    is_affine: bool = False
+    """True when the projection is affine, ``project(p) = matrix @ p + translation`` exactly
+    (``point_jacobian`` is then ``matrix`` for every point, and Gram matrices can be memoised)."""
+
+    rotation: np.ndarray
+    translation: np.ndarray
+
+    @abstractmethod
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """``points (k,3)`` model space -> ``(k,2)`` pixels (x right, y down)."""
+
+    @abstractmethod
+    def depth(self, points: np.ndarray) -> np.ndarray:
+        """``(k,)`` depth in pixel units, larger nearer, affine in the image within a triangle."""
+
+    @abstractmethod
+    def view_directions(self, points: np.ndarray) -> np.ndarray:
+        """``(k,3)`` unit vectors from each point towards the camera (model space)."""
+
+    @property
+    @abstractmethod
+    def depth_axis(self) -> np.ndarray:
+        """``(3,)`` unit vector from the face towards the camera (model space)."""
+
+    @property
+    @abstractmethod
+    def depth_scale(self) -> float:
+        """Pixels per model unit at the face (the landmark noise scales with it)."""
+
+    @property
+    @abstractmethod
+    def matrix(self) -> np.ndarray:
+        """``(2,3)``: the projection's linear part (exact when ``is_affine``, else its
+        linearisation at the model origin)."""
+
+    @property
+    @abstractmethod
+    def n_params(self) -> int:
+        """Number of local parameters of ``param_jacobian`` and ``updated``."""
+
+    @abstractmethod
+    def point_jacobian(self, points: np.ndarray) -> np.ndarray:
+        """``(k,2,3)``: derivative of each point's projection with respect to the point."""
+
+    @abstractmethod
+    def param_jacobian(self, points: np.ndarray) -> np.ndarray:
+        """``(k,2,n_params)``: derivative of each point's projection with respect to a step of
+        the local parameters at zero."""
+
+    @abstractmethod
+    def updated(self, step: np.ndarray) -> CameraModel:
+        """The camera moved by ``step (n_params,)`` of the local parameters."""
+
+    def prior_residuals(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(r (j,), J (j, n_params))``: whitened residuals of the camera's own prior (added to
+        the energy as ``r.r``) and their Jacobian; none by default."""
+        return np.zeros(0), np.zeros((0, self.n_params))
+
+    def to_image(self, points: np.ndarray) -> np.ndarray:
+        """``(k,3)``: columns pixel x, pixel y, depth (larger nearer)."""
+        return np.column_stack([self.project(points), self.depth(points)])
+
+    @property
+    def euler_angles(self) -> tuple[float, float, float]:
+        """``(yaw, pitch, roll)`` of ``rotation`` in degrees (see ``rotation_from_euler``)."""
+        return euler_from_rotation(self.rotation)
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """``(k,3,3)`` cross-product matrices ``[v]x`` of ``v (k,3)``."""
+    K = np.zeros((*v.shape[:-1], 3, 3))
+    K[..., 0, 1], K[..., 0, 2] = -v[..., 2], v[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = v[..., 2], -v[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -v[..., 1], v[..., 0]
+    return K
+
+
 @dataclass(frozen=True, eq=False)
-class Camera:
+class Camera(CameraModel):
     """``scale`` float, ``rotation (3,3)``, ``translation (2,)`` pixels; ``affine (2,3)`` optional."""
 
     scale: float
     rotation: np.ndarray
     translation: np.ndarray
     affine: np.ndarray | None = None
+
+    is_affine = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "scale", float(self.scale))
@@ -77,9 +169,46 @@ class Camera:
         P = np.asarray(points, np.float64).reshape(-1, 3)
         return np.broadcast_to(self.depth_axis, P.shape).copy()
 
-    def to_image(self, points: np.ndarray) -> np.ndarray:
-        """``(k,3)``: columns pixel x, pixel y, depth (larger nearer)."""
-        return np.column_stack([self.project(points), self.depth(points)])
+    @property
+    def n_params(self) -> int:
+        """6 (a left rotation vector, log-scale, translation) or, affine, 8 (``A``, translation)."""
+        return 8 if self.affine is not None else 6
+
+    def point_jacobian(self, points: np.ndarray) -> np.ndarray:
+        """``(k,2,3)``: ``matrix`` for every point."""
+        P = np.asarray(points, np.float64).reshape(-1, 3)
+        return np.broadcast_to(self.matrix, (len(P), 2, 3)).copy()
+
+    def param_jacobian(self, points: np.ndarray) -> np.ndarray:
+        """``(k,2,n_params)``; scaled orthographic: ``[w (3), log s, tx, ty]`` with ``R <-
+        exp([w]x) R``; affine: the rows of ``A`` then the translation."""
+        P = np.asarray(points, np.float64).reshape(-1, 3)
+        J = np.zeros((len(P), 2, self.n_params))
+        if self.affine is not None:
+            J[:, 0, 0:3] = P
+            J[:, 1, 3:6] = P
+            J[:, 0, 6] = 1.0
+            J[:, 1, 7] = 1.0
+            return J
+        sq = self.scale * (P @ self.rotation.T)
+        J[:, 0, 1], J[:, 0, 2] = sq[:, 2], -sq[:, 1]
+        J[:, 1, 0], J[:, 1, 2] = sq[:, 2], -sq[:, 0]
+        J[:, :, 3] = sq[:, :2] * [1.0, -1.0]
+        J[:, 0, 4] = 1.0
+        J[:, 1, 5] = 1.0
+        return J
+
+    def updated(self, step: np.ndarray) -> Camera:
+        """The camera moved by ``step`` (see ``param_jacobian``)."""
+        d = np.asarray(step, np.float64)
+        if self.affine is not None:
+            A = self.affine + d[:6].reshape(2, 3)
+            s, R = nearest_scaled_rotation(A)
+            return Camera(s, R, self.translation + d[6:8], affine=A)
+        from igl_face.mesh.transform import rotation_vector_matrix
+
+        return Camera(self.scale * math.exp(d[3]), rotation_vector_matrix(d[:3]) @ self.rotation,
+                      self.translation + d[4:6])
 
     def unproject(self, xy: np.ndarray, depth: np.ndarray) -> np.ndarray:
         """Model-space points ``(k,3)`` whose image is ``xy (k,2)`` at ``depth (k,)``."""
@@ -88,11 +217,6 @@ class Camera:
             [np.asarray(xy, np.float64) - self.translation, np.asarray(depth, np.float64)]
         )
         return np.linalg.solve(M, rhs.T).T
-
-    @property
-    def euler_angles(self) -> tuple[float, float, float]:
-        """``(yaw, pitch, roll)`` of ``rotation`` in degrees (see ``rotation_from_euler``)."""
-        return euler_from_rotation(self.rotation)
 
     def to_dict(self) -> dict:
         """JSON-ready description."""
@@ -176,3 +300,22 @@ def nearest_scaled_rotation(A: np.ndarray) -> tuple[float, np.ndarray]:
         S_mean = float(S.mean())
     R = np.array([a, b, [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]])
     return float(S_mean), R
+
+
+def scaled_orthographic_camera(P: np.ndarray, L: np.ndarray, w: np.ndarray, *,
+                               refit_scale: bool = True) -> Camera:
+    """The scaled orthographic camera of ``P (k,3)`` -> ``L (k,2)`` with weights ``w (k,)``: the
+    linear affine camera, its nearest scaled rotation, then (``refit_scale``) the least-squares scale
+    and translation for that rotation (Hartley and Zisserman, Alg. 7.2, with the orthogonality
+    imposed afterwards)."""
+    A, t = affine_camera(P, L, w)
+    s, R = nearest_scaled_rotation(A)
+    if refit_scale:
+        sw = w / w.sum()
+        pc, lc = sw @ P, sw @ L
+        Q = (P - pc) @ (FLIP @ R[:2]).T
+        s = max(float(sw @ ((L - lc) * Q).sum(1)) / float(sw @ (Q * Q).sum(1)), 1e-12)
+        t = lc - s * (FLIP @ R[:2]) @ pc
+    else:
+        t = (w @ (L - s * P @ (FLIP @ R[:2]).T)) / w.sum()
+    return Camera(s, R, t)

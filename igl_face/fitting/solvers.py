@@ -149,6 +149,8 @@ def coefficient_system(state: FitState, block: str, sigma: float) -> tuple[np.nd
         B = cache.expression[rows]
         base = cache.mean[rows] + cache.identity[rows] @ state.identity
     cam = state.camera
+    if not cam.is_affine:
+        return _linearised_system(state, B, base, block, sigma)
     M = cam.matrix
     y = (state.landmarks[idx] - base @ M.T - cam.translation) * (state.weights[idx] / sigma**2)[:, None]
     g = B.reshape(-1, B.shape[2]).T @ (y @ M).ravel()
@@ -157,3 +159,18 @@ def coefficient_system(state: FitState, block: str, sigma: float) -> tuple[np.nd
     J = np.matmul(M, B) * (np.sqrt(state.weights[idx]) / sigma)[:, None, None]
     J = J.reshape(-1, J.shape[2])
     return J.T @ J, g
+
+
+def _linearised_system(state: FitState, B: np.ndarray, base: np.ndarray, block: str,
+                       sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """``coefficient_system`` for a camera that is not affine (a pinhole camera): its projection
+    linearised at the current points, per point (one Gauss-Newton step of the block)."""
+    x0 = state.identity if block == "identity" else state.expression
+    k = B.shape[0]
+    P0 = base + (B.reshape(3 * k, -1) @ x0).reshape(k, 3)
+    cam = state.camera
+    J = np.matmul(cam.point_jacobian(P0), B)  # (k,2,n)
+    y = state.landmarks[state.active] - cam.project(P0) + np.einsum("krn,n->kr", J, x0)
+    w = state.weights[state.active] / sigma**2
+    Jw = J * w[:, None, None]
+    return np.einsum("krn,krm->nm", Jw, J), np.einsum("krn,kr->n", Jw, y)

@@ -12,7 +12,7 @@ import functools
 
 import numpy as np
 
-from igl_face.fitting.camera import Camera, rotation_from_euler
+from igl_face.fitting.camera import Camera, CameraModel, rotation_from_euler
 from igl_face.fitting.model import MorphableModel
 from igl_face.fitting.outline import contour_landmarks
 from igl_face.fitting.state import FitState
@@ -50,8 +50,13 @@ def check_model() -> MorphableModel:
     return MorphableModel(V, B, np.ones(6), E, np.array(F), lm, right, left, name="check")
 
 
-def _case(seed: int = 1) -> tuple[FitState, Camera, np.ndarray, np.ndarray]:
-    """A view of a known face: the start state (mean, no camera), the camera and coefficients."""
+PINHOLE_FOCAL = 700.0
+"""Focal length (pixels) of the pinhole views given to cameras with the ``perspective`` capability."""
+
+
+def _case(seed: int = 1, pinhole: bool = False) -> tuple[FitState, Camera, np.ndarray, np.ndarray]:
+    """A view of a known face: the start state (mean, no camera), the camera and coefficients.
+    ``pinhole``: seen by a pinhole camera of focal length ``PINHOLE_FOCAL`` at 350 mm."""
     from igl_face.fitting.api import initial_state
 
     model = check_model()
@@ -59,6 +64,10 @@ def _case(seed: int = 1) -> tuple[FitState, Camera, np.ndarray, np.ndarray]:
     a = rng.standard_normal(model.n_identity)
     e = np.array([0.5, 0.3])
     cam = Camera(2.0, rotation_from_euler(20.0, -8.0, 5.0), [320.0, 240.0])
+    if pinhole:
+        from igl_face.fitting.perspective import PerspectiveCamera
+
+        cam = PerspectiveCamera.from_scaled_orthographic(cam, PINHOLE_FOCAL, [320.0, 240.0])
     V = model.shape(a, e)
     L = np.full((68, 2), np.nan)
     m = model.landmark_vertices >= 0
@@ -90,15 +99,21 @@ def _rms(s: FitState) -> float:
 
 @check("camera")
 def check_camera_recovers_exact_camera(kind: str, name: str) -> None:
-    """On noise-free landmarks of the true shape the camera reproduces them, without mutation."""
-    state, _cam, a, e = _case()
+    """On noise-free landmarks of the true shape the camera reproduces them, without mutation.
+
+    A camera with the ``perspective`` capability sees a pinhole view and is told its focal length
+    through its ``focal_px`` parameter; the others see a scaled orthographic view."""
+    pinhole = "perspective" in registry.get(kind, name).capabilities
+    params = {"focal_px": PINHOLE_FOCAL} if pinhole else {}
+    state, _cam, a, e = _case(pinhole=pinhole)
     state = state.replace(identity=a, expression=e)
     before = _snapshot(state)
-    out = registry.create(kind, name).run(state)
-    assert isinstance(out, FitState) and isinstance(out.camera, Camera), "must return a state with a Camera"
+    out = registry.create(kind, name, **params).run(state)
+    assert isinstance(out, FitState) and isinstance(out.camera, CameraModel), \
+        "must return a state with a camera (a CameraModel)"
     assert _same(before, state), "modified its input state"
     assert _rms(out) < 1e-6, f"residual {_rms(out):.3g} px on noise-free landmarks"
-    again = registry.create(kind, name).run(state)
+    again = registry.create(kind, name, **params).run(state)
     np.testing.assert_allclose(again.camera.matrix, out.camera.matrix, err_msg="not deterministic")
 
 
@@ -162,6 +177,22 @@ def check_refine_does_not_increase_residual(kind: str, name: str) -> None:
     start = state.replace(camera=rough)
     before = _snapshot(start)
     out = registry.create(kind, name).run([start])
-    assert isinstance(out, tuple) and len(out) == 1 and isinstance(out[0].camera, Camera)
+    assert isinstance(out, tuple) and len(out) == 1 and isinstance(out[0].camera, CameraModel)
     assert _same(before, start), "modified its input state"
     assert _rms(out[0]) < _rms(start), "did not reduce the residual"
+
+
+@check("refine")
+def check_refine_works_with_a_pinhole_camera(kind: str, name: str) -> None:
+    """The refinement takes any camera through its parameterisation: a rough pinhole start."""
+    from igl_face.fitting.perspective import PerspectiveCamera
+
+    state, cam, _a, _e = _case(pinhole=True)
+    rough = PerspectiveCamera(rotation_from_euler(15.0, -5.0, 3.0), cam.offset + np.array([3.0, -2.0, 20.0]),
+                              cam.focal, cam.principal)
+    start = state.replace(camera=rough)
+    before = _snapshot(start)
+    out = registry.create(kind, name).run([start])
+    assert isinstance(out[0].camera, CameraModel), "must return a camera (a CameraModel)"
+    assert _same(before, start), "modified its input state"
+    assert _rms(out[0]) < 0.5 * _rms(start), "did not reduce the residual of a pinhole view"

@@ -1,0 +1,100 @@
+"""Perspective camera benchmark: 3D shape error of fits to pinhole views at 40 cm, 1 m and 3 m.
+
+    IGL_FACE_DATA=/work/shared/data python benchmarks/perspective.py [--samples 40] [--seed 0]
+
+Synthetic faces: identity and expression drawn from the Surrey Face Model's prior (expression
+weights uniform in [0, 0.5]), random pose (yaw within 30 degrees, pitch 15, roll 10), seen by a
+pinhole camera with a 35 mm equivalent focal length of 35 mm on a 1000 x 1000 image, the face
+centred, at the given distance; the 50 mapped landmarks are projected, the 16 outline landmarks
+put on the silhouette (the projected face's convex hull), and all get Gaussian noise of 1.5% of
+the projected outer eye-corner distance (``--noise``). Every fit uses the default stages except the
+camera: ``scaled-orthographic`` (the default), ``perspective`` told the true focal length (as from
+EXIF) and ``perspective`` estimating it under its prior. Printed: the mean per-vertex 3D error (mm)
+against the true shape, its ratio to the scaled orthographic fit's on the same faces, and the
+median fit time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import cv2
+import numpy as np
+
+import igl_face
+from igl_face.fitting.camera import rotation_from_euler
+from igl_face.fitting.perspective import PerspectiveCamera, focal_from_35mm
+
+SIZE = (1000, 1000)
+F35 = 35.0
+
+
+def view(model, rng, distance, noise, outline):
+    a = rng.standard_normal(model.n_identity)
+    e = rng.uniform(0.0, 0.5, model.n_expression)
+    V = model.shape(a, e)
+    R = rotation_from_euler(rng.uniform(-30, 30), rng.uniform(-15, 15), rng.uniform(-10, 10))
+    f = focal_from_35mm(F35, SIZE)
+    cam = PerspectiveCamera(R, [rng.normal(0, 5), rng.normal(0, 5), distance], f, np.array(SIZE) / 2)
+    lm = model.landmark_vertices
+    ok = lm >= 0
+    L = np.full((68, 2), np.nan)
+    L[ok] = cam.project(V[lm[ok]])
+    if outline:
+        # ibug 1-8 / 10-17 on the true silhouette: the point of the projected face's convex hull
+        # nearest to every other contour candidate's projection, as a detector would mark them
+        xy = cam.project(V)
+        hull = xy[cv2.convexHull(xy.astype(np.float32), returnPoints=False).ravel()]
+        for i, side in zip((np.arange(8), np.arange(9, 17)), (model.contour_right, model.contour_left),
+                           strict=True):
+            picks = side[np.linspace(0, side.size - 1, 8).round().astype(int)]
+            order = picks if side is model.contour_right else picks[::-1]
+            for j, v in zip(i, order, strict=True):
+                L[j] = hull[np.argmin(np.linalg.norm(hull - xy[v], axis=1))]
+    have = np.isfinite(L[:, 0])
+    eye = np.linalg.norm(L[36] - L[45])
+    L[have] += rng.normal(0, noise * eye, (int(have.sum()), 2))
+    return V, L, f
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=40)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--noise", type=float, default=0.015, help="landmark noise, fraction of the eye distance")
+    ap.add_argument("--no-outline", action="store_true", help="leave out the 16 outline landmarks")
+    args = ap.parse_args(argv)
+    if not os.environ.get("IGL_FACE_DATA"):
+        sys.exit("set IGL_FACE_DATA to the shared data folder")
+    model = igl_face.load_model("sfm")
+    print("| distance | camera | 3D error mm | vs scaled-orthographic | fit ms (median) |")
+    print("|---|---|---|---|---|")
+    for distance in (400.0, 1000.0, 3000.0):
+        rng = np.random.default_rng(args.seed)
+        cases = [view(model, rng, distance, args.noise, not args.no_outline) for _ in range(args.samples)]
+        variants = {
+            "scaled-orthographic": lambda f: "scaled-orthographic",
+            "perspective, focal from EXIF": lambda f: ("perspective", {"focal_px": f}),
+            "perspective, focal estimated": lambda f: "perspective",
+        }
+        errs, times = {}, {}
+        for name, spec in variants.items():
+            e, t = [], []
+            for V, L, f in cases:
+                t0 = time.perf_counter()
+                r = igl_face.fit(L, SIZE, model=model, camera=spec(f))
+                t.append(time.perf_counter() - t0)
+                e.append(np.linalg.norm(r.vertices - V, axis=1).mean())
+            errs[name], times[name] = np.array(e), np.median(t)
+        base = errs["scaled-orthographic"].mean()
+        for name in variants:
+            m = errs[name].mean()
+            print(f"| {distance / 1000:.1f} m | {name} | {m:.3f} | {m / base:.3f} "
+                  f"| {1e3 * times[name]:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
