@@ -1,6 +1,6 @@
 """Fit time on a Basel-Face-Model-sized model: igl-face's ``bfm2017`` loader and the fitter.
 
-    IGL_FACE_DATA=/work/shared/data python benchmarks/bfm.py [--repeats 10]
+    IGL_FACE_DATA=../shared/data python benchmarks/bfm.py [--repeats 10]
 
 The real model is not redistributable, so the benchmark writes a synthetic file in the BFM 2017
 HDF5 layout with the real model's sizes (53 490 vertices, 199 shape and 100 expression

@@ -1,6 +1,6 @@
 """Perspective camera benchmark: 3D shape error of fits to pinhole views at 40 cm, 1 m and 3 m.
 
-    IGL_FACE_DATA=/work/shared/data python benchmarks/perspective.py [--samples 40] [--seed 0]
+    IGL_FACE_DATA=../shared/data python benchmarks/perspective.py [--samples 40] [--seed 0]
 
 Synthetic faces: identity and expression drawn from the Surrey Face Model's prior (expression
 weights uniform in [0, 0.5]), random pose (yaw within 30 degrees, pitch 15, roll 10), seen by a

@@ -1,6 +1,6 @@
 """Texture-extraction benchmark: igl-face's ``extract_texture`` against eos-py's, same process.
 
-    IGL_FACE_DATA=/work/shared/data python benchmarks/texture.py [--repeats 15] [--seed 0]
+    IGL_FACE_DATA=../shared/data python benchmarks/texture.py [--repeats 15] [--seed 0]
 
 A synthetic face (identity drawn from the model's prior, a slight expression) carries a known
 texture: a smooth colour ramp in ``(u, v)`` under a checkerboard of 16 x 16 squares, so that both
