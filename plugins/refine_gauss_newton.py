@@ -242,6 +242,10 @@ class GaussNewton(RefineStage):
         for o, v in zip(offsets[:-1], views, strict=False):
             prior[o + v.npose : o + v.npose + q] = lam
 
+        expr_idx = np.concatenate([np.arange(o + v.npose, o + v.npose + q)
+                                   for o, v in zip(offsets[:-1], views, strict=False)]).astype(np.int64)
+        free_idx = np.setdiff1d(np.arange(n), expr_idx)
+
         def energy_of(a: np.ndarray) -> float:
             return float(a @ a) + sum(v.energy(a, lam) for v in views)
 
@@ -299,11 +303,14 @@ class GaussNewton(RefineStage):
             Hd = H.copy()
             Hd[np.diag_indices(n)] += mu * (np.diag(H) + 1e-9)
             if bounded and q:
-                dlo, dhi = np.full(n, -np.inf), np.full(n, np.inf)
-                for o, v in zip(offsets[:-1], views, strict=False):
-                    dlo[o + v.npose : o + v.npose + q] = lo - v.e
-                    dhi[o + v.npose : o + v.npose + q] = hi - v.e
-                d = bounded_least_squares(Hd, -g, dlo, dhi, np.zeros(n))
+                # the unbounded unknowns (identity, cameras) first: eliminated by one Cholesky solve,
+                # the active set then runs on the expression weights alone (their Schur complement)
+                perm = np.concatenate([free_idx, expr_idx])
+                dlo = np.concatenate([lo - v.e for v in views])
+                dhi = np.concatenate([hi - v.e for v in views])
+                dp = _bounded_step(Hd[np.ix_(perm, perm)], g[perm], free_idx.size, dlo, dhi, True)
+                d = np.empty(n)
+                d[perm] = dp
             else:
                 d = -np.linalg.solve(Hd, g)
             saved = (a, [(v.cam, v.e) for v in views])
