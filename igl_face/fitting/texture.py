@@ -14,7 +14,9 @@ Colours are sampled from a box-filtered mip pyramid of the photo (trilinear: the
 the texel's footprint in the photo, the larger singular value of the UV-to-image map of its
 triangle, so a face that is small in the photo is area-averaged rather than aliased), premultiplied
 by the fitted mesh's coverage mask eroded by one pixel (silhouette pixels of a photo mix face and
-background), so that background pixels never bleed into the silhouette.
+background), so that background pixels never bleed into the silhouette; alpha also fades over the
+last pixels inside the fitted face's outline (bilinear in its distance transform, so the border
+is smooth rather than the pixel stairs of the mask magnified into the texture).
 The alpha channel ramps from 255 to 0 (linearly in the cosine of the view angle) over the last
 ``ramp`` degrees before ``max_angle``; the
 optional weight (``return_weight=True``) is that ramp times the cosine of the view angle, which
@@ -106,7 +108,8 @@ def _bilinear(pyr: np.ndarray, off: int, w: int, h: int, u: float,
 @numba.njit(cache=True, fastmath=True)
 def _texture_kernel(starts: np.ndarray, index: np.ndarray, bary: np.ndarray, F: np.ndarray,
                     xy: np.ndarray, depth: np.ndarray, nrm: np.ndarray, view: np.ndarray,
-                    level: np.ndarray, zbuf: np.ndarray, x0: float, y0: float, pyr: np.ndarray,
+                    level: np.ndarray, zbuf: np.ndarray, inside: np.ndarray, x0: float, y0: float,
+                    pyr: np.ndarray,
                     offs: np.ndarray, ws: np.ndarray, hs: np.ndarray, tol: float, cos_max: float,
                     ramp: float, out: np.ndarray, weight: np.ndarray) -> None:  # pragma: no cover
     zh, zw = zbuf.shape
@@ -167,7 +170,16 @@ def _texture_kernel(starts: np.ndarray, index: np.ndarray, bary: np.ndarray, F: 
                 m += t * (m1 - m)
             if m < 1e-3:
                 continue
-            a = min(max((c - cos_max) * ramp, 0.0), 1.0) * min(max((m - 0.2) / 0.6, 0.0), 1.0)
+            # how far inside the fitted face's image the point lies (pixels, bilinear in the distance
+            # transform: smooth, where the coverage mask itself would give pixel stairs)
+            dx, dy = x - 0.5, y - 0.5
+            jx = min(max(math.floor(dx), 0), zw - 2)
+            jy = min(max(math.floor(dy), 0), zh - 2)
+            fx = min(max(dx - jx, 0.0), 1.0)
+            fy = min(max(dy - jy, 0.0), 1.0)
+            din = ((1 - fx) * (1 - fy) * inside[jy, jx] + fx * (1 - fy) * inside[jy, jx + 1]
+                   + (1 - fx) * fy * inside[jy + 1, jx] + fx * fy * inside[jy + 1, jx + 1])
+            a = min(max((c - cos_max) * ramp, 0.0), 1.0) * min(max((din - 1.0) / 1.5, 0.0), 1.0)
             if a < 0.5 / 255.0:
                 continue
             j = index[k]
@@ -383,8 +395,9 @@ def extract_texture(
         pyr, offs, ws, hs = _pyramid(base, n_levels)
         tol = 0.015 * float(np.ptp(depth)) + 2.0
         cos_max = math.cos(math.radians(max_angle))
+        inside = cv2.distanceTransform(r.mask.astype(np.uint8), cv2.DIST_L2, 3).astype(np.float64)
         _texture_kernel(lay.starts, lay.index, lay.bary, F, xy, depth, nrm, view, level,
-                        np.ascontiguousarray(r.depth), float(x0), float(y0), pyr, offs, ws, hs,
+                        np.ascontiguousarray(r.depth), inside, float(x0), float(y0), pyr, offs, ws, hs,
                         tol, cos_max, 1.0 / (math.cos(math.radians(max_angle - ramp)) - cos_max),
                         out, weight)
     if padding > 0:
