@@ -1,4 +1,5 @@
-"""The plugin registry: every deformer, fitter stage and model loader, found by kind and name.
+"""The plugin registry: every deformer, fitter stage, model loader and landmark detector, found by
+kind and name.
 
 ``igl_face.registry`` is this module; its functions (``names``, ``get``, ``create``, ``describe``,
 ``register`` ...) are the methods of the process-wide ``Registry``, so ``igl_face.registry.KINDS``
@@ -31,6 +32,7 @@ KINDS: dict[str, str] = {
     "identity": "fitter stage: solve the identity coefficients (shared across views)",
     "refine": "fitter stage: jointly refine camera and coefficients",
     "model": "morphable model loaders",
+    "detector": "landmark detectors: faces and their landmarks in a photo",
 }
 
 
