@@ -9,7 +9,8 @@ centred, at the given distance; the 50 mapped landmarks are projected, the 16 ou
 put on the silhouette (the projected face's convex hull), and all get Gaussian noise of 1.5% of
 the projected outer eye-corner distance (``--noise``). Every fit uses the default stages except the
 camera: ``scaled-orthographic`` (the default), ``perspective`` told the true focal length (as from
-EXIF) and ``perspective`` estimating it under its prior. Printed: the mean per-vertex 3D error (mm)
+EXIF) and ``perspective`` estimating it under its prior; ``--fit-noise`` tells every fit the
+noise level (default: the stages' own 3% of the eye distance). Printed: the mean per-vertex 3D error (mm)
 against the true shape, its ratio to the scaled orthographic fit's on the same faces, and the
 median fit time.
 """
@@ -66,6 +67,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--noise", type=float, default=0.015, help="landmark noise, fraction of the eye distance")
     ap.add_argument("--no-outline", action="store_true", help="leave out the 16 outline landmarks")
+    ap.add_argument("--fit-noise", type=float, default=None,
+                    help="the noise level the fits assume (default: each stage's own, 0.03)")
     args = ap.parse_args(argv)
     if not os.environ.get("IGL_FACE_DATA"):
         sys.exit("set IGL_FACE_DATA to the shared data folder")
@@ -85,7 +88,7 @@ def main(argv=None):
             e, t = [], []
             for V, L, f in cases:
                 t0 = time.perf_counter()
-                r = igl_face.fit(L, SIZE, model=model, camera=spec(f))
+                r = igl_face.fit(L, SIZE, model=model, camera=spec(f), noise=args.fit_noise)
                 t.append(time.perf_counter() - t0)
                 e.append(np.linalg.norm(r.vertices - V, axis=1).mean())
             errs[name], times[name] = np.array(e), np.median(t)
