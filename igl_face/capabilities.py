@@ -25,6 +25,7 @@ CAPABILITIES: dict[str, dict[str, str]] = {
     "camera": {
         "rotation": "the camera is a scaled rotation (weak perspective): a pose in 3D",
         "affine": "the camera is a general 2x3 affine projection (no pose)",
+        "perspective": "the camera is a pinhole (perspective) projection with a focal length",
     },
     "contour": {
         "both_sides": "contour landmarks are matched on both sides of the face in every pose",
@@ -52,6 +53,8 @@ CAPABILITIES: dict[str, dict[str, str]] = {
         "ibug68": "the model maps the 68 ibug landmarks to vertices",
         "contours": "the model has contour candidate vertices for the face outline",
         "blendshapes": "the model's expressions are named blendshapes",
+        "pca": "the model's expressions are a PCA model with a Gaussian prior",
+        "albedo": "the model has a per-vertex albedo (colour) model",
     },
 }
 """``{kind: {capability: what it promises}}``."""

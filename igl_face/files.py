@@ -299,6 +299,19 @@ class StagedOutputs:
             raise IglFaceError("StagedOutputs(None): use path_for(target)")
         return self.path_for(self.folder / name)
 
+    def dir(self) -> Path:
+        """The staging folder standing for ``folder``: every file written into it (under its final
+        name, siblings a writer adds included, e.g. an OBJ's ``.mtl``) is moved into ``folder``."""
+        if self.folder is None:
+            raise IglFaceError("StagedOutputs(None) has no output folder")
+        anchor = self.folder.parent if str(self.folder.parent) else Path(".")
+        while not anchor.is_dir() and anchor.parent != anchor:
+            anchor = anchor.parent
+        if getattr(self, "_folder_stage", None) is None:
+            self._folder_stage = self._stage_dir(anchor) / "out"
+            self._folder_stage.mkdir()
+        return self._folder_stage
+
     def path_for(self, target: str | os.PathLike[str]) -> Path:
         """A staging path for the output file ``target`` (anywhere)."""
         t = Path(target).expanduser()
@@ -326,6 +339,10 @@ class StagedOutputs:
         missing = [t for t, s in self._staged.items() if not s.exists()]
         if missing:
             raise IglFaceError(f"{display_path(missing[0])}: was not written")
+        fs = getattr(self, "_folder_stage", None)
+        if fs is not None and self.folder is not None:
+            for f in sorted(fs.iterdir()):
+                self._staged.setdefault(self.folder / f.name, f)
         try:
             if self.folder is not None:
                 self.folder.mkdir(parents=True, exist_ok=True)

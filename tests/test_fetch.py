@@ -145,8 +145,10 @@ def test_environment_url_and_cli(served, empty_cache, monkeypatch, tmp_path, cap
 
 
 def test_cli_errors(empty_cache, capsys):
-    assert main(["fetch-model", "bfm"]) == 2
-    assert "no downloadable model named 'bfm'" in capsys.readouterr().err
+    assert main(["fetch-model", "nosuch"]) == 2
+    assert "no downloadable model named 'nosuch'" in capsys.readouterr().err
+    assert main(["fetch-model", "bfm2017"]) == 2
+    assert "not redistributable" in capsys.readouterr().err
     assert main(["fetch-model", "sfm", "--url", "notaurl"]) == 2
     err = capsys.readouterr().err
     assert "cannot download notaurl/" in err and err.count("\n") == 1
@@ -215,3 +217,18 @@ def test_fetched_model_loads_from_the_cache(shared_sfm, tmp_path, empty_cache):
     assert m.n_vertices == 3448 and m.n_expression == 6
     ref = load_model("sfm", path=str(shared))
     np.testing.assert_array_equal(m.identity_basis, ref.identity_basis)
+
+
+@pytest.fixture
+def shared_bfm():
+    return data_path("bfm")
+
+
+def test_fetch_bfm_mappings_only(tmp_path, shared_bfm, empty_cache):
+    """``fetch-model bfm`` fetches eos's mapping files for the Basel Face Models, never a model."""
+    root = tmp_path / "bfm-server"
+    shutil.copytree(shared_bfm, root)
+    with serve(root) as (url, requests):
+        folder = fetch_model("bfm", base_url=url)
+    assert sorted(p.name for p in folder.iterdir()) == sorted(SOURCES["bfm"]["files"])
+    assert not any(r.endswith((".h5", ".mat")) for r in requests)

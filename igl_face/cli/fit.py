@@ -15,6 +15,11 @@ cropped to the face, ``--full`` for all of it: the projected mesh, the given lan
 their fitted points as orange crosses, a legend and the rms residual).
 ``fit-multi`` fits one identity to every photo: ``DIR/mesh.obj`` is the identity with a neutral
 expression, and each photo ``k`` gets ``mesh_k.obj`` (its expression) and ``overlay_k.png``.
+With ``--texture`` the photo's colours are extracted into the model's UV layout: ``mesh.obj``
+gains texture coordinates and a material, ``mesh.mtl`` and ``texture.png`` (RGBA; alpha 0 where
+the photo does not see the face) sit beside it, and ``mesh.glb`` holds the same textured mesh for
+any glTF viewer. ``fit-multi --texture`` blends the photos' textures texel by texel, each weighted
+by how frontally its photo sees the texel, and also writes each photo's own ``texture_k.png``.
 Outputs are written atomically and never replace an input.
 """
 
@@ -27,13 +32,7 @@ from pathlib import Path
 from igl_face.checks import MAX_ITERATIONS
 from igl_face.cli.options import count, number
 from igl_face.errors import IglFaceError
-from igl_face.files import (
-    StagedOutputs,
-    check_outputs,
-    check_writable_folder,
-    display_path,
-    write_text,
-)
+from igl_face.files import StagedOutputs, check_outputs, check_writable_folder, display_path, write_text
 
 STAGE_KINDS = ("camera", "contour", "expression", "identity", "refine")
 
@@ -95,10 +94,44 @@ def register(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--noise", type=number(0, 10, lo_open=True), default=None,
                        help="landmark noise as a fraction of the model's eye-corner distance, in (0, 10], "
                        "for every stage that has it (default: each stage's own)")
+        p.add_argument("--focal-mm", type=number(0, 10_000, lo_open=True), default=None, metavar="MM",
+                       help="lens focal length for --camera perspective (with --sensor-mm; default: the "
+                       "photo's EXIF FocalLengthIn35mmFilm, else estimated under a prior)")
+        p.add_argument("--sensor-mm", type=number(0, 1000, lo_open=True), default=36.0, metavar="MM",
+                       help="sensor width for --focal-mm (default: 36, a full-frame or 35 mm equivalent)")
+        p.add_argument("--texture", action="store_true",
+                       help="also extract the photo's texture (mesh.obj with uv, mesh.mtl, texture.png, "
+                       "mesh.glb)")
+        p.add_argument("--texture-size", type=int, default=1024, metavar="N",
+                       help="texture width and height in texels (default: 1024)")
+        p.add_argument("--max-angle", type=number(), default=75.0, metavar="DEG",
+                       help="leave out surface seen more obliquely than this (default: 75 degrees)")
         p.set_defaults(func=run_multi if multi else run_fit)
 
 
-def _options(args: argparse.Namespace, model: object) -> dict:
+def _camera_params(args: argparse.Namespace, images: list[str]) -> dict:
+    """The focal length a perspective camera stage gets from --focal-mm or the photos' EXIF."""
+    from igl_face.registry import registry
+
+    name = args.camera
+    if name not in registry.names("camera") or "perspective" not in registry.get("camera", name).capabilities:
+        if args.focal_mm is not None:
+            raise IglFaceError(f"--focal-mm is for a perspective camera (--camera perspective), not {name!r}")
+        return {}
+    if args.focal_mm is not None:
+        if not (args.focal_mm > 0 and args.sensor_mm > 0):
+            raise IglFaceError(f"--focal-mm {args.focal_mm} and --sensor-mm {args.sensor_mm} must be "
+                               "positive")
+        return {"focal_mm": args.focal_mm, "sensor_mm": args.sensor_mm}
+    from igl_face.image.exif import focal_length_35mm
+
+    found = {focal_length_35mm(p) for p in images}
+    if len(found) == 1 and None not in found:
+        return {"focal_35mm": found.pop()}
+    return {}
+
+
+def _options(args: argparse.Namespace, model: object, images: list[str] | None = None) -> dict:
     from igl_face.cli.params import grouped_params
     from igl_face.errors import PluginError
     from igl_face.fitting.driver import expression_stage
@@ -116,6 +149,10 @@ def _options(args: argparse.Namespace, model: object) -> dict:
             raise PluginError(f"--param {kind}.…: the {kind} stage is off")
         name = str(stages[kind])
         stages[kind] = (name, registry.get(kind, name).parse_params(texts))
+    extra = _camera_params(args, images or [])
+    if extra:
+        name, given = (stages["camera"], {}) if isinstance(stages["camera"], str) else stages["camera"]
+        stages["camera"] = (name, {**extra, **given})  # an explicit --param camera.... wins
     return {**stages, "max_iterations": args.max_iterations, "tolerance": args.tolerance, "noise": args.noise}
 
 
@@ -147,7 +184,7 @@ def _prepare(args: argparse.Namespace, images: list[str],
 
 def _outputs(out: Path, names: list[str], inputs: list[str]) -> list[Path]:
     paths = [out / n for n in names]
-    check_outputs(paths, inputs, create_folders=True)
+    check_outputs(paths, inputs, create_folders=True)  # the folder itself is created at the end
     return paths
 
 
@@ -170,55 +207,127 @@ def run_fit(args: argparse.Namespace) -> int:
 
     given = None if args.landmarks is None else [args.landmarks]
     out, (img,), (lm,), (w,), detected = _prepare(args, [args.image], given)
-    mesh_p, json_p, over_p = _outputs(out, ["mesh.obj", "fit.json", "overlay.png"],
-                                      [args.image, *(given or [])])
     model = _load_model(args.model)
-    r = fit(lm, image_size(img), model=model, weights=w, loss=_loss(args, detected), **_options(args, model))
+    _check_texture_args(args, model)
+    opts = _options(args, model, [args.image])
+    names = ["mesh.obj", "fit.json", "overlay.png", *(TEXTURE_FILES if args.texture else ())]
+    mesh_p, json_p, over_p, *_ = _outputs(out, names, [args.image, *(given or [])])
+    r = fit(lm, image_size(img), model=model, weights=w, loss=_loss(args, detected), **opts)
     d = {"image_path": _text_path(args.image),
          "landmarks_path": None if detected else _text_path(args.landmarks),
          **({"landmarks_detector": args.detector, "landmark_weights": w.tolist()} if detected else {}),
          **r.to_dict()}
-    with StagedOutputs(out) as stage:  # all three files or none
-        save_mesh(r.mesh, stage.path(mesh_p.name))
-        write_text(stage.path(json_p.name), json.dumps(d, indent=1))
-        write_image(stage.path(over_p.name), draw_fit(img, r, full=args.full, detected=detected))
+    extra = ""
+    with StagedOutputs(out) as stage:  # every file or none, moved into out at the end
+        sd = stage.dir()
+        if args.texture:
+            from igl_face.fitting.texture import extract_texture, texture_coverage
+
+            tex = extract_texture(r, img, size=args.texture_size, max_angle=args.max_angle)
+            cov = texture_coverage(tex, model)
+            _write_textured(sd / mesh_p.name, r.vertices, model, tex)
+            d["texture"] = {"file": "texture.png", "size": args.texture_size, "max_angle": args.max_angle,
+                            "coverage": cov}
+            extra = f", texture coverage {100 * cov:.1f}%"
+        else:
+            save_mesh(r.mesh, sd / mesh_p.name)
+        write_text(sd / json_p.name, json.dumps(d, indent=1))
+        write_image(sd / over_p.name, draw_fit(img, r, full=args.full, detected=detected))
     state = "converged" if r.converged else "not converged"
     print(f"fit {display_path(args.image)}: {r.iterations} iterations ({state}), "
-          f"rms residual {r.rms_residual_px:.2f} px, {1e3 * r.timings['total']:.1f} ms "
+          f"rms residual {r.rms_residual_px:.2f} px, {1e3 * r.timings['total']:.1f} ms{extra} "
           f"-> {display_path(out)}")
     return 0
 
 
+TEXTURE_FILES = ("mesh.mtl", "texture.png", "mesh.glb")
+
+
+def _check_texture_args(args: argparse.Namespace, model: object) -> None:
+    """Refuse texture options that cannot work before anything is fitted or written."""
+    if not args.texture:
+        return
+    if getattr(model, "texcoords", None) is None:
+        raise IglFaceError(f"--texture: the model '{model.name}' has no texture coordinates (UV layout)")
+    if not 16 <= args.texture_size <= 16384:
+        raise IglFaceError(f"--texture-size must be in [16, 16384], got {args.texture_size}")
+    if not 0 < args.max_angle <= 90:
+        raise IglFaceError(f"--max-angle must be in (0, 90] degrees, got {args.max_angle}")
+
+
+def _write_textured(mesh_p: Path, V: object, model: object, tex: object) -> None:
+    from igl_face.mesh.textured_io import write_glb, write_textured_obj
+
+    write_textured_obj(mesh_p, V, model.faces, model.texcoords, tex)
+    write_glb(mesh_p.with_suffix(".glb"), V, model.faces, model.texcoords, tex, units=model.units)
+
+
 def run_multi(args: argparse.Namespace) -> int:
     from igl_face.fitting.api import fit_multi
-    from igl_face.image import image_size, write_image
-    from igl_face.image.overlay import draw_fit
-    from igl_face.mesh import save_mesh
+    from igl_face.image import image_size
 
     out, imgs, lms, ws, detected = _prepare(args, args.image, args.landmarks)
     n = len(imgs)
+    model = _load_model(args.model)
+    _check_texture_args(args, model)
+    opts = _options(args, model, args.image)
     names = ["mesh.obj", "fit.json", *(f"mesh_{k}.obj" for k in range(n)),
              *(f"overlay_{k}.png" for k in range(n))]
+    if args.texture:
+        names += [*TEXTURE_FILES, *(f"texture_{k}.png" for k in range(n))]
     paths = _outputs(out, names, [*args.image, *(args.landmarks or [])])
+    r = fit_multi(lms, [image_size(i) for i in imgs], model=model, weights_list=ws,
+                  loss=_loss(args, detected), **opts)
     from igl_face.progress import progress
 
-    model = _load_model(args.model)
-    r = fit_multi(lms, [image_size(i) for i in imgs], model=model, weights_list=ws,
-                  loss=_loss(args, detected), **_options(args, model))
     d = r.to_dict()
     for k, v in enumerate(d["views"]):
         v["image_path"] = _text_path(args.image[k])
         v["landmarks_path"] = None if detected else _text_path(args.landmarks[k])
         if detected:
             v["landmarks_detector"] = args.detector
-    with StagedOutputs(out, owns=("mesh_*.obj", "overlay_*.png")) as stage:  # every file or none
-        save_mesh(model.mesh(r.identity), stage.path(paths[0].name))
-        write_text(stage.path(paths[1].name), json.dumps(d, indent=1))
-        views = zip(imgs, r.views, strict=True)
-        for k, (img, v) in enumerate(progress(views, total=n, desc="writing views", quiet=args.quiet)):
-            save_mesh(v.mesh, stage.path(paths[2 + k].name))
-            overlay = draw_fit(img, v, full=args.full, detected=detected)
-            write_image(stage.path(paths[2 + n + k].name), overlay)
+    extra = ""
+    stage = StagedOutputs(out, owns=("mesh_*.obj", "overlay_*.png", "texture_*.png"))
+    with stage:  # every file or none; an earlier run's files of more photos are removed
+        sd = stage.dir()
+        paths = [sd / p.name for p in paths]
+        extra = _write_multi(args, r, d, imgs, model, paths, sd, detected, progress)
     rms = ", ".join(f"{v.rms_residual_px:.2f}" for v in r.views)
-    print(f"fit-multi {n} photos: {r.iterations} iterations, rms residuals {rms} px -> {out}")
+    print(f"fit-multi {n} photos: {r.iterations} iterations, rms residuals {rms} px{extra} "
+          f"-> {display_path(out)}")
     return 0
+
+
+def _write_multi(args: argparse.Namespace, r: object, d: dict, imgs: list, model: object, paths: list[Path],
+                 out: Path, detected: bool, progress: object) -> str:
+    """Write fit-multi's files into the staging folder ``out``; the texture note for the summary."""
+    from igl_face.image import write_image
+    from igl_face.image.overlay import draw_fit
+    from igl_face.mesh import save_mesh
+
+    n = len(imgs)
+    extra = ""
+    if args.texture:
+        from igl_face.fitting.texture import extract_texture, merge_textures, texture_coverage
+
+        pairs = [extract_texture(v, img, size=args.texture_size, max_angle=args.max_angle, return_weight=True)
+                 for v, img in zip(r.views, imgs, strict=True)]
+        texs, wts = [t for t, _ in pairs], [wt for _, wt in pairs]
+        merged = merge_textures(texs, wts)
+        covs = [texture_coverage(t, model) for t in texs]
+        cov = texture_coverage(merged, model)
+        _write_textured(paths[0], model.shape(r.identity), model, merged)
+        for k, t in enumerate(texs):
+            write_image(out / f"texture_{k}.png", t)
+        d["texture"] = {"file": "texture.png", "size": args.texture_size, "max_angle": args.max_angle,
+                        "coverage": cov, "coverage_per_photo": covs}
+        extra = (f", texture coverage {100 * cov:.1f}% (per photo "
+                 + ", ".join(f"{100 * c:.1f}%" for c in covs) + ")")
+    else:
+        save_mesh(model.mesh(r.identity), paths[0])
+    write_text(paths[1], json.dumps(d, indent=1))
+    views = zip(imgs, r.views, strict=True)
+    for k, (img, v) in enumerate(progress(views, total=n, desc="writing views", quiet=args.quiet)):
+        save_mesh(v.mesh, paths[2 + k])
+        write_image(paths[2 + n + k], draw_fit(img, v, full=args.full, detected=detected))
+    return extra

@@ -56,7 +56,7 @@ def _load_kind_checks() -> None:
     import importlib
 
     for mod in ("igl_face.testing.deformer", "igl_face.testing.fitting", "igl_face.testing.detector",
-                "igl_face.testing.model"):
+                "igl_face.testing.model", "igl_face.testing.model_loader"):
         importlib.import_module(mod)
 
 
