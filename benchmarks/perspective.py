@@ -10,9 +10,16 @@ put on the silhouette (the projected face's convex hull), and all get Gaussian n
 the projected outer eye-corner distance (``--noise``). Every fit uses the default stages except the
 camera: ``scaled-orthographic`` (the default), ``perspective`` told the true focal length (as from
 EXIF) and ``perspective`` estimating it under its prior; ``--fit-noise`` tells every fit the
-noise level (default: the stages' own 3% of the eye distance). Printed: the mean per-vertex 3D error (mm)
-against the true shape, its ratio to the scaled orthographic fit's on the same faces, and the
-median fit time.
+noise level (default: the stages' own 3% of the eye distance). Two more rows bound what a better
+camera estimate could reach: ``perspective`` started at the true camera (true focal length held,
+then the usual joint refinement: if it ends where the closed-form start ends, the refinement is
+converged and the gap is the estimator's, not the optimiser's), and the true camera held fixed
+(no camera stage, no refinement: the shape given the exact pose, distance and focal length, which
+no estimator from the landmarks alone can know, since distance and face size are confounded up to
+the foreshortening). Printed: the mean per-vertex 3D error (mm) against the true shape in model
+space (so face size counts), the same after a similarity alignment of the fitted shape to the true
+one (Umeyama; shape alone), both as ratios to the scaled orthographic fit's on the same faces, the
+median ratio of the estimated focal length to the true one, and the median fit time.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import argparse
 import os
 import sys
 import time
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -28,6 +36,7 @@ import numpy as np
 import igl_face
 from igl_face.fitting.camera import rotation_from_euler
 from igl_face.fitting.perspective import PerspectiveCamera, focal_from_35mm
+from igl_face.fitting.stages import CameraStage
 
 SIZE = (1000, 1000)
 F35 = 35.0
@@ -58,7 +67,30 @@ def view(model, rng, distance, noise, outline):
     have = np.isfinite(L[:, 0])
     eye = np.linalg.norm(L[36] - L[45])
     L[have] += rng.normal(0, noise * eye, (int(have.sum()), 2))
-    return V, L, f
+    return V, L, f, cam
+
+
+class GivenCamera(CameraStage):
+    """A camera stage that returns a given camera (the benchmark's bounds; not a registered plugin)."""
+
+    name = "given"
+    schema: ClassVar[dict] = {}
+
+    def __init__(self, camera=None):
+        self.camera = camera
+
+    def run(self, state):
+        return state.replace(camera=self.camera)
+
+
+def aligned_error(A, B):
+    """Mean distance of ``A (n,3)`` to ``B (n,3)`` after the similarity transform of ``A`` that best
+    fits ``B`` (Umeyama 1991)."""
+    a, b = A - A.mean(0), B - B.mean(0)
+    U, S, Vt = np.linalg.svd(a.T @ b)
+    d = np.array([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    s = (S * d).sum() / (a * a).sum()
+    return float(np.linalg.norm(s * (a @ (U * d) @ Vt) - b, axis=1).mean())
 
 
 def main(argv=None):
@@ -73,31 +105,38 @@ def main(argv=None):
     if not os.environ.get("IGL_FACE_DATA"):
         sys.exit("set IGL_FACE_DATA to the shared data folder")
     model = igl_face.load_model("sfm")
-    print("| distance | camera | 3D error mm | vs scaled-orthographic | fit ms (median) |")
-    print("|---|---|---|---|---|")
+    print("| distance | camera | 3D error mm | vs scaled-orthographic | aligned 3D error mm "
+          "| vs scaled-orthographic | focal / true (median) | fit ms (median) |")
+    print("|---|---|---|---|---|---|---|---|")
     for distance in (400.0, 1000.0, 3000.0):
         rng = np.random.default_rng(args.seed)
         cases = [view(model, rng, distance, args.noise, not args.no_outline) for _ in range(args.samples)]
         variants = {
-            "scaled-orthographic": lambda f: "scaled-orthographic",
-            "perspective, focal from EXIF": lambda f: ("perspective", {"focal_px": f}),
-            "perspective, focal estimated": lambda f: "perspective",
+            "scaled-orthographic": lambda f, c: {"camera": "scaled-orthographic"},
+            "perspective, focal from EXIF": lambda f, c: {"camera": ("perspective", {"focal_px": f})},
+            "perspective, focal estimated": lambda f, c: {"camera": "perspective"},
+            "bound: perspective started at the true camera": lambda f, c: {"camera": GivenCamera(c)},
+            "bound: true camera held fixed": lambda f, c: {"camera": GivenCamera(c), "refine": None,
+                                                           "max_iterations": 20},
         }
-        errs, times = {}, {}
+        errs, aligned, focal, times = {}, {}, {}, {}
         for name, spec in variants.items():
-            e, t = [], []
-            for V, L, f in cases:
+            e, ea, fr, t = [], [], [], []
+            for V, L, f, cam in cases:
                 t0 = time.perf_counter()
-                r = igl_face.fit(L, SIZE, model=model, camera=spec(f), noise=args.fit_noise)
+                r = igl_face.fit(L, SIZE, model=model, noise=args.fit_noise, **spec(f, cam))
                 t.append(time.perf_counter() - t0)
                 e.append(np.linalg.norm(r.vertices - V, axis=1).mean())
-            errs[name], times[name] = np.array(e), np.median(t)
-        base = errs["scaled-orthographic"].mean()
+                ea.append(aligned_error(r.vertices, V))
+                fr.append(getattr(r.camera, "focal", np.nan) / f)
+            errs[name], aligned[name], focal[name], times[name] = np.array(e), np.array(ea), fr, np.median(t)
+        base, base_a = errs["scaled-orthographic"].mean(), aligned["scaled-orthographic"].mean()
         for name in variants:
-            m = errs[name].mean()
-            print(f"| {distance / 1000:.1f} m | {name} | {m:.3f} | {m / base:.3f} "
-                  f"| {1e3 * times[name]:.1f} |")
-
+            m, ma = errs[name].mean(), aligned[name].mean()
+            fm = np.median(focal[name])
+            fs = "-" if np.isnan(fm) else f"{fm:.3f}"
+            print(f"| {distance / 1000:.1f} m | {name} | {m:.3f} | {m / base:.3f} | {ma:.3f} "
+                  f"| {ma / base_a:.3f} | {fs} | {1e3 * times[name]:.1f} |")
 
 if __name__ == "__main__":
     main()
