@@ -72,6 +72,15 @@ class FaceIK(Deformer):
         {"needs_model", "surface_handles", "soft_handles", "approximate_handles"}
     )
 
+    def handle_tolerance(self, mesh: Mesh) -> float:
+        """Face IK's declared handle tolerance: three handle-noise deviations, ``3 sigma``.
+
+        Each handle is a measurement with Gaussian noise of deviation ``sigma``, so a handle
+        farther than ``3 sigma`` from its target is one the model could not reach at a price the
+        prior accepts; a comparison judges Face IK's approximate handles against this.
+        """
+        return 3.0 * float(self.sigma)
+
     def __init__(
         self,
         *,

@@ -52,23 +52,54 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "coefficients) to this JSON file")
     p.set_defaults(func=run_deform)
 
-    c = sub.add_parser("compare", help="run every deformer on one case and write a report",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    c = sub.add_parser("compare", help="run deformers (and variants) on one case, rank them, write a report; "
+                       "write or check a regression reference",
+                       description=__doc__ + COMPARE_DOC, formatter_class=argparse.RawDescriptionHelpFormatter)
     c.add_argument("mesh", metavar="MESH", help="mesh file, model:sfm / model:PATH.npz, or libigl:knight / "
                    "libigl:bust")
     c.add_argument("--handles", metavar="H", help="handles (.json or .dmat selection)")
-    c.add_argument("--out", required=True, metavar="DIR",
-                   help="folder for report.json, report.md, report.png")
-    c.add_argument("--methods", help="comma-separated deformer names (default: all registered)")
+    c.add_argument("--out", metavar="DIR", help="folder for report.json, report.md, report.png "
+                   "(required unless --write-reference or --check)")
+    c.add_argument("--methods", help="comma-separated deformers or variants, one parameter each: "
+                   "arap,arap@iterations=50,laplacian@rotations=blend (default: all registered)")
+    c.add_argument("--method", action="append", default=[], metavar="NAME@KEY=VALUE,...",
+                   help="one more method or variant, with any number of parameters (repeatable)")
     c.add_argument("--param", action="append", default=[], metavar="METHOD.KEY=VALUE",
-                   help="a method's parameter")
+                   help="a parameter for every variant of a method")
     c.add_argument("--move", action="append", default=[], metavar="GROUP=DX,DY,DZ",
                    help="translate a handle group's targets")
+    c.add_argument("--rank-by", default="angle", choices=list(_rank_names()),
+                   help="the verdict's criterion (default: angle distortion, which no method minimises by "
+                   "construction)")
+    c.add_argument("--colour", "--color", dest="colour", default="angle",
+                   choices=["displacement", "arap", "area", "angle"],
+                   help="colour the faces by this per-face distortion (default: angle)")
+    c.add_argument("--save-meshes", action="store_true", help="also write each result as DIR/meshes/LABEL.obj")
+    c.add_argument("--write-reference", metavar="REF.json",
+                   help="store every method's result (float32 vertices, compressed), parameters and "
+                   "library versions as a regression reference")
+    c.add_argument("--check", metavar="REF.json", help="re-run the reference's methods (or --methods) and "
+                   "exit 1 naming each method that moved beyond the tolerance, and by how much")
+    c.add_argument("--tolerance", type=float, metavar="T", help="largest allowed vertex distance from the "
+                   "reference, relative to the bounding-box diagonal (default: the reference's, 1e-6)")
     c.add_argument("--max-faces", type=int, default=8000, help="decimate larger meshes for the picture")
-    c.add_argument("--view", help="look at the meshes from this axis: +x, +y, +z, or (written --view=-z) "
-                   "-x, -y, -z "
-                   "(default: chosen from the mesh's shape)")
+    c.add_argument("--view", help="one view from this axis: +x, +y, +z, or (written --view=-z) -x, -y, -z "
+                   "(default: a front and a side view, the mesh's up axis up)")
     c.set_defaults(func=run_compare)
+
+
+COMPARE_DOC = """
+compare: the verdict ranks the methods that meet their handles by --rank-by; a method that misses
+its handles beyond its declared tolerance, or crashes, is failed (exit status 1), one that does not
+apply is skipped (named in the report). Regression: --write-reference REF.json stores the results;
+--check REF.json re-runs and exits 1 naming each method that moved beyond the tolerance.
+"""
+
+
+def _rank_names() -> list[str]:
+    from igl_face.deform.compare import RANK_BY
+
+    return list(RANK_BY)
 
 
 def parse_moves(items: list[str]) -> dict[int, np.ndarray]:
@@ -190,12 +221,28 @@ def run_deform(args: argparse.Namespace) -> int:
     return 0
 
 
+def compare_methods(methods: str | None, method: list[str]) -> list | None:
+    """The ``MethodSpec`` list of ``--methods`` and ``--method``, or ``None`` for every deformer."""
+    from igl_face.deform.compare import parse_method, parse_method_list
+
+    if methods is None and not method:
+        return None
+    specs = parse_method_list(methods) if methods else []
+    return specs + [parse_method(m) for m in method]
+
+
 def run_compare(args: argparse.Namespace) -> int:
     from igl_face.deform.compare import compare, format_number, write_report
-
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else None
+    from igl_face.deform.reference import check_reference, load_reference, write_reference
     from igl_face.registry import registry
 
+    if not (args.out or args.write_reference or args.check):
+        raise IglFaceError("compare: give --out DIR, --write-reference REF.json or --check REF.json")
+    if args.check and args.write_reference:
+        raise IglFaceError("compare: --check and --write-reference go in separate runs")
+    if args.tolerance is not None and not (np.isfinite(args.tolerance) and args.tolerance > 0):
+        raise IglFaceError(f"--tolerance {args.tolerance!r}: expected a positive number")
+    specs = compare_methods(args.methods, args.method)
     params = {m: registry.get("deformer", m).parse_params(t) for m, t in grouped_params(args.param).items()}
     if args.max_faces < 4:
         raise IglFaceError("--max-faces must be at least 4")
@@ -203,18 +250,54 @@ def run_compare(args: argparse.Namespace) -> int:
         from igl_face.deform.render import axis_camera
 
         axis_camera(args.view)
-    out = os.path.expanduser(args.out)
-    for i in (args.mesh, args.handles):
-        if i and os.path.exists(i):
+    given = [i for i in (args.mesh, args.handles) if i and os.path.exists(i)]
+    out = os.path.expanduser(args.out) if args.out else None
+    if out:
+        for i in given:
             refuse_overwrite(out, i)
+    ref = load_reference(args.check) if args.check else None
+    if args.write_reference:
+        refuse_overwrite(args.write_reference, *given)
+        parent = os.path.dirname(os.path.abspath(args.write_reference))
+        if not os.path.isdir(parent):
+            raise IglFaceError(f"--write-reference {args.write_reference!r}: folder {parent!r} does not exist")
     mesh, handles, inputs, case = load_case(args.mesh, args.handles, args.move)
-    report = compare(mesh, handles, methods=methods, params=params, case=case)
-    paths = write_report(report, out, inputs=inputs, max_faces=args.max_faces, view=args.view)
-    for name, r in report.results.items():
-        m = {k: format_number(r.metrics[k]) for k in ("solve_seconds", "handle_error", "arap_energy")}
-        print(f"{name}: solve {m['solve_seconds']} s, handle error {m['handle_error']}, "
-              f"ARAP energy {m['arap_energy']}")
+    if ref is not None:
+        if params:
+            raise IglFaceError("compare --check: the reference holds each method's parameters; --param does not "
+                               "apply (write a new reference instead)")
+        report, devs = check_reference(mesh, handles, ref, methods=specs, tolerance=args.tolerance, case=case)
+        report.rank_by = args.rank_by
+    else:
+        report = compare(mesh, handles, methods=specs, params=params, case=case, rank_by=args.rank_by,
+                         timing=not (args.write_reference and not out))
+        devs = []
+    if out:
+        paths = write_report(report, out, inputs=inputs, max_faces=args.max_faces, view=args.view,
+                             colour=args.colour, save_meshes=args.save_meshes)
+        print("wrote " + ", ".join(str(p) for p in paths.values() if not str(p).endswith(".obj"))
+              + (f" and {len(report.results)} meshes in {os.path.join(out, 'meshes')}" if args.save_meshes else ""))
+    if ref is None:
+        v = report.verdict()
+        for i, name in enumerate(v["ranking"], 1):
+            r = report.results[name]
+            m = {k: format_number(report.shown_value(name, k)) for k in (v["metric"], "handle_error_relative")}
+            print(f"{i}. {name}: {v['metric']} {m[v['metric']]}, handle error {m['handle_error_relative']} of the "
+                  f"diagonal" + (" (approximate handles)" if r.status == "approximate" else ""))
+    for name, why in report.all_failed.items():
+        print(f"{name}: FAILED: {why}", file=sys.stderr)
     for name, why in report.skipped.items():
         print(f"{name}: skipped: {why}", file=sys.stderr)
-    print("wrote " + ", ".join(str(p) for p in paths.values()))
-    return 0
+    if args.write_reference:
+        p = write_reference(report, args.write_reference, inputs=inputs,
+                            **({"tolerance": args.tolerance} if args.tolerance else {}))
+        print(f"wrote reference {p} ({len(report.methods)} methods)")
+    status = 1 if report.all_failed and ref is None else 0
+    if ref is not None:
+        bad = [d for d in devs if d.failed]
+        for d in devs:
+            print(("MOVED " if d.failed else "ok    ") + d.message, file=sys.stderr if d.failed else sys.stdout)
+        print(f"check {args.check}: {len(devs) - len(bad)} of {len(devs)} methods match"
+              + (f"; {len(bad)} moved or changed: " + ", ".join(d.label for d in bad) if bad else ""))
+        status = 1 if bad else 0
+    return status

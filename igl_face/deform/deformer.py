@@ -32,6 +32,11 @@ CAPABILITIES = {
     "approximate_handles": "handles are met in the least-squares sense, not exactly",
 }
 
+HANDLE_TOLERANCE = 1e-6
+"""The default declared handle tolerance, relative to the mesh's bounding-box diagonal: a method
+with hard handles meets them to rounding (about 1e-15 of the diagonal); this leaves room for
+iterative solvers and single-precision steps while catching a method that misses its handles."""
+
 
 class PreparedDeformation(ABC):
     """A deformer bound to one mesh and handle set, with its factorisations done."""
@@ -57,6 +62,17 @@ class Deformer(Plugin, ABC):
     """Base class of deformer plugins."""
 
     kind: ClassVar[str] = "deformer"
+    handle_tolerance_relative: ClassVar[float] = HANDLE_TOLERANCE
+    """How far (times the bounding-box diagonal) a result may miss its handles; a method with
+    ``approximate_handles`` declares its own, larger one (or overrides ``handle_tolerance``)."""
+
+    def handle_tolerance(self, mesh: Mesh) -> float:
+        """The largest handle error ``max_i |points_i(V) - target_i|`` (mesh units) this method
+        promises on ``mesh``: a comparison marks a result beyond it as failed (missed handles).
+
+        Default: ``handle_tolerance_relative`` times the bounding-box diagonal.
+        """
+        return float(self.handle_tolerance_relative) * mesh.bbox_diagonal
 
     @abstractmethod
     def prepare(self, mesh: Mesh, handles: Handles) -> PreparedDeformation:

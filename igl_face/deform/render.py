@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 import textwrap
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -106,11 +106,61 @@ def _coarse(V: np.ndarray, mapping: np.ndarray, n_coarse: int) -> np.ndarray:
     return out / np.maximum(counts, 1.0)[:, None]
 
 
-def figure_size(n_panels: int, dpi: int = 100) -> tuple[int, int]:
-    """``(width, height)`` in pixels of a picture with ``n_panels`` panels (rest mesh included)."""
+def upright_cameras(V: np.ndarray, F: np.ndarray) -> tuple[Camera, Camera]:
+    """A front and a side camera with the mesh's up axis up.
+
+    Mesh files put up on +y (OBJ and OFF as libigl's tutorials write them, the Surrey Face Model,
+    face scans), so screen-up is +y unless the mesh is flat in y (a sheet lying in the xz plane),
+    then +z. The front camera looks along the horizontal axis (of the two left) from the side
+    that most rest area faces (a face scan is seen from the front, not from behind or on its
+    side); the side camera looks along the other horizontal axis, from its positive side.
+    """
+    V = np.asarray(V, np.float64)
+    ext = V.max(axis=0) - V.min(axis=0)
+    up_axis = 1 if ext[1] > 1e-3 * ext.max() else 2
+    horizontal = [a for a in range(3) if a != up_axis]
+    N = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])  # area-weighted normals
+    seen = {(a, sign): float((N[:, a] * sign).clip(min=0).sum()) for a in horizontal for sign in (1.0, -1.0)}
+    front_axis = max(horizontal, key=lambda a: seen[(a, 1.0)] + seen[(a, -1.0)])
+    # a closed mesh shows the same area from both sides: the positive side unless clearly less
+    sign = -1.0 if seen[(front_axis, -1.0)] > 1.05 * seen[(front_axis, 1.0)] else 1.0
+    toward = np.zeros(3)
+    toward[front_axis] = sign
+    side_axis = next(a for a in horizontal if a != front_axis)
+    up = np.zeros(3)
+    up[up_axis] = 1.0
+    side = np.zeros(3)
+    side[side_axis] = 1.0
+    return Camera(toward, up), Camera(side, up)
+
+
+def camera_label(cam: Camera) -> str:
+    """``"+z"``-style name of the axis a camera looks from (or ``"custom"``)."""
+    a = int(np.argmax(np.abs(cam.toward)))
+    if abs(cam.toward[a]) < 0.999:
+        return "custom"
+    return ("+" if cam.toward[a] > 0 else "-") + "xyz"[a]
+
+
+def figure_size(n_panels: int, dpi: int = 100, n_views: int = 1, caption_lines: int = 0) -> tuple[int, int]:
+    """``(width, height)`` in pixels of a picture with ``n_panels`` panels (rest mesh included),
+    each drawn from ``n_views`` cameras, with ``caption_lines`` lines of caption below."""
     cols = min(n_panels, MAX_COLUMNS)
-    rows = -(-n_panels // MAX_COLUMNS)
-    return (round((cols * PANEL_INCHES[0] + COLORBAR_INCHES) * dpi), round(rows * PANEL_INCHES[1] * dpi))
+    rows = -(-n_panels // MAX_COLUMNS) * n_views
+    return (round((cols * PANEL_INCHES[0] + COLORBAR_INCHES) * dpi),
+            round((rows * PANEL_INCHES[1] + _caption_inches(caption_lines)) * dpi))
+
+
+def _caption_inches(lines: int) -> float:
+    return 0.0 if lines <= 0 else 0.15 + 0.14 * lines
+
+
+def per_vertex(face_values: np.ndarray, F: np.ndarray, n: int) -> np.ndarray:
+    """``(n,)`` mean of the values ``(m,)`` of the faces around each vertex (0 where none)."""
+    F = np.asarray(F, np.int64)
+    s = np.bincount(F.ravel(), weights=np.repeat(face_values, 3), minlength=n)
+    c = np.bincount(F.ravel(), minlength=n)
+    return s / np.maximum(c, 1)
 
 
 def draw_meshes(
@@ -124,6 +174,11 @@ def draw_meshes(
     groups: np.ndarray | None = None,
     max_faces: int = 8000,
     camera: Camera | None = None,
+    cameras: Sequence[Camera] | None = None,
+    face_values: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
+    colour_label: str = "displacement",
+    caption: Sequence[str] = (),
+    failed: Sequence[str] = (),
     dpi: int = 100,
     title: str = "",
 ) -> tuple[int, int]:
@@ -132,26 +187,31 @@ def draw_meshes(
     Parameters
     ----------
     V0 : (n,3) float64 rest vertices; F : (m,3) int64 faces.
-    panels : ``(title, V (n,3) or None, note)`` per result; ``V=None`` draws the note alone
-        (for a method that was skipped).
+    panels : ``(title, V (n,3) or None, note)`` per result; ``V=None`` draws the note alone.
     rest_points : (k,3) handle points on the rest mesh, marked on the rest panel, with arrows to
         ``targets (k,3)``, which are marked on every result panel. With many handles, a seeded
         subset of 40 is marked and arrows join the centroids of each of their ``groups (k,)``.
-    max_faces : meshes with more faces are decimated for the picture.
+    max_faces : meshes with more faces are decimated for the picture (values are computed on
+        the full mesh and averaged onto the coarse one).
+    camera, cameras : one camera, or several (one row of panels each; default: ``camera``, else
+        ``auto_camera``).
+    face_values : ``(V0, V, F) -> (m,)`` per-face value to colour by (default: displacement), on
+        one colour scale for every panel (clipped at the 99th percentile), labelled ``colour_label``.
+    caption : lines written under the panels (methods skipped, statistics).
+    failed : titles of panels to mark as failed (title in red).
 
     Returns
     -------
-    ``(width, height)`` of the picture in pixels (``figure_size(len(panels) + 1, dpi)``).
+    ``(width, height)`` of the picture in pixels (``figure_size(len(panels) + 1, dpi, ...)``).
     """
     import matplotlib
     from matplotlib import cm, colors
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.collections import PolyCollection
     from matplotlib.figure import Figure
 
     V0 = np.asarray(V0, np.float64)
     F = np.asarray(F, np.int64)
-    cam = camera or auto_camera(V0, F)
+    cams = list(cameras) if cameras else [camera or auto_camera(V0, F)]
     dec = decimation(V0, F, max_faces)
     Fd = F if dec is None else dec[0]
 
@@ -160,76 +220,106 @@ def draw_meshes(
 
     meshes = [("rest mesh", V0, "")] + [(t, None if V is None else np.asarray(V, np.float64), n)
                                         for t, V, n in panels]
-    disps = [None if V is None else np.linalg.norm(V - V0, axis=1) for _, V, _ in meshes]
-    vmax = max([float(d.max()) for d in disps if d is not None] + [0.0]) or 1.0
+    values: list[np.ndarray | None] = [None]
+    for _, V, _ in meshes[1:]:
+        if V is None:
+            values.append(None)
+            continue
+        fv = np.linalg.norm(V - V0, axis=1)[F].mean(axis=1) if face_values is None else face_values(V0, V, F)
+        fv = np.where(np.isfinite(fv), fv, 0.0)
+        values.append(fv if dec is None else per_vertex(fv, F, len(V0)))
+    finite = [v for v in values if v is not None and v.size]
+    vmax = float(np.percentile(np.concatenate(finite), 99)) if finite else 0.0
+    if not vmax > 0:
+        vmax = max([float(v.max()) for v in finite] + [0.0]) or 1.0
     norm = colors.Normalize(0.0, vmax)
     cmap = matplotlib.colormaps["viridis"]
 
-    pts2 = [cam.project(V)[0] for _, V, _ in meshes if V is not None]
-    if targets is not None:
-        pts2.append(cam.project(np.asarray(targets, np.float64))[0])
-    allp = np.vstack(pts2)
-    lo, hi = allp.min(axis=0), allp.max(axis=0)
-    half = 0.54 * max(float((hi - lo).max()), 1e-12)
-    mid = 0.5 * (lo + hi)
-    light = cam.toward + 0.35 * cam.up + 0.25 * cam.right
-    light /= np.linalg.norm(light)
-
-    marked, arrows, msize = _handle_marks(cam, rest_points, targets, groups)
     n = len(meshes)
-    cols, rows = min(n, MAX_COLUMNS), -(-n // MAX_COLUMNS)
+    cols, blocks = min(n, MAX_COLUMNS), -(-n // MAX_COLUMNS)
+    nv = len(cams)
+    cap_in = _caption_inches(len(caption))
     W = cols * PANEL_INCHES[0] + COLORBAR_INCHES
-    H = rows * PANEL_INCHES[1]
+    H = blocks * nv * PANEL_INCHES[1] + cap_in
     fig = Figure(figsize=(W, H), dpi=dpi)
     FigureCanvasAgg(fig)
     pw, ph = PANEL_INCHES[0] / W, PANEL_INCHES[1] / H
-    for i, ((name, V, note), d) in enumerate(zip(meshes, disps, strict=True)):
-        r, c = divmod(i, MAX_COLUMNS)
-        ax = fig.add_axes((c * pw + 0.02 * pw, 1 - (r + 1) * ph + 0.04 * ph, 0.96 * pw, 0.80 * ph))
-        ax.set_axis_off()
-        ax.set_xlim(mid[0] - half, mid[0] + half)
-        ax.set_ylim(mid[1] - half, mid[1] + half)
-        ax.set_aspect("equal")
-        fig.text(c * pw + 0.5 * pw, 1 - r * ph - 0.03 * ph, name, ha="center", va="top", fontsize=10,
-                 fontweight="bold")
-        if note:
-            fig.text(c * pw + 0.5 * pw, 1 - r * ph - 0.09 * ph, "\n".join(textwrap.wrap(note, 42)),
-                     ha="center", va="top", fontsize=7)
-        if V is None:
-            continue
-        Vd = drawn(V)
-        dd = drawn(np.c_[d, d, d])[:, 0]
-        P2, depth = cam.project(Vd)
-        T = Vd[Fd]
-        N = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
-        ln = np.linalg.norm(N, axis=1)
-        keep = ln > 0
-        shade = 0.25 + 0.75 * np.abs((N[keep] / ln[keep, None]) @ light)
-        face_d = dd[Fd[keep]].mean(axis=1)
-        rgb = cmap(norm(face_d))[:, :3] * shade[:, None]
-        order = np.argsort(depth[Fd[keep]].mean(axis=1), kind="stable")
-        polys = P2[Fd[keep][order]]
-        ax.add_collection(PolyCollection(polys, facecolors=rgb[order], edgecolors="none",
-                                         antialiaseds=False))
-        if i == 0 and rest_points is not None:
-            rp = cam.project(np.asarray(rest_points, np.float64))[0]
-            ax.scatter(rp[marked, 0], rp[marked, 1], s=msize, c="#ff3030", edgecolors="black",
-                       linewidths=0.3, zorder=3)
-            for a, b in arrows:
-                if np.linalg.norm(b - a) > 1e-3 * half:
-                    ax.annotate("", xy=b, xytext=a, zorder=4,
-                                arrowprops={"arrowstyle": "->", "color": "#d01010", "lw": 1.0})
-        elif targets is not None:
-            tp = cam.project(np.asarray(targets, np.float64))[0]
-            ax.scatter(tp[marked, 0], tp[marked, 1], s=msize, c="#ff3030", marker="x", linewidths=0.8,
-                       zorder=3)
-    cax = fig.add_axes((1 - 0.75 * COLORBAR_INCHES / W, 0.12, 0.15 * COLORBAR_INCHES / W, 0.72))
-    fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), cax=cax, label="displacement")
+    failed_set = set(failed)
+    for j, cam in enumerate(cams):
+        pts2 = [cam.project(V)[0] for _, V, _ in meshes if V is not None]
+        if targets is not None:
+            pts2.append(cam.project(np.asarray(targets, np.float64))[0])
+        allp = np.vstack(pts2)
+        lo, hi = allp.min(axis=0), allp.max(axis=0)
+        half = 0.54 * max(float((hi - lo).max()), 1e-12)
+        mid = 0.5 * (lo + hi)
+        light = cam.toward + 0.35 * cam.up + 0.25 * cam.right
+        light /= np.linalg.norm(light)
+        marked, arrows, msize = _handle_marks(cam, rest_points, targets, groups)
+        for i, ((name, V, note), fv) in enumerate(zip(meshes, values, strict=True)):
+            b, c = divmod(i, MAX_COLUMNS)
+            r = b * nv + j
+            ax = fig.add_axes((c * pw + 0.02 * pw, 1 - (r + 1) * ph + 0.04 * ph, 0.96 * pw, 0.78 * ph))
+            ax.set_axis_off()
+            ax.set_xlim(mid[0] - half, mid[0] + half)
+            ax.set_ylim(mid[1] - half, mid[1] + half)
+            ax.set_aspect("equal")
+            label = f"{name}  [{camera_label(cam)} view]" if nv > 1 else name
+            fig.text(c * pw + 0.5 * pw, 1 - r * ph - 0.03 * ph, label, ha="center", va="top", fontsize=9,
+                     fontweight="bold", color="#c00000" if name in failed_set else "black")
+            if note and j == 0:
+                fig.text(c * pw + 0.5 * pw, 1 - r * ph - 0.08 * ph, "\n".join(textwrap.wrap(note, 48)[:5]),
+                         ha="center", va="top", fontsize=6)
+            if V is None:
+                continue
+            Vd = drawn(V)
+            rgb = None
+            if fv is not None:
+                face_v = fv if dec is None else _coarse(np.c_[fv, fv, fv], dec[1], len(Vd))[:, 0][Fd].mean(axis=1)
+                rgb = cmap(norm(face_v))[:, :3]
+            _draw_surface(ax, Vd, Fd, cam, light, rgb)
+            if i == 0 and rest_points is not None:
+                rp = cam.project(np.asarray(rest_points, np.float64))[0]
+                ax.scatter(rp[marked, 0], rp[marked, 1], s=msize, c="#ff3030", edgecolors="black",
+                           linewidths=0.3, zorder=3)
+                for a, bb in arrows:
+                    if np.linalg.norm(bb - a) > 1e-3 * half:
+                        ax.annotate("", xy=bb, xytext=a, zorder=4,
+                                    arrowprops={"arrowstyle": "->", "color": "#d01010", "lw": 1.0})
+            elif targets is not None:
+                tp = cam.project(np.asarray(targets, np.float64))[0]
+                ax.scatter(tp[marked, 0], tp[marked, 1], s=msize, c="#ff3030", marker="x", linewidths=0.8,
+                           zorder=3)
+    top = cap_in / H
+    cax = fig.add_axes((1 - 0.75 * COLORBAR_INCHES / W, top + 0.12 * (1 - top), 0.15 * COLORBAR_INCHES / W,
+                        0.72 * (1 - top)))
+    fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), cax=cax, label=colour_label)
+    for k, line in enumerate(caption):
+        fig.text(0.005, (cap_in - 0.1 - 0.14 * k) / H, line, ha="left", va="top", fontsize=7)
     if title:
-        fig.text(0.005, 0.005, title, ha="left", va="bottom", fontsize=7, color="#555555")
+        fig.text(0.995, 0.003, title, ha="right", va="bottom", fontsize=7, color="#555555")
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=dpi)
-    return figure_size(n, dpi)
+    return figure_size(n, dpi, nv, len(caption))
+
+
+def _draw_surface(ax: object, Vd: np.ndarray, Fd: np.ndarray, cam: Camera, light: np.ndarray,
+                  rgb: np.ndarray | None) -> None:
+    """Fill the triangles ``Fd`` of ``Vd`` back to front, Lambert-shaded, in colours ``rgb (m,3)``
+    (grey when ``None``)."""
+    from matplotlib.collections import PolyCollection
+
+    P2, depth = cam.project(Vd)
+    T = Vd[Fd]
+    N = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
+    ln = np.linalg.norm(N, axis=1)
+    keep = ln > 0
+    shade = 0.25 + 0.75 * np.abs((N[keep] / ln[keep, None]) @ light)
+    base = np.full((int(keep.sum()), 3), 0.78) if rgb is None else rgb[keep]
+    col = base * shade[:, None]
+    order = np.argsort(depth[Fd[keep]].mean(axis=1), kind="stable")
+    ax.add_collection(PolyCollection(P2[Fd[keep][order]], facecolors=col[order], edgecolors="none",
+                                     antialiaseds=False))
 
 
 def _handle_marks(
