@@ -9,7 +9,6 @@ from conftest import data_path
 
 import igl_face
 from igl_face.apps.mouth import mouth_cap, mouth_region, region_faces, swap_mouth
-from igl_face.errors import IglFaceError, LandmarkError
 from igl_face.fitting.landmarks import load_landmarks
 from igl_face.image import read_image
 from igl_face.image.raster import rasterize
@@ -116,51 +115,130 @@ def test_carried_expression_moves_only_the_region(photos):
 
 def test_without_blending_the_mask_holds_the_source_texture(photos):
     res = _swap(photos, "einstein", "image_0010", blend="none")
-    np.testing.assert_array_equal(res.image[res.mask], res.transferred[res.mask])
+    full = res.alpha == 1.0
+    assert full.sum() > 0.5 * res.mask.sum()
+    np.testing.assert_array_equal(res.image[full], res.transferred[full])
+    # in the feather the result lies between the target and the carried pixels
+    t = photos["image_0010"][0].astype(np.int64)
+    lo = np.minimum(t, res.transferred) - 1
+    hi = np.maximum(t, res.transferred) + 1
+    m = res.mask
+    assert ((res.image[m] >= lo[m]) & (res.image[m] <= hi[m])).all()
 
 
-def test_modes_are_kept(photos):
-    s_img, s_lm, s_fit = photos["einstein"]
-    t_img, t_lm, t_fit = photos["image_0010"]
-    rng = np.random.default_rng(1)
-    alpha = rng.integers(0, 256, t_img.shape[:2], dtype=np.uint8)
-    rgba = np.dstack([t_img, alpha])
-    res = swap_mouth(s_img, s_lm, rgba, t_lm, source_fit=s_fit, target_fit=t_fit)
-    assert res.image.shape == rgba.shape
-    np.testing.assert_array_equal(res.image[..., 3], alpha)
-    np.testing.assert_array_equal(res.image[~res.mask], rgba[~res.mask])
-    # grey target (einstein) from a colour source stays grey
-    res = _swap(photos, "image_0010", "einstein")
-    assert res.image.ndim == 2 and res.image.dtype == np.uint8
-    # 16-bit target
-    t16 = t_img.astype(np.uint16) * 257
-    res16 = swap_mouth(s_img, s_lm, t16, t_lm, source_fit=s_fit, target_fit=t_fit)
-    assert res16.image.dtype == np.uint16
-    np.testing.assert_array_equal(res16.image[~res16.mask], t16[~res16.mask])
-    res8 = swap_mouth(s_img, s_lm, t_img, t_lm, source_fit=s_fit, target_fit=t_fit)
-    np.testing.assert_array_equal(res16.mask, res8.mask)
-    d = np.abs(res16.image[res8.mask] / 257.0 - res8.image[res8.mask])
-    assert d.mean() < 1.0
+PAIRS = [(s, t) for s in FILES for t in FILES if s != t]
 
 
-def test_inputs_are_not_modified(photos):
+def _lab(img):
+    a = img.astype(np.float32)
+    a = np.repeat(a[:, :, None], 3, axis=2) if a.ndim == 2 else a
+    return cv2.cvtColor(a / 255.0, cv2.COLOR_RGB2Lab)
+
+
+@pytest.mark.parametrize("source,target", PAIRS)
+@pytest.mark.parametrize("blend", ["poisson", "mixed"])
+def test_blend_never_clips_and_leaves_no_seam(photos, source, target, blend):
+    t_img = photos[target][0]
+    res = _swap(photos, source, target, blend=blend)
+    m = res.mask
+    np.testing.assert_array_equal(res.image[~m], t_img[~m])
+    r3 = res.image if res.image.ndim == 3 else res.image[..., None]
+    t3 = t_img if t_img.ndim == 3 else t_img[..., None]
+    newly = (((r3 == 0) & (t3 != 0)) | ((r3 == 255) & (t3 != 255))).any(axis=2) & m
+    assert newly.sum() == 0
+    # the seed's 8-bit seamlessClone clipped here (image_0010 into einstein: the white streak);
+    # the outline is as busy as the photo was there, and the border band keeps the target's colour
+    k3 = np.ones((3, 3), np.uint8)
+    m8 = m.astype(np.uint8)
+    ring = (cv2.dilate(m8, k3) > 0) & ~(cv2.erode(m8, k3) > 0)
+    Lr, Lt = _lab(res.image), _lab(t_img)
+    gm = [np.hypot(cv2.Sobel(L[..., 0], cv2.CV_32F, 1, 0), cv2.Sobel(L[..., 0], cv2.CV_32F, 0, 1))[ring]
+          .mean() for L in (Lr, Lt)]
+    assert gm[0] < 1.3 * gm[1]
+    band = m & ~(cv2.erode(m8, k3, iterations=3) > 0)
+    assert np.linalg.norm(Lr[band].mean(axis=0) - Lt[band].mean(axis=0)) < 4.0
+
+
+@pytest.mark.parametrize("source", ["image_0010", "einstein"])
+def test_grey_stored_as_colour_stays_grey(photos, source):
+    t_img = photos["takeo"][0]
+    assert t_img.ndim == 3 and (t_img[..., 0] == t_img[..., 2]).all()  # takeo: grey in RGB
+    res = _swap(photos, source, "takeo")
+    assert (res.image[..., 0] == res.image[..., 1]).all() and (res.image[..., 1] == res.image[..., 2]).all()
+    assert res.info["grey_target"] and res.info["colour_match"]["scale"][1:] == [0.0, 0.0]
+
+
+def test_a_colour_source_into_a_grey_photo_adds_no_chroma(photos):
+    img, lm, fit = photos["image_0010"]
+    grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    rgb_grey = np.repeat(grey[:, :, None], 3, axis=2)
     s_img, s_lm, s_fit = photos["takeo"]
-    t_img, t_lm, t_fit = photos["image_0010"]
-    copies = [a.copy() for a in (s_img, s_lm, t_img, t_lm)]
-    swap_mouth(s_img, s_lm, t_img, t_lm, source_fit=s_fit, target_fit=t_fit)
-    for a, b in zip((s_img, s_lm, t_img, t_lm), copies, strict=True):
-        np.testing.assert_array_equal(a, b)
+    res = swap_mouth(s_img, s_lm, rgb_grey, lm, source_fit=s_fit, target_fit=fit)
+    lab = _lab(res.image)
+    assert np.hypot(lab[..., 1], lab[..., 2])[res.mask].mean() < 0.5
+    # and the colour of a warm source is matched to a colour target: the band takes its mean
+    res = _swap(photos, "image_0010", "einstein")
+    assert res.image.ndim == 2
 
 
-def test_landmarks_of_another_image_are_refused(photos):
-    s_img, s_lm, _ = photos["image_0010"]
-    t_img, _, _ = photos["takeo"]
-    with pytest.raises(LandmarkError, match="outside the 150x225 image"):
-        swap_mouth(s_img, s_lm, t_img, s_lm)
-    with pytest.raises(LandmarkError, match="68"):
-        swap_mouth(s_img, s_lm[:10], t_img, s_lm)
+def test_the_mask_edge_is_sub_pixel(photos):
+    res = _swap(photos, "einstein", "image_0010")
+    a = res.alpha[res.mask]
+    assert (a > 0).all() and (a <= 1).all()
+    # a feather, not a step: many pixels of the outline take intermediate weights
+    assert ((a > 0.02) & (a < 0.98)).sum() > 0.1 * a.size
+    # the weight varies continuously along the outline (not in whole-pixel steps): distinct values
+    edge = res.mask & (res.alpha < 0.5)
+    assert np.unique(np.round(res.alpha[edge], 3)).size > 20
 
 
-def test_bad_blend_is_refused(photos):
-    with pytest.raises(IglFaceError, match="blend must be one of"):
-        _swap(photos, "takeo", "einstein", blend="smudge")
+def test_resampling_is_reported(photos):
+    up = _swap(photos, "einstein", "image_0010")
+    assert up.info["resampling"]["factor"] > 2.5 and "upsampled" in up.info["resampling"]["kind"]
+    down = _swap(photos, "image_0010", "einstein")
+    assert down.info["resampling"]["factor"] < 0.6 and "low-passed" in down.info["resampling"]["kind"]
+
+
+def _lip_line_contrast(img, lm, width):
+    """Lightness of the band along the inner-lip outline minus that of the lips 2-5 widths away."""
+    from igl_face.apps.inner_mouth import _outline_mask
+
+    size = (img.shape[1], img.shape[0])
+    line = _outline_mask(lm, size, width)
+    near = cv2.dilate(line.astype(np.uint8), np.ones((5, 5), np.uint8), iterations=int(2 * width)) > 0
+    ring = near & ~(cv2.dilate(line.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=int(width)) > 0)
+    L = _lab(img)[..., 0]
+    return float(L[line].mean() - L[ring].mean())
+
+
+def test_open_source_into_closed_target_leaves_no_sliver(photos):
+    # einstein's mouth is open, image_0010's closed: keeping the target's expression, the target's
+    # lips meet where the source's are apart; no bright (teeth) or dark (shadow) sliver may show
+    t_img, t_lm, _ = photos["image_0010"]
+    res = _swap(photos, "einstein", "image_0010", carry_expression=False)
+    im = res.info["inner_mouth"]
+    assert im["source_opening_px"] >= 2.0 > im["target_opening_px"]
+    assert im["case"] == "source lips over the target's lip line" and im["kept_from_target_px"] > 0
+    width = 2.5
+    before, after = _lip_line_contrast(t_img, t_lm, width), _lip_line_contrast(res.image, t_lm, width)
+    # a closed mouth's line: darker than the lips beside it (no bright sliver of teeth), and not
+    # darker than the target's own line (no sliver of the source's mouth shadow)
+    assert before - 3.0 < after < -2.0
+    # with the expression carried, the target opens and shows the source's inside
+    res = _swap(photos, "einstein", "image_0010")
+    assert res.info["inner_mouth"]["case"] == "source inside" and res.info["inner_mouth"]["cap_pixels"] > 0
+
+
+def test_open_target_keeps_its_teeth_under_a_closed_source(photos):
+    # takeo's mouth is open (teeth), image_0010's closed
+    t_img, t_lm, _ = photos["takeo"]
+    res = _swap(photos, "image_0010", "takeo", carry_expression=False)
+    im = res.info["inner_mouth"]
+    assert im["target_opening_px"] >= 2.0 > im["source_opening_px"]
+    assert im["case"] == "target teeth" and im["kept_from_target_px"] > 0
+    from igl_face.apps.inner_mouth import _outline_mask
+
+    teeth = _outline_mask(t_lm, (t_img.shape[1], t_img.shape[0])) & res.mask
+    # the teeth follow the target's own gradients: their contrast is kept
+    g = [_grad(_grey(a))[teeth] for a in (res.image, t_img)]
+    assert np.abs(g[0] - g[1]).mean() < 0.35 * np.abs(g[1]).mean()

@@ -23,14 +23,16 @@ import cv2
 import igl
 import numpy as np
 import scipy.sparse as sp
-from scipy.ndimage import binary_fill_holes
 from scipy.sparse.csgraph import dijkstra
 
-from igl_face.apps.photo import _convert_like, colour_layout, fit_model, fit_photo, recombine
+from igl_face.apps.correspondence import correspondence, is_grey, low_pass, source_scale
+from igl_face.apps.inner_mouth import plan_inner_mouth, refill
+from igl_face.apps.photo import colour_layout, fit_model, fit_photo, recombine
 from igl_face.errors import IglFaceError, ModelError
 from igl_face.fitting.landmarks import MOUTH, OUTER_MOUTH
 from igl_face.fitting.model import MorphableModel
-from igl_face.image.raster import Raster, interpolate, rasterize
+from igl_face.image import blend as blend_mod
+from igl_face.image.raster import rasterize
 
 BLENDS = ("poisson", "mixed", "none")
 
@@ -163,7 +165,10 @@ class MouthResult:
     ----------
     image : the target photo with the source's mouth, same size, layout and depth as the target
     mask : (h,w) bool, the pixels that were replaced (nothing else differs from the target)
-    transferred : the source's texture mapped onto the target before blending (target layout)
+    alpha : (h,w) float32, the weight of the blended pixels over the target's (0 outside ``mask``,
+        rising to 1 over the feather width inside the outline)
+    transferred : the source's texture mapped onto the target, colour-matched, before blending
+        (target layout); inside the mask, where the target keeps its inner mouth, the target's
     info : JSON-ready description of the replaced region
     source_fit, target_fit : the two fits
     target_vertices : (N,3) float64, the target geometry used (with the carried expression)
@@ -171,6 +176,7 @@ class MouthResult:
 
     image: np.ndarray
     mask: np.ndarray
+    alpha: np.ndarray
     transferred: np.ndarray
     info: dict[str, Any]
     source_fit: Any
@@ -207,7 +213,9 @@ def swap_mouth(
     blend: str = "poisson",
     margin: float = 0.2,
     depth_tolerance: float = 2.0,
-    erode: int = 1,
+    erode: float = 0.5,
+    feather: float = 0.08,
+    match_colour: bool = True,
     source_fit: Any = None,
     target_fit: Any = None,
     fit_params: dict[str, Any] | None = None,
@@ -220,21 +228,32 @@ def swap_mouth(
     source_lm, target_lm : (68,2) float64 ibug landmarks in pixels (NaN: missing)
     model : the morphable model (default ``load_model("sfm")``)
     carry_expression : give the target's mouth the source's expression first (``carried_expression``)
-    blend : "poisson" (seamlessClone, normal), "mixed" (mixed gradients) or "none" (paste)
+    blend : "poisson" (Poisson image editing), "mixed" (mixed gradients) or "none" (paste); both
+        blends are solved in a bounded domain and cannot clip (``igl_face.image.blend``)
     margin : the region's margin around the mouth, a fraction of the mouth width (``mouth_region``)
     depth_tolerance : model units; a source point is visible when no surface of the source fit is
         nearer than this in front of it
-    erode : pixels removed from the region's rim before blending (rasterisation leaves the rim ragged)
+    erode : pixels taken off the region's outline (sub-pixel); the outline's last pixels sample the
+        source where the fits agree least
+    feather : width of the fade from the target into the carried pixels at the outline, a fraction
+        of the target's mouth width (at least 1.5 pixels)
+    match_colour : give the carried pixels the target's Lab lightness and chroma statistics over the
+        region's outer band (``igl_face.image.blend.match_colour``); a grey target stays grey
     source_fit, target_fit : fits already made (``igl_face.fit`` results), to skip fitting
     fit_params : keyword arguments for ``igl_face.fit``
 
     Target pixels whose source point is hidden in the source photo (depth test) or falls outside it
     are left out of the mask and keep the target's colours, except where they are enclosed by
     visible ones (and one-pixel gaps, rasterisation noise at folds): those take what the source
-    photo shows at that position, the occluding surface. That happens when an open target mouth
-    meets a closed source mouth without ``carry_expression``: the target's mouth opening becomes
-    the source's closed lips rather than a hole of the target's own teeth. The Poisson blend then
-    removes the seam.
+    photo shows at that position, the occluding surface. The inner mouth (the lip opening, closed
+    by ``mouth_cap``) is a part of its own (``igl_face.apps.inner_mouth``): it shows the source's
+    inside when both mouths are open; when only one of them is (an open source into a closed target
+    without ``carry_expression``, or the reverse), the target keeps its own teeth, or the source's
+    lips close over the target's own lip line, so no sliver of the other photo's inside shows.
+
+    When the source's mouth has fewer pixels than the target's, it is upsampled bilinearly (no
+    ringing) and ``info["resampling"]`` says by which factor; when it has more, it is low-passed
+    before it is sampled (no aliasing).
     """
     if blend not in BLENDS:
         raise IglFaceError(f"blend must be one of {', '.join(BLENDS)}, got {blend!r}")
@@ -245,72 +264,30 @@ def swap_mouth(
         target_fit = fit_photo(target_img, target_lm, model, "target landmarks", **fp)
     model = fit_model(target_fit)
     region = mouth_region(model, float(margin))
-    F = np.asarray(model.faces)
     Vt = carried_expression(target_fit, source_fit, region) if carry_expression else np.asarray(
         target_fit.vertices, np.float64)
     t_col, t_alpha = colour_layout(target_img, "target image")
     s_col, _ = colour_layout(source_img, "source image")
-    th, tw = t_col.shape[:2]
-    sh, sw = s_col.shape[:2]
-
-    Vtc, Fc = mouth_cap(Vt, F, region)
-    Vsc, _ = mouth_cap(np.asarray(source_fit.vertices, np.float64), F, region)
-    rt = rasterize(target_fit.camera.to_image(Vtc), Fc, (tw, th))
-    Vs_img = source_fit.camera.to_image(Vsc)
-    rs = rasterize(Vs_img, Fc, (sw, sh))
-    rfaces = region_faces(region, len(F))
-    in_region = np.isin(rt.face_id, rfaces)
-    if carry_expression:
-        V0c, _ = mouth_cap(np.asarray(target_fit.vertices, np.float64), F, region)
-        r0 = rasterize(target_fit.camera.to_image(V0c), Fc, (tw, th))
-        in_region &= np.isin(r0.face_id, rfaces)
-    pos = interpolate(rt, Vs_img)  # (th,tw,3): source x, y, depth of each target pixel's surface point
-    inside = in_region & (pos[..., 0] >= 0) & (pos[..., 0] < sw) & (pos[..., 1] >= 0) & (pos[..., 1] < sh)
-    visible = inside.copy()
-    visible[inside] = _visible(rs, pos[inside], depth_tolerance * source_fit.camera.depth_scale)
-    k3 = np.ones((3, 3), np.uint8)
-    closed = visible | ((cv2.morphologyEx(visible.astype(np.uint8), cv2.MORPH_CLOSE, k3) > 0) & inside)
-    mask = binary_fill_holes(closed) & inside
-    filled = mask & ~visible
-    if erode > 0:
-        k = np.ones((2 * erode + 1, 2 * erode + 1), np.uint8)
-        mask = cv2.erode(mask.astype(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
-
-    src = _convert_like(s_col, t_col)
-    mapx = np.where(mask, pos[..., 0] - 0.5, -1).astype(np.float32)
-    mapy = np.where(mask, pos[..., 1] - 0.5, -1).astype(np.float32)
-    warped = cv2.remap(src, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    hi = 65535.0 if t_col.dtype == np.uint16 else 255.0
-    warped = np.clip(np.rint(warped), 0, hi).astype(t_col.dtype)
-    transferred = t_col.copy()
-    transferred[mask] = warped[mask]
-    out = t_col.copy()
-    if mask.any():
-        blended = transferred if blend == "none" else _poisson(transferred, t_col, mask, blend)
-        out[mask] = blended[mask]
-
-    ys, xs = np.nonzero(mask)
-    info = {
-        "region": region.to_dict(),
-        "pixels": int(mask.sum()),
-        "bbox": [int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1] if xs.size else None,
-        "outline": _outline(mask),
-        "excluded_pixels": {
-            "outside_source_image": int((in_region & ~inside).sum()),
-            "hidden_in_source": int((inside & ~visible & ~filled).sum()),
-            "eroded_rim": int((in_region & ~mask).sum()) - int((in_region & ~visible & ~filled).sum()),
-        },
-        "hidden_in_source_filled": int(filled.sum()),
-        "carry_expression": bool(carry_expression),
-        "blend": blend,
-        "source_expression": dict(zip(model.expression_names, np.asarray(source_fit.expression).tolist(),
-                                      strict=False)),
-        "target_expression": dict(zip(model.expression_names, np.asarray(target_fit.expression).tolist(),
-                                      strict=False)),
-    }
+    # 1. where each target pixel of the region comes from in the source photo
+    cor = _correspond(source_fit, target_fit, Vt, region, carry_expression, s_col.shape[:2],
+                      t_col.shape[:2], depth_tolerance)
+    mask = cor.distance > erode
+    mouth_px = _mouth_width(target_fit, Vt)
+    alpha_width = max(1.5, feather * mouth_px)
+    alpha = blend_mod.feather(cor.distance - erode, alpha_width)
+    s_px = source_scale(cor.pos, mask)
+    inner = plan_inner_mouth(np.asarray(target_lm, np.float64), np.asarray(source_lm, np.float64), s_px,
+                             cor.inner, mask, carry_expression, mouth_px)
+    # 2. the carried pixels, toned like the target, blended in
+    out, transferred, match, grey = _composite(s_col, t_col, cor, mask, alpha, inner, s_px, blend,
+                                               match_colour)
+    # 3. what was done
+    info = _describe(region, mask, cor, inner, s_px, match, grey, blend, carry_expression, alpha_width,
+                     model, source_fit, target_fit)
     return MouthResult(
         image=recombine(out, t_alpha, np.asarray(target_img)),
         mask=mask,
+        alpha=np.where(mask, alpha, 0.0).astype(np.float32),
         transferred=recombine(transferred, t_alpha, np.asarray(target_img)),
         info=info,
         source_fit=source_fit,
@@ -319,57 +296,126 @@ def swap_mouth(
     )
 
 
-
-def _visible(rs: Raster, pos: np.ndarray, tol: float) -> np.ndarray:
-    """Whether each source point ``pos (k,3)`` (x, y, depth) is the nearest surface in the source.
-
-    The front surface's depth is taken on the plane of the triangle the source raster shows at
-    that pixel, evaluated at the point's exact position, so a slanted surface is not mistaken for
-    an occluder by the sub-pixel offset between the point and the pixel centre.
-    """
-    h, w = rs.depth.shape
-    x, y = pos[:, 0], pos[:, 1]
-    c = np.clip(np.floor(x).astype(np.int64), 0, w - 1)
-    r = np.clip(np.floor(y).astype(np.int64), 0, h - 1)
-    fid = rs.face_id[r, c]
-    hit = fid >= 0
-    T = rs.V[rs.F[np.where(hit, fid, 0)]]  # (k, corner, xyz)
-    e1, e2 = T[..., 1, :] - T[..., 0, :], T[..., 2, :] - T[..., 0, :]
-    det = e1[..., 0] * e2[..., 1] - e2[..., 0] * e1[..., 1]
-    det = np.where(det == 0, 1.0, det)
-    dx, dy = x - T[..., 0, 0], y - T[..., 0, 1]
-    u = (dx * e2[..., 1] - e2[..., 0] * dy) / det
-    v = (e1[..., 0] * dy - dx * e1[..., 1]) / det
-    front = np.where(hit, T[..., 0, 2] + u * e1[..., 2] + v * e2[..., 2], -np.inf)
-    return pos[:, 2] >= front - tol
+def _correspond(source_fit: Any, target_fit: Any, Vt: np.ndarray, region: MouthRegion, carry: bool,
+                source_hw: tuple[int, ...], target_hw: tuple[int, ...], depth_tolerance: float) -> Any:
+    """The pixel correspondence of the region (``correspondence``), the mouth holes capped."""
+    model = fit_model(target_fit)
+    F = np.asarray(model.faces)
+    (sh, sw), (th, tw) = source_hw, target_hw
+    Vtc, Fc = mouth_cap(Vt, F, region)
+    Vsc, _ = mouth_cap(np.asarray(source_fit.vertices, np.float64), F, region)
+    Vs_img = source_fit.camera.to_image(Vsc)
+    rs = rasterize(Vs_img, Fc, (sw, sh))
+    rfaces = region_faces(region, len(F))
+    r0_img = None
+    if carry:
+        V0c, _ = mouth_cap(np.asarray(target_fit.vertices, np.float64), F, region)
+        r0_img = target_fit.camera.to_image(V0c)
+    return correspondence(target_fit.camera.to_image(Vtc), r0_img, Fc, rs, Vs_img, rfaces, len(F),
+                          (tw, th), depth_tolerance * source_fit.camera.depth_scale)
 
 
-def _poisson(composite: np.ndarray, dst: np.ndarray, mask: np.ndarray, blend: str) -> np.ndarray:
-    """Poisson-blend ``composite`` into ``dst`` over ``mask`` with seamlessClone.
-
-    seamlessClone takes 8-bit, 3-channel images: grey is blended as three equal channels; a 16-bit
-    image is blended in 8 bits and only the smooth correction the blend adds is applied at 16 bits.
-    """
-    flag = cv2.NORMAL_CLONE if blend == "poisson" else cv2.MIXED_CLONE
-    grey = composite.ndim == 2
-    c3 = np.repeat(composite[:, :, None], 3, axis=2) if grey else composite
-    d3 = np.repeat(dst[:, :, None], 3, axis=2) if grey else dst
-    if composite.dtype == np.uint16:
-        c8 = (c3.astype(np.float32) / 257.0).round().astype(np.uint8)
-        d8 = (d3.astype(np.float32) / 257.0).round().astype(np.uint8)
+def _composite(s_col: np.ndarray, t_col: np.ndarray, cor: Any, mask: np.ndarray, alpha: np.ndarray,
+               inner: Any, s_px: float, blend: str, match_colour: bool,
+               ) -> tuple[np.ndarray, np.ndarray, Any, bool]:
+    """The target with the carried pixels (toned to the target in Lab, then blended) in ``mask``;
+    the carried pixels alone (``transferred``); the colour match; whether the target is grey."""
+    hi = 65535.0 if t_col.dtype == np.uint16 else 255.0
+    grey = is_grey(t_col)
+    t3 = t_col.astype(np.float32)
+    t3 = np.repeat(t3[:, :, None], 3, axis=2) if t3.ndim == 2 else t3
+    warped = _carried_pixels(s_col, cor.pos, mask, s_px, hi)
+    warped = refill(warped, inner.refill, mask)
+    band = mask & ~inner.keep & ~cor.inner & (cor.distance <= max(3.0, 0.35 * float(cor.distance.max())))
+    match = None
+    if match_colour and mask.any():
+        warped, match = blend_mod.match_colour(warped, t3, band, hi, grey=grey)
+    elif grey:
+        warped[...] = cv2.cvtColor(warped, cv2.COLOR_RGB2GRAY)[..., None]
+    warped[inner.keep] = t3[inner.keep]
+    res, trans = _blend(warped, t3, mask, alpha, inner.keep, hi, blend, grey)
+    if t_col.ndim == 2 or not grey:
+        res, trans = res.astype(t_col.dtype), trans.astype(t_col.dtype)
     else:
-        c8, d8 = np.ascontiguousarray(c3), np.ascontiguousarray(d3)
-    m8 = mask.astype(np.uint8) * 255
-    x, y, w, h = cv2.boundingRect(m8)
-    if w < 3 or h < 3:
-        return composite
-    centre = (x + w // 2, y + h // 2)
-    # seamlessClone works in BGR order; channels are blended independently, so RGB passes through.
-    res = cv2.seamlessClone(c8, d8, m8, centre, flag)
-    if composite.dtype == np.uint16:
-        corr = (res.astype(np.float32) - c8.astype(np.float32)) * 257.0
-        res = np.clip(c3.astype(np.float32) + corr, 0, 65535).round().astype(np.uint16)
-    return res[:, :, 0] if grey else res
+        res = np.repeat(res[:, :, None], 3, axis=2).astype(t_col.dtype)
+        trans = np.repeat(trans[:, :, None], 3, axis=2).astype(t_col.dtype)
+    out, transferred = t_col.copy(), t_col.copy()
+    out[mask] = res[mask]
+    transferred[mask] = trans[mask]
+    return out, transferred, match, grey
+
+
+def _describe(region: MouthRegion, mask: np.ndarray, cor: Any, inner: Any, s_px: float, match: Any,
+              grey: bool, blend: str, carry: bool, alpha_width: float, model: MorphableModel,
+              source_fit: Any, target_fit: Any) -> dict[str, Any]:
+    """The side JSON of a swap: the region, the pixels replaced and left out, and how."""
+    ys, xs = np.nonzero(mask)
+    factor = 1.0 / s_px if s_px > 0 else 1.0
+    names = model.expression_names
+    return {
+        "region": region.to_dict(),
+        "pixels": int(mask.sum()),
+        "bbox": [int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1] if xs.size else None,
+        "outline": _outline(mask),
+        "excluded_pixels": {
+            "outside_source_image": int((cor.in_region & ~cor.inside).sum()),
+            "hidden_in_source": int((cor.inside & ~cor.visible & ~cor.mask).sum()),
+            "eroded_rim": int((cor.mask & ~mask).sum()),
+        },
+        "hidden_in_source_filled": int((mask & ~cor.visible).sum()),
+        "carry_expression": bool(carry),
+        "blend": blend,
+        "feather_px": round(float(alpha_width), 3),
+        "colour_match": match.to_dict() if match is not None else None,
+        "grey_target": grey,
+        "resampling": {"source_pixels_per_target_pixel": round(s_px, 4), "factor": round(factor, 4),
+                       "kind": "upsampled (bilinear)" if factor > 1.25 else
+                               "low-passed and downsampled" if s_px > 1.25 else "about 1:1"},
+        "inner_mouth": {**inner.to_dict(), "cap_pixels": int((cor.inner & mask).sum())},
+        "source_expression": dict(zip(names, np.asarray(source_fit.expression).tolist(), strict=False)),
+        "target_expression": dict(zip(names, np.asarray(target_fit.expression).tolist(), strict=False)),
+    }
+
+
+def _carried_pixels(s_col: np.ndarray, pos: np.ndarray, mask: np.ndarray, s_px: float,
+                    hi: float) -> np.ndarray:
+    """``(h,w,3) float32``: the source photo sampled at each target pixel's source position (in the
+    target's value range ``0..hi``), low-passed first when the source is the larger (``low_pass``),
+    bilinear (no ringing, no overshoot) when it is the smaller."""
+    src = low_pass(s_col, pos, mask, s_px) if mask.any() and s_px > 1.25 else s_col
+    s_top = 65535.0 if s_col.dtype == np.uint16 else 255.0
+    s3 = src.astype(np.float32) * np.float32(hi / s_top)
+    s3 = np.repeat(s3[:, :, None], 3, axis=2) if s3.ndim == 2 else s3
+    mapx = np.where(mask, pos[..., 0] - 0.5, -1).astype(np.float32)
+    mapy = np.where(mask, pos[..., 1] - 0.5, -1).astype(np.float32)
+    return cv2.remap(s3, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def _blend(warped: np.ndarray, t3: np.ndarray, mask: np.ndarray, alpha: np.ndarray, keep: np.ndarray,
+           hi: float, blend: str, grey: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Blend the carried pixels into the target over ``mask`` and fade them in by ``alpha``.
+
+    Works on one plane for a grey target, three otherwise; returns the result and the carried
+    pixels, rounded, in that layout (float arrays of integral values in ``0..hi``).
+    """
+    work_s = warped[..., 0] if grey else warped
+    work_t = t3[..., 0] if grey else t3
+    if blend == "none" or not mask.any():
+        blended = work_s.astype(np.float64)
+    else:
+        blended = blend_mod.poisson_blend(work_s, work_t, mask, hi, mixed=blend == "mixed", keep=keep,
+                                          weight=alpha)
+    a = alpha if work_t.ndim == 2 else alpha[..., None]
+    m = mask if work_t.ndim == 2 else mask[..., None]
+    comp = np.where(m, work_t + a * (blended - work_t), work_t)
+    return np.clip(np.rint(comp), 0, hi), np.clip(np.rint(work_s), 0, hi)
+
+
+def _mouth_width(fit: Any, V: np.ndarray) -> float:
+    """The mouth's width in the photo, pixels: the projected model points of ibug 49 and 55."""
+    lmv = fit_model(fit).landmark_vertices
+    p = fit.camera.project(np.asarray(V, np.float64)[lmv[[48, 54]]])
+    return float(np.linalg.norm(p[0] - p[1]))
 
 
 def _outline(mask: np.ndarray) -> list[list[list[int]]]:
