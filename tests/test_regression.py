@@ -1,121 +1,105 @@
-"""Regression: every deformer's result on every sample case matches its stored reference.
+"""Regression: every built-in deformer's result on every sample case matches its stored reference.
 
-The references live in ``tests/references/CASE/METHOD.{npz,json}``; they are rewritten only on
-purpose, with ``IGL_FACE_DATA=/path/to/data python tests/regenerate_references.py`` (see its
-docstring), after a change meant to alter results. A result that moved by more than ``TOL`` times
-the bounding-box diagonal fails with its largest deviation; a method that used to apply and no
-longer does (or the reverse) fails too. A registered third-party method without references is
-skipped with the reason.
+The project checks itself with the public tool (``igl_face.testing.assert_matches_reference``,
+the format of ``igl_face.deform.reference``): one reference per case, ``tests/references/CASE.json``,
+holding every built-in method's parameters, status and float32 vertices. A result that moved by
+more than the reference's tolerance (1e-6 of the bounding-box diagonal), or a method that no
+longer applies (or now does), fails with the method and the distance. References are rewritten
+only on purpose, after a change meant to alter results::
+
+    python -m pytest tests/test_regression.py --igl-face-update-references
+
+and ``tests/references/`` committed. The cases are the project's own (sample meshes and an
+analytic morphable model), never the shared data, whose results must not enter the repository.
 """
 
 from __future__ import annotations
 
-import io
-import json
+from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import data_path
-from regenerate_references import (
-    CASES,
-    TOL,
-    builtin_methods,
-    digest,
-    reference_path,
-    run,
-)
 
-from igl_face import registry
+from igl_face import Handles, Mesh, load_mesh, registry
+from igl_face.testing import assert_matches_reference
 
-REGENERATE = "IGL_FACE_DATA=/path/to/data python tests/regenerate_references.py"
-PAIRS = [(c, m) for c in CASES for m in registry.names("deformer")]
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+REFERENCES = HERE / "references"
 
 
-@pytest.fixture(scope="module")
-def loaded_cases():
-    return {}
+def toy_face_model():  # noqa: ANN201
+    """An analytic morphable model on an 11 x 11 grid: 6 identity modes, 3 bounded blendshapes."""
+    from igl_face.fitting.model import MorphableModel
+
+    s = 11
+    u, v = np.meshgrid(np.linspace(-1, 1, s), np.linspace(-1, 1, s), indexing="ij")
+    u, v = u.ravel(), v.ravel()
+    mean = np.c_[60 * u, 80 * v, 30 * np.cos(1.2 * u) * np.cos(0.9 * v)]
+    idx = np.arange(s * s).reshape(s, s)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel()
+    F = np.r_[np.c_[a, b, d], np.c_[a, d, c]]
+
+    def field(fx, fy, fz):
+        return np.c_[fx, fy, fz].ravel()
+
+    ident = np.stack([
+        field(8 * u, 0 * u, 0 * u), field(0 * u, 10 * v, 0 * u), field(0 * u, 0 * u, 6 * np.cos(2 * u)),
+        field(3 * u * v, 0 * u, 3 * v), field(0 * u, 4 * np.sin(2 * u), 0 * u),
+        field(0 * u, 0 * u, 5 * np.exp(-4 * (u**2 + v**2))),
+    ], axis=1)
+    expr = np.stack([
+        field(0 * u, 6 * np.exp(-6 * ((u - 0.3) ** 2 + (v + 0.4) ** 2)), 0 * u),
+        field(0 * u, 6 * np.exp(-6 * ((u + 0.3) ** 2 + (v + 0.4) ** 2)), 0 * u),
+        field(0 * u, 0 * u, 8 * np.exp(-8 * (v - 0.4) ** 2)),
+    ], axis=1)
+    return MorphableModel(
+        mean=mean, identity_basis=ident, identity_std=np.ones(6), expression_basis=expr,
+        expression_kind="blendshapes", faces=F, landmark_vertices=np.full(68, -1),
+        contour_right=np.zeros(0, np.int64), contour_left=np.zeros(0, np.int64), name="toy-face",
+    )
 
 
-def _case(loaded_cases, case):
-    loader, shared = CASES[case]
-    if shared:
-        data_path(shared)
-    if case not in loaded_cases:
-        loaded_cases[case] = loader()
-    return loaded_cases[case]
+def toy_face_case() -> tuple[Mesh, Handles]:
+    """The toy model's mean face, four corner handles fixed and one surface point dragged."""
+    mesh = toy_face_model().mesh()
+    vh = Handles.at_rest(mesh.V, [0, 10, 110, 120])
+    sh = Handles.from_surface_points(mesh.F, [96], [[0.2, 0.5, 0.3]], np.zeros((1, 3)))
+    vertices = np.r_[vh.vertex_ids, sh.vertex_ids]
+    bary = np.r_[vh.bary, sh.bary]
+    rest = Handles(vertices, bary, np.zeros((5, 3))).points(mesh.V)
+    moves = np.array([[0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [4.0, 5.0, 3.0]])
+    return mesh, Handles(vertices, bary, rest + moves, groups=[0, 0, 0, 0, 1])
 
 
-def _reference(case, method):
-    for full in (True, False):
-        p = reference_path(case, method, full)
-        if p.exists():
-            if full:
-                with np.load(io.BytesIO(p.read_bytes())) as z:
-                    return {**json.loads(str(z["meta"])), "V": z["V"]}
-            return json.loads(p.read_text())
-    return None
+def sample_case(name: str) -> tuple[Mesh, Handles]:
+    mesh = load_mesh(ROOT / "meshes" / f"{name}.obj")
+    return mesh, Handles.load(ROOT / "meshes" / f"{name}-handles.json", mesh.V, mesh.F)
 
 
-@pytest.mark.parametrize("case,method", PAIRS, ids=[f"{c}-{m}" for c, m in PAIRS])
-def test_result_matches_reference(case, method, loaded_cases):
-    ref = _reference(case, method)
-    if ref is None:
-        if method not in builtin_methods():
-            pytest.skip(f"no stored reference for third-party method {method!r} on case {case!r}")
-        pytest.fail(f"no stored reference for built-in method {method!r} on case {case!r}; "
-                    f"create it on purpose with `{REGENERATE} --case {case} --method {method}`")
-    mesh, handles = _case(loaded_cases, case)
-    V, reason = run(method, mesh, handles)
-    if ref["status"] == "skipped":
-        assert V is None, f"{method} now applies to {case} (it was skipped: {ref['reason']}); `{REGENERATE}`"
-        return
-    assert V is not None, f"{method} no longer applies to {case}: {reason}"
-    dev, detail = deviation(ref, V, mesh.V)
-    assert dev <= TOL, (f"{method} on {case} moved by up to {dev:.3g} x diagonal from its reference "
-                        f"(tolerance {TOL}{detail}); if meant, regenerate with `{REGENERATE}`")
+CASES = {
+    "bar": lambda: sample_case("bar"),
+    "plane": lambda: sample_case("plane"),
+    "sphere": lambda: sample_case("sphere"),
+    "bumpy": lambda: sample_case("bumpy"),
+    "toy-face": toy_face_case,
+}
 
 
-def deviation(ref, V, V0):
-    """Largest deviation of ``V`` from a reference, relative to the diagonal, and a detail string."""
-    diag = float(np.linalg.norm(V0.max(axis=0) - V0.min(axis=0)))
-    if "V" in ref:
-        return float(np.abs(V - ref["V"]).max()) / diag, ""
-    now = digest(V, V0)
-    if now["n_vertices"] != ref["n_vertices"]:
-        return np.inf, f"; {now['n_vertices']} vertices, the reference has {ref['n_vertices']}"
-    devs = {
-        "sampled vertices": np.abs(np.array(now["subset_positions"]) - ref["subset_positions"]).max(),
-        "box and mean": max(np.abs(np.array(now[k]) - ref[k]).max() for k in ("min", "max", "mean")),
-        "projections": (np.abs(np.array(now["sketch"]) - ref["sketch"])
-                        / np.array(ref["sketch_norms"])[:, None]).max(),
-    }
-    worst = max(devs, key=devs.get)
-    return float(devs[worst]) / diag, f"; worst in the {worst}"
+def builtin_methods() -> list[str]:
+    """The registered deformers that ship with igl-face (third-party ones have no references)."""
+    return [n for n in registry.names("deformer")
+            if registry.get("deformer", n).__module__.startswith("igl_face_plugins.")]
 
 
-def test_a_changed_result_is_detected():
-    mesh, handles = CASES["toy-face"][0]()
-    V, _ = run("biharmonic", mesh, handles)
-    ref_digest = digest(V, mesh.V)
-    outside = next(i for i in range(len(V)) if i not in set(ref_digest["subset"]))
-    W = V.copy()
-    W[outside, 1] += 5 * TOL * mesh.bbox_diagonal
-    assert deviation({"V": V}, W, mesh.V)[0] > TOL, "a full reference must catch any vertex"
-    W = V.copy()
-    W[ref_digest["subset"][0], 1] += 5 * TOL * mesh.bbox_diagonal
-    assert deviation(ref_digest, W, mesh.V)[0] > TOL, "a change of a sampled vertex went unnoticed"
-    W = V.copy()
-    W[outside, 1] += 5 * np.sqrt(len(V)) * TOL * mesh.bbox_diagonal
-    assert deviation(ref_digest, W, mesh.V)[0] > TOL, "a change of another vertex went unnoticed"
-    rng = np.random.default_rng(0)
-    W = V + 5 * TOL * mesh.bbox_diagonal * np.sin(V / 7.0 + rng.uniform(0, 6, 3))
-    assert deviation(ref_digest, W, mesh.V)[0] > TOL, "a broad change went unnoticed"
-    W = V + 0.01 * TOL * mesh.bbox_diagonal * rng.standard_normal(V.shape)
-    assert deviation(ref_digest, W, mesh.V)[0] <= TOL, "rounding-level noise must pass"
+@pytest.mark.parametrize("case", list(CASES))
+def test_results_match_references(case):
+    mesh, handles = CASES[case]()
+    report = assert_matches_reference(mesh, handles, REFERENCES / f"{case}.json", methods=builtin_methods(),
+                                      case=case)
+    assert report.results, f"no built-in method applies to {case}"
 
 
 def test_references_are_small():
-    from regenerate_references import REFERENCES
-
     total = sum(p.stat().st_size for p in REFERENCES.rglob("*") if p.is_file())
     assert total < 2 * 1024 * 1024, f"tests/references holds {total / 1e6:.2f} MB"

@@ -113,21 +113,25 @@ def _coarse(V: np.ndarray, mapping: np.ndarray, n_coarse: int) -> np.ndarray:
 def upright_cameras(V: np.ndarray, F: np.ndarray) -> tuple[Camera, Camera]:
     """A front and a side camera with the mesh's up axis up.
 
-    Mesh files put up on +y (OBJ and OFF as libigl's tutorials write them, the Surrey Face Model,
-    face scans), so screen-up is +y unless the mesh is flat in y (a sheet lying in the xz plane),
-    then +z. The front camera looks along the horizontal axis (of the two left) from the side
-    that most rest area faces (a face scan is seen from the front, not from behind or on its
-    side); the side camera looks along the other horizontal axis, from its positive side.
+    Mesh files put up on +y and the front towards +z (libigl's viewer looks from +z; OBJ and OFF
+    as libigl's tutorials write them, the Surrey Face Model, face scans such as the shared
+    ``face.obj``), so screen-up is +y (+z if the mesh is flat in y: a sheet in the xz plane) and
+    the front camera looks from +z, or from -z when the surface clearly faces -z (an open surface
+    seen from behind otherwise), or along x when the mesh shows z hardly any area (a sheet in the
+    yz plane). The side camera looks along the other horizontal axis from its positive side.
     """
     V = np.asarray(V, np.float64)
     ext = V.max(axis=0) - V.min(axis=0)
     up_axis = 1 if ext[1] > 1e-3 * ext.max() else 2
     horizontal = [a for a in range(3) if a != up_axis]
     N = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])  # area-weighted normals
-    seen = {(a, sign): float((N[:, a] * sign).clip(min=0).sum()) for a in horizontal for sign in (1.0, -1.0)}
-    front_axis = max(horizontal, key=lambda a: seen[(a, 1.0)] + seen[(a, -1.0)])
-    # a closed mesh shows the same area from both sides: the positive side unless clearly less
-    sign = -1.0 if seen[(front_axis, -1.0)] > 1.05 * seen[(front_axis, 1.0)] else 1.0
+    net = {a: float(N[:, a].sum()) for a in horizontal}
+    total = {a: float(np.abs(N[:, a]).sum()) for a in horizontal}
+    front_axis = horizontal[-1]  # z (or y for a sheet in xz)
+    other = horizontal[0]
+    if total[front_axis] < 0.3 * total[other]:
+        front_axis = other
+    sign = -1.0 if net[front_axis] < -0.2 * max(total[front_axis], 1e-300) else 1.0
     toward = np.zeros(3)
     toward[front_axis] = sign
     side_axis = next(a for a in horizontal if a != front_axis)

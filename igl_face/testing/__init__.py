@@ -7,6 +7,10 @@ suite can parametrise over ``(plugin, check)`` pairs, third-party plugins includ
     @pytest.mark.parametrize("kind,name,check", igl_face.testing.all_cases())
     def test_conformance(kind, name, check):
         check(kind, name)
+
+``assert_matches_reference(mesh, handles, reference, methods=...)`` is the regression check across
+deformation methods (``igl_face.testing.reference``), with its pytest plugin
+(``--igl-face-update-references``, fixture ``igl_face_reference``).
 """
 
 from __future__ import annotations
@@ -16,6 +20,9 @@ from collections.abc import Callable
 
 from igl_face.plugin import Plugin
 from igl_face.registry import KINDS, registry
+from igl_face.testing.reference import assert_matches_reference, updating_references
+
+__all__ = ["all_cases", "assert_matches_reference", "check", "check_plugin", "checks_for", "updating_references"]
 
 Check = Callable[[str, str], None]
 _CHECKS: dict[str | None, list[Check]] = {}
