@@ -69,9 +69,10 @@ def extra_plugins():
 def test_every_registered_method_runs_or_is_skipped_with_reason(face_case, extra_plugins):
     mesh, handles = face_case
     report = compare(mesh, handles)
-    assert set(report.results) | set(report.skipped) == set(registry.names("deformer"))
+    assert set(report.results) | set(report.skipped) | set(report.failed) == set(registry.names("deformer"))
     assert report.skipped["test-refuses"] == "test-refuses never applies"
-    assert report.skipped["test-broken"].startswith("failed: RuntimeError: boom")
+    assert report.failed["test-broken"] == "RuntimeError in solve: boom"
+    assert "test-broken" not in report.verdict()["ranking"]
     assert "face-ik" in report.results
     for name, r in report.results.items():
         assert set(METRICS) <= set(r.metrics), name
@@ -122,11 +123,13 @@ def test_write_report_files(face_case, extra_plugins, tmp_path):
     for name in report.results:
         assert f"| `{name}` |" in md
     assert "test-refuses never applies" in md
+    assert "test-broken" in md and "RuntimeError in solve: boom" in md
     img = imread(paths["report.png"])
-    n_panels = 1 + len(report.results) + len(report.skipped)
-    w, h = figure_size(n_panels)
+    n_panels = 1 + len(report.results)  # skipped and crashed methods are named in the caption
+    caption = 2 + len(report.skipped) + len(report.all_failed)
+    w, h = figure_size(n_panels, n_views=2, caption_lines=caption)
     assert img.shape[:2] == (h, w)
-    rest = img[int(0.2 * h):int(0.9 * h), : w // min(n_panels, 5), :3]
+    rest = img[int(0.05 * h):int(0.4 * h), : w // min(n_panels, 5), :3]
     assert rest.std() > 0.05, "the rest panel is blank"
 
 

@@ -381,16 +381,17 @@ def compare(
             continue
         deformer = deformers[s.label]
         try:
-            if timing:  # warm-up on this case, not counted
-                deformer.prepare(mesh, handles).solve(t)
+            warm = deformer.prepare(mesh, handles) if timing else None  # warm-up on this case, not counted
             prepared, t_prepare, n_prepare = _timed(lambda d=deformer: d.prepare(mesh, handles), timing)
         except (DeformError, HandleError) as exc:  # the method says it does not apply here
             skipped[s.label] = str(exc)
             continue
         except Exception as exc:  # a broken plugin must not take the comparison down
-            failed[s.label] = f"{type(exc).__name__}: {exc}"
+            failed[s.label] = f"{type(exc).__name__} in prepare: {exc}"
             continue
         try:
+            if warm is not None:
+                warm.solve(t)
             V, t_solve, n_solve = _timed(lambda p=prepared: np.asarray(p.solve(t), dtype=np.float64), timing)
             if V.shape != (mesh.n_vertices, 3) or not np.isfinite(V).all():
                 raise DeformError(f"solve returned {V.shape} vertices, not finite ({mesh.n_vertices},3)")
