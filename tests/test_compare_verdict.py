@@ -98,7 +98,8 @@ def test_face_ik_is_judged_against_its_declared_tolerance():
     handles = Handles.at_rest(mesh.V, [0, 6, 24, 42, 48]).translated({0: (0.0, 0.0, 1.0)})
     ik = registry.create("deformer", "face-ik")
     assert ik.handle_tolerance(mesh) == pytest.approx(max(3.0, 0.025 * mesh.bbox_diagonal))
-    assert registry.create("deformer", "arap").handle_tolerance(mesh) == pytest.approx(1e-6 * mesh.bbox_diagonal)
+    arap = registry.create("deformer", "arap")
+    assert arap.handle_tolerance(mesh) == pytest.approx(1e-6 * mesh.bbox_diagonal)
     report = compare(mesh, handles, methods=["face-ik", "face-ik@sigma=1e-9"])
     r = report.results["face-ik"]
     assert r.status == "approximate" and r.tolerance == pytest.approx(ik.handle_tolerance(mesh))

@@ -105,7 +105,8 @@ def test_check_refuses_another_mesh_and_other_files(tmp_path, capsys):
     assert main(["compare", str(mesh_p), "--handles", str(h_p), "--methods", "laplacian",
                  "--write-reference", str(ref)]) == 0
     d = samples_dir()
-    rc = main(["compare", str(d / "plane.obj"), "--handles", str(d / "plane-handles.json"), "--check", str(ref)])
+    rc = main(["compare", str(d / "plane.obj"), "--handles", str(d / "plane-handles.json"),
+               "--check", str(ref)])
     assert rc == 2 and "was written for a mesh of" in capsys.readouterr().err
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"format": "something-else"}))

@@ -28,7 +28,7 @@ ROOT = HERE.parent
 REFERENCES = HERE / "references"
 
 
-def toy_face_model():  # noqa: ANN201
+def toy_face_model():
     """An analytic morphable model on an 11 x 11 grid: 6 identity modes, 3 bounded blendshapes."""
     from igl_face.fitting.model import MorphableModel
 

@@ -54,7 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     c = sub.add_parser("compare", help="run deformers (and variants) on one case, rank them, write a report; "
                        "write or check a regression reference",
-                       description=__doc__ + COMPARE_DOC, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=__doc__ + COMPARE_DOC,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     c.add_argument("mesh", metavar="MESH", help="mesh file, model:sfm / model:PATH.npz, or libigl:knight / "
                    "libigl:bust")
     c.add_argument("--handles", metavar="H", help="handles (.json or .dmat selection)")
@@ -74,7 +75,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--colour", "--color", dest="colour", default="angle",
                    choices=["displacement", "arap", "area", "angle"],
                    help="colour the faces by this per-face distortion (default: angle)")
-    c.add_argument("--save-meshes", action="store_true", help="also write each result as DIR/meshes/LABEL.obj")
+    c.add_argument("--save-meshes", action="store_true",
+                   help="also write each result as DIR/meshes/LABEL.obj")
     c.add_argument("--write-reference", metavar="REF.json",
                    help="store every method's result (float32 vertices, compressed), parameters and "
                    "library versions as a regression reference")
@@ -260,12 +262,13 @@ def run_compare(args: argparse.Namespace) -> int:
         refuse_overwrite(args.write_reference, *given)
         parent = os.path.dirname(os.path.abspath(args.write_reference))
         if not os.path.isdir(parent):
-            raise IglFaceError(f"--write-reference {args.write_reference!r}: folder {parent!r} does not exist")
+            raise IglFaceError(f"--write-reference {args.write_reference!r}: folder {parent!r} "
+                               "does not exist")
     mesh, handles, inputs, case = load_case(args.mesh, args.handles, args.move)
     if ref is not None:
         if params:
-            raise IglFaceError("compare --check: the reference holds each method's parameters; --param does not "
-                               "apply (write a new reference instead)")
+            raise IglFaceError("compare --check: the reference holds each method's parameters; "
+                               "--param does not apply (write a new reference instead)")
         report, devs = check_reference(mesh, handles, ref, methods=specs, tolerance=args.tolerance, case=case)
         report.rank_by = args.rank_by
     else:
@@ -276,14 +279,17 @@ def run_compare(args: argparse.Namespace) -> int:
         paths = write_report(report, out, inputs=inputs, max_faces=args.max_faces, view=args.view,
                              colour=args.colour, save_meshes=args.save_meshes)
         print("wrote " + ", ".join(str(p) for p in paths.values() if not str(p).endswith(".obj"))
-              + (f" and {len(report.results)} meshes in {os.path.join(out, 'meshes')}" if args.save_meshes else ""))
+              + (f" and {len(report.results)} meshes in {os.path.join(out, 'meshes')}"
+                 if args.save_meshes else ""))
     if ref is None:
         v = report.verdict()
         for i, name in enumerate(v["ranking"], 1):
             r = report.results[name]
-            m = {k: format_number(report.shown_value(name, k)) for k in (v["metric"], "handle_error_relative")}
-            print(f"{i}. {name}: {v['metric']} {m[v['metric']]}, handle error {m['handle_error_relative']} of the "
-                  f"diagonal" + (" (approximate handles)" if r.status == "approximate" else ""))
+            m = {k: format_number(report.shown_value(name, k))
+                 for k in (v["metric"], "handle_error_relative")}
+            print(f"{i}. {name}: {v['metric']} {m[v['metric']]}, handle error "
+                  f"{m['handle_error_relative']} of the diagonal"
+                  + (" (approximate handles)" if r.status == "approximate" else ""))
     for name, why in report.all_failed.items():
         print(f"{name}: FAILED: {why}", file=sys.stderr)
     for name, why in report.skipped.items():
@@ -296,7 +302,8 @@ def run_compare(args: argparse.Namespace) -> int:
     if ref is not None:
         bad = [d for d in devs if d.failed]
         for d in devs:
-            print(("MOVED " if d.failed else "ok    ") + d.message, file=sys.stderr if d.failed else sys.stdout)
+            print(("MOVED " if d.failed else "ok    ") + d.message,
+                  file=sys.stderr if d.failed else sys.stdout)
         print(f"check {args.check}: {len(devs) - len(bad)} of {len(devs)} methods match"
               + (f"; {len(bad)} moved or changed: " + ", ".join(d.label for d in bad) if bad else ""))
         status = 1 if bad else 0

@@ -43,10 +43,8 @@ bust of Max, group 1 moved by (0, -50, 0) and the other handle groups by (0, 0, 
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import re
 import statistics
 import time
 from collections.abc import Mapping, Sequence
@@ -60,7 +58,6 @@ from igl_face.deform import arap, metrics
 from igl_face.deform.deformer import HANDLE_TOLERANCE
 from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError, HandleError, IglFaceError, MeshError, PluginError
-from igl_face.files import refuse_overwrite, write_text
 from igl_face.jsonable import jsonable
 from igl_face.mesh import Mesh
 from igl_face.registry import registry
@@ -243,7 +240,6 @@ class ComparisonReport:
         eligible = [n for n, r in self.results.items() if r.status != "failed"]
         not_ranked = {n: r.failure for n, r in self.results.items() if r.status == "failed"}
         not_ranked.update(self.failed)
-        not_ranked = {n: why for n, why in not_ranked.items()}
 
         def score(n: str) -> float:
             v = self.results[n].metrics.get(metric)
@@ -302,7 +298,8 @@ class ComparisonReport:
             "skipped": dict(self.skipped),
             "failed": {**{n: r.failure for n, r in self.results.items() if r.status == "failed"},
                        **self.failed},
-            "variants": {n: {"method": s.name, "params": jsonable(dict(s.params))} for n, s in self.methods.items()},
+            "variants": {n: {"method": s.name, "params": jsonable(dict(s.params))}
+                         for n, s in self.methods.items()},
         }
 
     def to_markdown(self) -> str:
@@ -451,8 +448,10 @@ def measure(mesh: Mesh, handles: Handles, targets: np.ndarray, V: np.ndarray) ->
     for key, fn in (
         ("arap_energy", lambda: arap.arap_energy(V0, V, F)),
         ("dirichlet_energy", lambda: metrics.dirichlet_energy(V0, V, F)),
-        ("angle_distortion", lambda: metrics.area_weighted_mean(metrics.face_angle_distortion(V0, V, F), V0, F)),
-        ("area_distortion", lambda: metrics.area_weighted_mean(metrics.face_area_distortion(V0, V, F), V0, F)),
+        ("angle_distortion",
+         lambda: metrics.area_weighted_mean(metrics.face_angle_distortion(V0, V, F), V0, F)),
+        ("area_distortion",
+         lambda: metrics.area_weighted_mean(metrics.face_area_distortion(V0, V, F), V0, F)),
         ("area_change", lambda: metrics.area_change(V0, V, F)),
         ("max_displacement", lambda: metrics.max_displacement(V0, V)),
     ):
@@ -473,222 +472,6 @@ def cannot_apply(caps: frozenset[str], mesh: Mesh, handles: Handles) -> str:
     return ""
 
 
-def params_text(params: Mapping[str, Any]) -> str:
-    """``k=v k=v`` of a method's parameters, values as ``--param`` takes them."""
-    def txt(v: Any) -> str:
-        if v is None:
-            return "none"
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        return f"{v:.6g}" if isinstance(v, float) else str(v)
-
-    return " ".join(f"{k}={txt(v)}" for k, v in params.items()) or "(no parameters)"
-
-
-def report_markdown(report: ComparisonReport) -> str:
-    """The report as a Markdown document: the verdict, one table row per method, the parameters."""
-    m = report.mesh
-    h = report.handles
-    v = report.verdict()
-    header, _ = COLUMNS[v["metric"]]
-    lines = [f"# Deformation comparison{': ' + report.case if report.case else ''}", "",
-             f"Mesh: {m.n_vertices} vertices, {m.n_faces} faces, bounding-box diagonal "
-             f"{m.bbox_diagonal:.4g}. Handles: {h.k} ({int((~h.is_vertex).sum())} surface points, "
-             f"{'hard' if h.hard else 'soft'}).", "", "## Verdict", "",
-             f"Ranked by **{header}** (`--rank-by {v['rank_by']}`; {v['better']}), among the methods that "
-             "meet their handles" + (" (the default criterion: no method here minimises angle distortion "
-                                     "by construction)" if v["rank_by"] == DEFAULT_RANK_BY else "") + ":", ""]
-    if v["ranking"]:
-        for i, n in enumerate(v["ranking"], 1):
-            r = report.results[n]
-            approx = " (approximate handles, within its declared tolerance)" if r.status == "approximate" else ""
-            lines.append(f"{i}. `{n}`: {format_number(report.shown_value(n, v['metric']))}{approx}")
-    else:
-        lines.append("No method met its handles.")
-    if v["not_ranked"]:
-        lines += ["", "Not ranked (failed):", ""] + [f"- `{n}`: {why}" for n, why in v["not_ranked"].items()]
-    cols = [k for k in METRICS if k != "handle_error"]
-    head = ["method", "status"] + [_head(k) for k in cols]
-    lines += ["", "## Measures", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    best = v["best"]
-    for name, r in report.results.items():
-        cells = [f"`{name}`", "**FAILED**" if r.status == "failed" else r.status]
-        for k in cols:
-            text = format_number(report.shown_value(name, k))
-            cells.append(f"**{text}**" if name in best.get(k, []) else text)
-        lines.append("| " + " | ".join(cells) + " |")
-    if not report.results:
-        lines.append("| (no method ran) |" + " |" * (len(head) - 1))
-    lines += ["", "Bold: the best value of the column among the ranked methods. Arrows: ↓ lower is better, "
-              "→0 closer to 0 is better. Values at rounding level (below "
-              f"{ROUNDING:g} of the diagonal for handle errors, of the column's largest value otherwise) "
-              "are shown as 0.", "", "## Parameters", ""]
-    for name, r in report.results.items():
-        lines.append(f"- `{name}` ({r.name}): {params_text(r.params)}; handle tolerance {r.tolerance:.3g}")
-    for name in [*report.failed, *report.skipped]:
-        s = report.methods.get(name)
-        if s is not None:
-            lines.append(f"- `{name}` ({s.name}): {params_text(dict(s.params)) if s.params else 'defaults'}")
-    if report.failed:
-        lines += ["", "## Failed (crashed)", ""] + [f"- `{n}`: {why}" for n, why in report.failed.items()]
-    if report.skipped:
-        lines += ["", "## Skipped (does not apply)", ""] + [f"- `{n}`: {why}" for n, why in report.skipped.items()]
-    lines += ["", "## How it was measured", "",
-              f"Times: the {TIMING['statistic']} of up to 5 timed runs of prepare and, separately, of solve "
-              "(fewer once one kind has taken 1 s); before them one warm-up prepare and solve on this case, "
-              "not counted (JIT compilation and caches excluded). Energies are of the deformation from the "
-              "rest mesh (ARAP: spokes and rims, best rotations; Dirichlet: of the displacement). Angle "
-              "distortion: area-weighted mean over faces of the mean |change| of the three corner angles, in "
-              "degrees; area distortion: area-weighted mean of |log(area / rest area)|; area change: the "
-              "relative change of the total area. A method that misses its handles by more than its declared "
-              f"tolerance ({HANDLE_TOLERANCE:g} of the diagonal unless it declares approximate handles and a "
-              "tolerance of its own) is failed and not ranked.", ""]
-    return "\n".join(lines)
-
-
-def _head(metric: str) -> str:
-    header, better = COLUMNS[metric]
-    return header + {"lower": " ↓", "|lower|": " →0"}.get(better, "")
-
-
-def format_number(x: float | None) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "n/a"
-    if x == 0:
-        return "0"
-    return f"{x:.4g}"
-
-
-def mesh_file_name(label: str) -> str:
-    """A file name for a method label (``arap@iterations=50`` -> ``arap@iterations=50.obj``)."""
-    return re.sub(r"[^A-Za-z0-9@=.,_+-]", "_", label) + ".obj"
-
-
-def write_report(
-    report: ComparisonReport,
-    out_dir: str | os.PathLike[str],
-    *,
-    inputs: Sequence[str | os.PathLike[str]] = (),
-    max_faces: int = 8000,
-    view: str | None = None,
-    colour: str = "angle",
-    save_meshes: bool = False,
-) -> dict[str, Path]:
-    """Write ``report.json``, ``report.md`` and ``report.png`` into ``out_dir`` (created if missing).
-
-    Refuses an ``out_dir`` that is an existing file (an input, typically) and any output that
-    would replace one of ``inputs``. The picture decimates meshes with more than ``max_faces``
-    faces, colours every face by ``colour`` (``metrics.FACE_MEASURES``: displacement, arap,
-    area, angle) and draws a front and a side view with the mesh's up axis up
-    (``render.upright_cameras``), or the one view from world axis ``view`` (``"+z"``, ...).
-    ``save_meshes`` also writes each result as ``meshes/LABEL.obj``. Returns ``{file name: path}``.
-    """
-    from igl_face.deform.render import axis_camera, draw_meshes, upright_cameras
-    from igl_face.mesh import save_mesh
-
-    if colour not in metrics.FACE_MEASURES:
-        raise IglFaceError(f"colour {colour!r}: expected one of {', '.join(metrics.FACE_MEASURES)}")
-    out = Path(out_dir).expanduser()
-    if out.exists() and not out.is_dir():
-        raise IglFaceError(f"output folder {os.fspath(out_dir)!r} is an existing file; refusing to use it")
-    paths = {f: out / f for f in REPORT_FILES}
-    if save_meshes:
-        paths.update({f"meshes/{n}": out / "meshes" / mesh_file_name(n) for n in report.results})
-    for p in paths.values():
-        refuse_overwrite(p, *inputs)
-    try:
-        (out / "meshes" if save_meshes else out).mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise IglFaceError(f"cannot create output folder {os.fspath(out_dir)!r}: {exc}") from None
-
-    cameras = [axis_camera(view)] if view else list(upright_cameras(report.mesh.V, report.mesh.F))
-    fn, colour_label = metrics.FACE_MEASURES[colour]
-    h = report.handles
-    v = report.verdict()
-    rank = {n: i for i, n in enumerate(v["ranking"], 1)}
-    panels = []
-    for name, r in report.results.items():
-        head = (f"FAILED: {r.failure}" if r.status == "failed"
-                else f"#{rank[name]} by {COLUMNS[v['metric']][0]}: {format_number(report.shown_value(name, v['metric']))}"
-                + (" (approximate handles)" if r.status == "approximate" else ""))
-        panels.append((name, r.V, f"{head}; handle error {format_number(report.shown_value(name, 'handle_error_relative'))} "
-                       f"of diag; {params_text(r.params)}"))
-    caption = [f"Ranked by {COLUMNS[v['metric']][0]} ({v['better']}): "
-               + (", ".join(f"{i}. {n}" for i, n in enumerate(v["ranking"], 1)) or "no method met its handles")
-               + f". Colour: {colour_label}, one scale for all."]
-    caption += [f"Failed: {n}: {why}"[:160] for n, why in report.all_failed.items()]
-    caption += [f"Skipped: {n}: {why}"[:160] for n, why in report.skipped.items()]
-    caption.append("Times: median of up to 5 runs after one warm-up on this case (not counted).")
-    draw_meshes(paths["report.png"], report.mesh.V, report.mesh.F, panels,
-                rest_points=h.points(report.mesh.V), targets=report.targets, groups=h.groups,
-                max_faces=max_faces, cameras=cameras, face_values=fn, colour_label=colour_label,
-                caption=caption, failed=list(report.all_failed), title=report.case)
-    doc = report.to_json()
-    doc["picture"] = {"colour": colour, "colour_label": colour_label,
-                      "views": [_cam_text(c) for c in cameras]}
-    if save_meshes:
-        for name, r in report.results.items():
-            save_mesh(report.mesh.with_vertices(r.V), paths[f"meshes/{name}"])
-        doc["meshes"] = {n: f"meshes/{mesh_file_name(n)}" for n in report.results}
-    write_text(paths["report.json"], json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    write_text(paths["report.md"], report.to_markdown())
-    return paths
-
-
-def _cam_text(cam: Any) -> dict[str, list[float]]:
-    return {"toward": [float(x) for x in cam.toward], "up": [float(x) for x in cam.up]}
-
-
-# ---- the libigl tutorial set-ups ----------------------------------------------------------
-LIBIGL_SETUPS = {
-    "knight": ("meshes/decimated-knight.off", "meshes/decimated-knight-selection.dmat"),
-    "bust": ("meshes/decimated-max.obj", "meshes/decimated-max-selection.dmat"),
-}
-
-
-def libigl_group_moves(name: str, V: np.ndarray) -> dict[int, np.ndarray]:
-    """``{group: (3,) translation}`` of the handle groups in libigl tutorial ``name``.
-
-    ``"knight"``: tutorial 405 (ARAP) at ``anim_t = 0.5``, with ``mid`` the bounding-box centre:
-    group 0 by ``r0 (sin(pi/2), -(1 + cos(3pi/2)), 0)``, ``r0 = mid_x / 4``; group 1 by
-    ``r1 (0, 1 + cos(1.15pi), -sin(0.15pi))`` and group 2 by ``r1 (sin(0.35pi), 0, 1 + cos(1.35pi))``,
-    ``r1 = 0.15 mid_y``. ``"bust"``: tutorial 401 (biharmonic): group 0 fixed, group 1 by
-    ``(0, -50, 0)``, every other group by ``(0, 0, -25)``.
-    """
-    if name == "knight":
-        mid = 0.5 * (V.max(axis=0) + V.min(axis=0))
-        t = 0.5
-        r0, r1 = 0.25 * mid[0], 0.15 * mid[1]
-        pi = math.pi
-        return {
-            0: np.array([r0 * math.sin(0.5 * t * 2 * pi), -(r0 + r0 * math.cos(pi + 0.5 * t * 2 * pi)), 0.0]),
-            1: np.array([0.0, r1 + r1 * math.cos(pi + 0.15 * t * 2 * pi), -r1 * math.sin(0.15 * t * 2 * pi)]),
-            2: np.array([r1 * math.sin(0.35 * t * 2 * pi), 0.0, r1 + r1 * math.cos(pi + 0.35 * t * 2 * pi)]),
-        }
-    if name == "bust":
-        return {0: np.zeros(3), 1: np.array([0.0, -50.0, 0.0]), -1: np.array([0.0, 0.0, -25.0])}
-    raise IglFaceError(f"no libigl set-up named {name!r}; known: {', '.join(LIBIGL_SETUPS)}")
-
-
-def libigl_setup(name: str) -> tuple[Mesh, Handles]:
-    """The mesh and moved handles of a libigl tutorial set-up (``"knight"``, ``"bust"``).
-
-    Reads the shared data (``IGL_FACE_DATA``); raises ``IglFaceError`` when it is absent.
-    """
-    from igl_face import data
-    from igl_face.mesh import load_mesh
-
-    if name not in LIBIGL_SETUPS:
-        raise IglFaceError(f"no libigl set-up named {name!r}; known: {', '.join(LIBIGL_SETUPS)}")
-    mesh_rel, sel_rel = LIBIGL_SETUPS[name]
-    mp, sp_ = data.find(mesh_rel), data.find(sel_rel)
-    if mp is None or sp_ is None:
-        raise IglFaceError(f"libigl set-up {name!r} needs {mesh_rel} and {sel_rel} under IGL_FACE_DATA")
-    mesh = load_mesh(mp)
-    handles = Handles.load(sp_, mesh.V, mesh.F)
-    return mesh, handles.translated(libigl_group_moves(name, mesh.V))
-
-
 def _jsonable_info(info: Mapping[str, Any]) -> dict[str, Any]:
     """Scalars and small arrays (up to 256 numbers) of a method's diagnostics."""
     out = {}
@@ -699,41 +482,28 @@ def _jsonable_info(info: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-# ---- a model face ---------------------------------------------------------------------------
-SMILE = {
-    # ibug-68 landmark (1-based): its move in mm on a face the size of the SFM mean (scaled to others)
-    31: (0.0, 0.0, 0.0),  # nose tip
-    37: (0.0, 0.0, 0.0),  # right eye, outer corner
-    46: (0.0, 0.0, 0.0),  # left eye, outer corner
-    20: (0.0, 3.0, 0.0),  # right brow, raised
-    25: (0.0, 3.0, 0.0),  # left brow, raised
-    49: (-4.0, 6.0, 0.0),  # right mouth corner, up and out
-    55: (4.0, 6.0, 0.0),  # left mouth corner, up and out
-    52: (0.0, 0.0, 0.0),  # upper lip, centre
-    58: (0.0, -2.0, 0.0),  # lower lip, centre, slightly down
-    9: (0.0, 0.0, 0.0),  # chin
-}
-"""The model-face case: ten landmark handles, a smile with raised brows."""
-
-SFM_DIAGONAL = 262.3
-"""Bounding-box diagonal of the SFM mean face (mm), the scale ``SMILE`` is written for."""
 
 
-def model_face_setup(model: Any = "sfm") -> tuple[Mesh, Handles]:
-    """A model's mean face (a model instance) with the ten ``SMILE`` landmark handles moved.
+from igl_face.deform.cases import (  # noqa: E402  (the set-ups, importable from here as before)
+    LIBIGL_SETUPS,
+    SFM_DIAGONAL,
+    SMILE,
+    libigl_group_moves,
+    libigl_setup,
+    model_face_setup,
+)
+from igl_face.deform.report import (  # noqa: E402  (the report files, importable from here as before)
+    format_number,
+    mesh_file_name,
+    params_text,
+    report_markdown,
+    write_report,
+)
 
-    ``model`` is a ``MorphableModel`` or a name or ``.npz`` path for ``load_model``. The group of
-    each handle is its ibug landmark number.
-    """
-    from igl_face.fitting.model_io import load_model
-
-    m = load_model(model) if isinstance(model, (str, os.PathLike)) else model
-    mesh = m.mesh()
-    lms = np.array(sorted(SMILE))
-    idx = m.landmark_vertices[lms - 1]
-    if (idx < 0).any():
-        raise IglFaceError(f"model '{m.name}' has no vertex for ibug landmark(s) {lms[idx < 0].tolist()}")
-    scale = mesh.bbox_diagonal / SFM_DIAGONAL
-    moves = np.array([SMILE[i] for i in lms]) * scale
-    handles = Handles.from_vertices(idx, mesh.V[idx] + moves, groups=lms)
-    return mesh, handles
+__all__ = [
+    "COLUMNS", "DEFAULT_RANK_BY", "LIBIGL_SETUPS", "METRICS", "RANK_BY", "REPORT_FILES", "SFM_DIAGONAL",
+    "SMILE",
+    "TIMING", "ComparisonReport", "MethodResult", "MethodSpec", "cannot_apply", "compare", "format_number",
+    "libigl_group_moves", "libigl_setup", "measure", "mesh_file_name", "model_face_setup", "params_text",
+    "parse_method", "parse_method_list", "report_markdown", "write_report",
+]

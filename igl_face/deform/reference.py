@@ -159,7 +159,8 @@ def load_reference(path: str | os.PathLike[str]) -> dict[str, Any]:
 
 def reference_methods(ref: Mapping[str, Any]) -> list[MethodSpec]:
     """The methods and variants of a reference, with the parameters the variants were given."""
-    return [MethodSpec(label, e["method"], dict(e.get("variant_params", {}))) for label, e in ref["methods"].items()]
+    return [MethodSpec(label, e["method"], dict(e.get("variant_params", {})))
+            for label, e in ref["methods"].items()]
 
 
 @dataclass(frozen=True)
@@ -197,11 +198,13 @@ def check_mesh(ref: Mapping[str, Any], mesh: Mesh) -> None:
                            f"{m.get('n_faces')} faces; this one has {mesh.n_vertices} and {mesh.n_faces}")
     lo, hi = mesh.bbox
     try:
-        off = max(np.abs(np.asarray(m["bbox_min"], float) - lo).max(), np.abs(np.asarray(m["bbox_max"], float) - hi).max())
+        off = max(np.abs(np.asarray(m["bbox_min"], float) - lo).max(),
+                  np.abs(np.asarray(m["bbox_max"], float) - hi).max())
     except (KeyError, TypeError, ValueError):
         raise IglFaceError(f"{where}: 'mesh' needs bbox_min and bbox_max") from None
     if not off <= 1e-6 * max(mesh.bbox_diagonal, 1e-300):
-        raise IglFaceError(f"{where} was written for another rest mesh (its bounding box differs by {off:.3g})")
+        raise IglFaceError(f"{where} was written for another rest mesh (its bounding box differs by "
+                           f"{off:.3g})")
 
 
 def compare_to_reference(report: ComparisonReport, ref: Mapping[str, Any],

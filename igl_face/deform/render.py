@@ -283,7 +283,8 @@ def draw_meshes(
             Vd = drawn(V)
             rgb = None
             if fv is not None:
-                face_v = fv if dec is None else _coarse(np.c_[fv, fv, fv], dec[1], len(Vd))[:, 0][Fd].mean(axis=1)
+                face_v = fv if dec is None else \
+                    _coarse(np.c_[fv, fv, fv], dec[1], len(Vd))[:, 0][Fd].mean(axis=1)
                 rgb = cmap(norm(face_v))[:, :3]
             _draw_surface(ax, Vd, Fd, cam, light, rgb)
             if i == 0 and rest_points is not None:

@@ -22,7 +22,8 @@ from igl_face.plugin import Plugin
 from igl_face.registry import KINDS, registry
 from igl_face.testing.reference import assert_matches_reference, updating_references
 
-__all__ = ["all_cases", "assert_matches_reference", "check", "check_plugin", "checks_for", "updating_references"]
+__all__ = ["all_cases", "assert_matches_reference", "check", "check_plugin", "checks_for",
+           "updating_references"]
 
 Check = Callable[[str, str], None]
 _CHECKS: dict[str | None, list[Check]] = {}
