@@ -88,6 +88,66 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--view", help="one view from this axis: +x, +y, +z, or (written --view=-z) -x, -y, -z "
                    "(default: a front and a side view, the mesh's up axis up)")
     c.set_defaults(func=run_compare)
+    register_suite(sub)
+
+
+def register_suite(sub: argparse._SubParsersAction) -> None:
+    from igl_face.deform import suite
+
+    s = sub.add_parser("compare-suite", help="run a suite of comparison cases; one summary; with --check the "
+                       "regression run of the collection", description=suite.__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    s.add_argument("suite", metavar="SUITE.toml",
+                   help="the suite: [[case]] mesh/handles/methods, [[folder]] path")
+    s.add_argument("--out", required=True, metavar="DIR", help="folder for CASE/report.* and summary.md, "
+                   "summary.json, summary.png")
+    mode = s.add_mutually_exclusive_group()
+    mode.add_argument("--check", action="store_true", help="check each case against its reference (exit 1 "
+                      "naming every case and method that moved)")
+    mode.add_argument("--write-references", action="store_true", help="write each case's reference")
+    s.add_argument("--colour", "--color", dest="colour", default="angle",
+                   choices=["displacement", "arap", "area", "angle"], help="per-face colour of the pictures")
+    s.add_argument("--workers", type=int, help="processes (default: the number of CPUs)")
+    s.add_argument("--max-faces", type=int, default=8000, help="decimate larger meshes for the pictures")
+    s.set_defaults(func=run_suite_command)
+
+
+def run_suite_command(args: argparse.Namespace) -> int:
+    from concurrent.futures import ProcessPoolExecutor
+
+    from igl_face.deform.suite import default_executor, load_suite, run_suite
+
+    if args.workers is not None and args.workers < 1:
+        raise IglFaceError(f"--workers {args.workers}: expected at least 1")
+    if not os.path.isfile(args.suite):
+        raise IglFaceError(f"suite file {args.suite!r} does not exist")
+    refuse_overwrite(args.out, args.suite)
+    suite = load_suite(args.suite)
+    mode = "check" if args.check else "write" if args.write_references else "report"
+
+    def executor(n: int):  # noqa: ANN202
+        if args.workers is None:
+            return default_executor(n)
+        import multiprocessing
+
+        return ProcessPoolExecutor(max_workers=min(args.workers, n),
+                                   mp_context=multiprocessing.get_context("spawn"))
+
+    doc = run_suite(suite, args.out, mode=mode, colour=args.colour, max_faces=args.max_faces,
+                    executor=executor)
+    for c in doc["cases"]:
+        if c.get("error"):
+            print(f"{c['case']}: ERROR: {c['error']}", file=sys.stderr)
+            continue
+        rk = c["verdict"]["ranking"]
+        print(f"{c['case']}: {', '.join(rk) or 'no method met its handles'}"
+              + (f"; failed: {', '.join(c['failed'])}" if c["failed"] else ""))
+    for m in doc["moved"]:
+        print(f"MOVED {m['case']}: {m['message']}", file=sys.stderr)
+    if mode == "check":
+        print(f"check: {len(doc['cases'])} cases, {len(doc['moved'])} methods moved or changed")
+    print(f"wrote {os.path.join(args.out, 'summary.md')}, summary.json, summary.png")
+    return int(doc["status"])
 
 
 COMPARE_DOC = """
