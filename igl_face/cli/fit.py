@@ -77,6 +77,75 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="landmark noise as a fraction of the model's eye-corner distance, for every "
                        "stage that has it (default: each stage's own)")
         p.set_defaults(func=run_multi if multi else run_fit)
+    register_fit_compare(sub)
+
+
+def register_fit_compare(sub: argparse._SubParsersAction) -> None:
+    from igl_face.fitting import stage_compare
+
+    p = sub.add_parser("fit-compare", help="fit every combination of fitter stages on the same photo(s)",
+                       description=stage_compare.__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--image", action="append", default=[], metavar="IMG", help="a photo (repeatable)")
+    p.add_argument("--landmarks", action="append", default=[], metavar="PTS",
+                   help="its 68 landmarks (repeatable, one per --image)")
+    p.add_argument("--folder", metavar="DIR", help="every photo in DIR with NAME.pts beside it")
+    p.add_argument("--vary", action="append", default=[], required=True, metavar="KIND=A,B",
+                   help="a stage kind and the plugins to try (repeatable): contour=model-contour,convex-hull")
+    p.add_argument("--model", default="sfm", help="model name or .npz (default: sfm)")
+    p.add_argument("--repeats", type=int, default=3, help="timed fits per combination and photo (median)")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder for fit-compare.md/.json, overlays.png")
+    p.set_defaults(func=run_fit_compare)
+
+
+PHOTO_EXTENSIONS = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".bmp", ".tif", ".tiff", ".webp")
+
+
+def run_fit_compare(args: argparse.Namespace) -> int:
+    from igl_face.fitting.stage_compare import Photo, combinations, compare_stages, write_stage_report
+
+    vary: dict[str, list[str]] = {}
+    for item in args.vary:
+        kind, eq, names = item.partition("=")
+        if not eq or not kind.strip():
+            raise IglFaceError(f"--vary {item!r}: expected KIND=PLUGIN[,PLUGIN...]")
+        if kind.strip() in vary:
+            raise IglFaceError(f"--vary {kind.strip()}: given twice; list its plugins in one --vary")
+        vary[kind.strip()] = [n.strip() for n in names.split(",") if n.strip()]
+    combinations(vary)  # every stage checked before any work
+    if args.repeats < 1:
+        raise IglFaceError("--repeats must be at least 1")
+    images, lms = list(args.image), list(args.landmarks)
+    if args.folder:
+        if not os.path.isdir(args.folder):
+            raise IglFaceError(f"--folder {args.folder!r} is not a folder")
+        for name in sorted(os.listdir(args.folder)):
+            stem, ext = os.path.splitext(name)
+            pts = os.path.join(args.folder, stem + ".pts")
+            if ext.lower() in PHOTO_EXTENSIONS and os.path.isfile(pts):
+                images.append(os.path.join(args.folder, name))
+                lms.append(pts)
+        if not images:
+            raise IglFaceError(f"--folder {args.folder!r}: no photo with a NAME.pts beside it")
+    if not images:
+        raise IglFaceError("fit-compare: give --image IMG --landmarks PTS (repeatable) or --folder DIR")
+    out, imgs, marks = _prepare(args, images, lms)
+    _outputs(out, ["fit-compare.md", "fit-compare.json", "overlays.png"], [*images, *lms])
+    model = _load_model(args.model)
+    photos = [Photo(os.path.splitext(os.path.basename(p))[0], i, m) for p, i, m in zip(images, imgs, marks,
+                                                                                         strict=True)]
+    res = compare_stages(photos, vary, model=model, repeats=args.repeats)
+    write_stage_report(out, photos, res)
+    stat = "mean"
+    for c in res["combinations"]:
+        s = res["summary"][c]
+        print(f"{c}: landmark error {s['landmark_error_px'][stat]:.3g} px (median "
+              f"{s['landmark_error_px']['median']:.3g}), outline {s['outline_distance_px'][stat]:.3g} px, "
+              f"{s['iterations'][stat]:.3g} iterations, {1e3 * s['seconds'][stat]:.3g} ms")
+    print(f"wrote {out / 'fit-compare.md'}, fit-compare.json, overlays.png ({len(photos)} photos x "
+          f"{len(res['combinations'])} combinations)")
+    return 0
 
 
 def _options(args: argparse.Namespace, model: object) -> dict:
