@@ -65,12 +65,15 @@ def _check_model(model: Any) -> MorphableModel:
 
 
 def initial_state(
-    landmarks: Any, image_size: Any, model: MorphableModel, *, name: str = "landmarks"
+    landmarks: Any, image_size: Any, model: MorphableModel, *, name: str = "landmarks",
+    weights: Any = None,
 ) -> FitState:
     """The starting ``FitState`` of one view (mean shape, no camera), after validating the input.
 
-    Raises ``LandmarkError`` for a wrong shape, infinite values, fewer than 4 usable landmarks
-    with model vertices, or landmarks that are (nearly) collinear.
+    ``weights (68,)``: each landmark's confidence, >= 0 (None: 1 each), for example a detector's
+    per-point confidence; the energy weighs each landmark's squared residual by it. Raises
+    ``LandmarkError`` for a wrong shape, infinite values, bad weights, fewer than 4 usable
+    landmarks with model vertices, or landmarks that are (nearly) collinear.
     """
     from igl_face.fitting.landmarks import as_landmarks
 
@@ -79,7 +82,8 @@ def initial_state(
     L.setflags(write=False)
     size = _image_size(image_size, name)
     corr = fixed_correspondences(model)
-    usable = np.isfinite(L[:, 0]) & (corr >= 0)
+    conf = _confidence(weights, name)
+    usable = np.isfinite(L[:, 0]) & (corr >= 0) & (conf > 0)
     k = int(usable.sum())
     if k < 4:
         raise LandmarkError(
@@ -97,12 +101,28 @@ def initial_state(
         raise ModelError(
             f"model '{model.name}': the model vertices of the {k} usable landmarks are collinear"
         )
-    weights = np.where(usable, 1.0, 0.0)
+    weights = np.where(usable, conf, 0.0)
     corr = np.where(usable, corr, -1)
     c = contour_landmarks()
     corr[c] = -1
+    # outline landmarks have no vertex yet: their weight holds the confidence until a contour stage
+    weights[c] = np.where(np.isfinite(L[c, 0]), conf[c], 0.0)
     p, q = model.n_identity, model.n_expression
     return FitState(model, L, size, None, np.zeros(p), np.zeros(q), corr, weights)
+
+
+def _confidence(weights: Any, name: str) -> np.ndarray:
+    if weights is None:
+        return np.ones(68)
+    try:
+        w = np.array(weights, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise LandmarkError(f"{name}: weights must be 68 numbers >= 0") from None
+    if w.size != 68 or not np.isfinite(w).all() or (w < 0).any():
+        raise LandmarkError(f"{name}: weights must be 68 finite numbers >= 0 (got {w.size} values)")
+    if not (w > 0).any():
+        raise LandmarkError(f"{name}: every landmark weight is 0")
+    return w
 
 
 def _result(s: FitState, iterations: int, converged: bool, history: Sequence[dict],
@@ -136,6 +156,9 @@ def fit(
     tolerance: float = 1e-2,
     noise: float | None = None,
     noise_px: float | None = None,
+    weights: Any = None,
+    loss: str = "squared",
+    loss_scale: float | None = None,
 ) -> FitResult:
     """Fit the morphable model to the 68 ibug landmarks of one photo.
 
@@ -152,6 +175,11 @@ def fit(
         Model's vertices by about 0.01 mm from the fully converged fit
     noise, noise_px : the landmark noise for every stage that has it (a fraction of the model's
         eye-corner distance, or pixels)
+    weights : (68,) float >= 0, each landmark's confidence (a detector's, ``Detection.
+        ibug68_confidence()``), multiplying its term of the energy; None: 1 each
+    loss : ``"squared"``, ``"huber"`` or ``"tukey"``: the robust losses lower the weight of
+        landmarks whose residual is large against the others' (outliers, a detector's misses), by
+        iteratively reweighted least squares (``robust_weights``); ``loss_scale`` their threshold
 
     Returns
     -------
@@ -162,9 +190,9 @@ def fit(
     fitter = make_fitter(
         model, camera=camera, contour=contour, expression=expression, identity=identity,
         refine=refine, max_iterations=max_iterations, tolerance=tolerance, noise=noise,
-        noise_px=noise_px,
+        noise_px=noise_px, loss=loss, loss_scale=loss_scale,
     )
-    state = initial_state(landmarks, image_size, model)
+    state = initial_state(landmarks, image_size, model, weights=weights)
     fit_cache(model)
     with single_blas_thread():
         (state,), history, converged, times = fitter.run([state])
@@ -186,9 +214,13 @@ def fit_multi(
     tolerance: float = 1e-2,
     noise: float | None = None,
     noise_px: float | None = None,
+    weights_list: Sequence[Any] | None = None,
+    loss: str = "squared",
+    loss_scale: float | None = None,
 ) -> MultiFitResult:
     """Fit one identity shared by several photos of one person, with a camera and an expression
-    per photo. Arguments as ``fit``; ``landmarks_list`` and ``image_sizes`` have one entry per photo.
+    per photo. Arguments as ``fit``; ``landmarks_list``, ``image_sizes`` and ``weights_list`` (each
+    entry as ``fit``'s ``weights``) have one entry per photo.
     """
     t0 = time.perf_counter()
     if isinstance(landmarks_list, (str, np.ndarray)) or len(landmarks_list) == 0:
@@ -201,10 +233,13 @@ def fit_multi(
     fitter = make_fitter(
         model, camera=camera, contour=contour, expression=expression, identity=identity,
         refine=refine, max_iterations=max_iterations, tolerance=tolerance, noise=noise,
-        noise_px=noise_px,
+        noise_px=noise_px, loss=loss, loss_scale=loss_scale,
     )
-    states = [initial_state(lm, sz, model, name=f"landmarks[{i}]")
-              for i, (lm, sz) in enumerate(zip(landmarks_list, sizes, strict=False))]
+    wl = [None] * n if weights_list is None else list(weights_list)
+    if len(wl) != n:
+        raise LandmarkError(f"fit_multi: {n} landmark sets but {len(wl)} weight sets")
+    states = [initial_state(lm, sz, model, name=f"landmarks[{i}]", weights=w)
+              for i, (lm, sz, w) in enumerate(zip(landmarks_list, sizes, wl, strict=False))]
     fit_cache(model)
     with single_blas_thread():
         states, history, converged, times = fitter.run(states)
