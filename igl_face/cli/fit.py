@@ -103,6 +103,10 @@ def register_fit_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vary", action="append", default=[], required=True, metavar="KIND=A,B",
                    help="a stage kind and the plugins to try (repeatable): contour=model-contour,convex-hull")
     p.add_argument("--model", default="sfm", help="model name or .npz (default: sfm)")
+    from igl_face.cli.detect import add_detector_option
+
+    add_detector_option(p, face=False)
+    p.set_defaults(face=None)
     p.add_argument("--repeats", type=int, default=3, help="timed fits per combination and photo (median)")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="folder for fit-compare.md/.json, overlays.png")
@@ -140,7 +144,9 @@ def run_fit_compare(args: argparse.Namespace) -> int:
             raise IglFaceError(f"--folder {args.folder!r}: no photo with a NAME.pts beside it")
     if not images:
         raise IglFaceError("fit-compare: give --image IMG --landmarks PTS (repeatable) or --folder DIR")
-    out, imgs, marks = _prepare(args, images, lms)
+    if len(lms) != len(images):
+        raise IglFaceError(f"{len(images)} photos but {len(lms)} --landmarks: give one per --image")
+    out, imgs, marks, _, _ = _prepare(args, images, lms)
     _outputs(out, ["fit-compare.md", "fit-compare.json", "overlays.png"], [*images, *lms])
     model = _load_model(args.model)
     photos = [Photo(os.path.splitext(os.path.basename(p))[0], i, m) for p, i, m in zip(images, imgs, marks,
