@@ -116,8 +116,9 @@ def test_fit_compare_on_the_shared_photos(tmp_path, capsys):
                "--vary", "refine=gauss-newton,none", "--repeats", "1", "--out", str(out)])
     assert rc == 0
     doc = json.loads((out / "fit-compare.json").read_text())
-    assert doc["combinations"] == ["contour=model-contour refine=gauss-newton", "contour=model-contour refine=none",
-                                   "contour=convex-hull refine=gauss-newton", "contour=convex-hull refine=none"]
+    assert doc["combinations"] == [
+        "contour=model-contour refine=gauss-newton", "contour=model-contour refine=none",
+        "contour=convex-hull refine=gauss-newton", "contour=convex-hull refine=none"]
     for c in doc["combinations"]:
         rows = doc["fits"][c]
         assert sorted(r["photo"] for r in rows) == ["einstein", "image_0010", "takeo"]
@@ -133,5 +134,6 @@ def test_fit_compare_on_the_shared_photos(tmp_path, capsys):
     assert img.shape[0] > img.shape[1] * 0.5
     md = (out / "fit-compare.md").read_text()
     assert "mean" in md and "median" in md and "## Per photo" in md
-    assert main(["fit-compare", "--folder", str(faces), "--vary", "contour=no-such", "--out", str(tmp_path / "x")]) == 2
+    assert main(["fit-compare", "--folder", str(faces), "--vary", "contour=no-such",
+                 "--out", str(tmp_path / "x")]) == 2
     assert not (tmp_path / "x").exists()
