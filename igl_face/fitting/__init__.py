@@ -7,6 +7,7 @@
 - ``state``: ``FitState``, ``FitCache``; ``stages``: the stage base classes (one per kind)
 - ``outline``: the model vertices that can lie on the projected outline
 - ``solvers``: the bounded least-squares (active set) and small SPD solves
+- ``stage_compare``: every combination of fitter stages on the same photos (``fit-compare``)
 """
 
 from __future__ import annotations
