@@ -98,7 +98,7 @@ def register_fit_compare(sub: argparse._SubParsersAction) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--image", action="append", default=[], metavar="IMG", help="a photo (repeatable)")
     p.add_argument("--landmarks", action="append", default=[], metavar="PTS",
-                   help="its 68 landmarks (repeatable, one per --image)")
+                   help="its 68 landmarks (repeatable, one per --image; without any: detected)")
     p.add_argument("--folder", metavar="DIR", help="every photo in DIR with NAME.pts beside it")
     p.add_argument("--vary", action="append", default=[], required=True, metavar="KIND=A,B",
                    help="a stage kind and the plugins to try (repeatable): contour=model-contour,convex-hull")
@@ -144,9 +144,10 @@ def run_fit_compare(args: argparse.Namespace) -> int:
             raise IglFaceError(f"--folder {args.folder!r}: no photo with a NAME.pts beside it")
     if not images:
         raise IglFaceError("fit-compare: give --image IMG --landmarks PTS (repeatable) or --folder DIR")
-    if len(lms) != len(images):
-        raise IglFaceError(f"{len(images)} photos but {len(lms)} --landmarks: give one per --image")
-    out, imgs, marks, _, _ = _prepare(args, images, lms)
+    if lms and len(lms) != len(images):
+        raise IglFaceError(f"{len(images)} photos but {len(lms)} --landmarks: give one per --image, or none "
+                           "to detect them")
+    out, imgs, marks, _, _ = _prepare(args, images, lms or None)
     _outputs(out, ["fit-compare.md", "fit-compare.json", "overlays.png"], [*images, *lms])
     model = _load_model(args.model)
     photos = [Photo(os.path.splitext(os.path.basename(p))[0], i, m) for p, i, m in zip(images, imgs, marks,
