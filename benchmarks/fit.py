@@ -10,7 +10,10 @@ Prints markdown tables:
    the outline of the projected fitted mesh (same normalisation).
 2. Synthetic recovery: faces drawn from the model's identity prior, random pose (yaw within 40
    degrees, pitch 20, roll 15), the 50 mapped landmarks projected with Gaussian pixel noise; the
-   mean per-vertex 3D error (mm) against the true shape, and the median time.
+   mean per-vertex 3D error (mm) against the true shape, the same after a similarity alignment
+   (Umeyama; the shape without its size, which one orthographic view leaves to the prior), and the
+   median time; two bounds: the default stages given the true scale (rotation and translation
+   from the default fit) or the whole true camera, held fixed.
 3. Joint fitting: 1 to 5 views of one face; the mean per-vertex error of the identity shape.
 4. Start-up: a fresh process's first fit (model loaded), with an empty numba cache and again
    with it filled, against the second fit.
@@ -25,6 +28,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -33,6 +37,7 @@ import igl_face
 import igl_face.data
 from igl_face.fitting.camera import Camera, rotation_from_euler
 from igl_face.fitting.landmarks import load_landmarks
+from igl_face.fitting.stages import CameraStage
 from igl_face.image import image_size, read_image
 
 PHOTOS = ("image_0010", "einstein", "takeo")
@@ -130,7 +135,30 @@ def synthetic_view(model, V, rng, size, scale, noise):
     L = np.full((68, 2), np.nan)
     m = lm >= 0
     L[m] = cam.project(V[lm[m]]) + rng.normal(0, noise, (int(m.sum()), 2))
-    return L
+    return L, cam
+
+
+class GivenCamera(CameraStage):
+    """A camera stage returning a given camera (the synthetic table's bounds; not a registered plugin)."""
+
+    name = "given"
+    schema: ClassVar[dict] = {}
+
+    def __init__(self, camera=None):
+        self.camera = camera
+
+    def run(self, state):
+        return state.replace(camera=self.camera)
+
+
+def aligned_error(A, B):
+    """Mean distance of ``A (n,3)`` to ``B (n,3)`` after the similarity transform of ``A`` that best
+    fits ``B`` (Umeyama 1991): the shape's error without its size."""
+    a, b = A - A.mean(0), B - B.mean(0)
+    U, S, Vt = np.linalg.svd(a.T @ b)
+    d = np.array([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    s = (S * d).sum() / (a * a).sum()
+    return float(np.linalg.norm(s * (a @ (U * d) @ Vt) - b, axis=1).mean())
 
 
 FIRST_FIT = """
@@ -214,30 +242,46 @@ def main(argv=None):
     size = (800, 800)
     synth = (("igl-face", {}), ("igl-face noise 0.02", {"noise": 0.02}),
              ("igl-face seed (no refine)", {"refine": None}))
-    errs: dict[str, list] = {label: [] for label, _ in synth}
-    errs["eos-py"] = []
+    bounds = ("bound: true scale, pose of the default fit", "bound: true camera held fixed")
+    errs: dict[str, list] = {label: [] for label in [*(lb for lb, _ in synth), "eos-py", *bounds]}
+    aligned: dict[str, list] = {k: [] for k in errs}
     times: dict[str, list] = {k: [] for k in errs}
     for _ in range(args.samples):
         a = rng.standard_normal(model.n_identity)
         V = model.shape(a)
-        L = synthetic_view(model, V, rng, size, args.scale, args.noise)
+        L, cam = synthetic_view(model, V, rng, size, args.scale, args.noise)
         for label, opts in synth:
             t = time.thread_time()
             r = igl_face.fit(L, size, model=model, **opts)
             times[label].append(time.thread_time() - t)
             errs[label].append(np.linalg.norm(r.vertices - V, axis=1).mean())
+            aligned[label].append(aligned_error(r.vertices, V))
+            if label == "igl-face":
+                c = r.camera
         if eos is not None:
             t = time.thread_time()
             Ve, _ = eos.fit(L, size, contour=False)
             times["eos-py"].append(time.thread_time() - t)
             errs["eos-py"].append(np.linalg.norm(Ve - V, axis=1).mean())
-    print("| method | mean 3D error (mm) | median 3D error (mm) | median CPU ms/fit | error vs eos |")
-    print("|---|---:|---:|---:|---:|")
+            aligned["eos-py"].append(aligned_error(Ve, V))
+        # what a better camera estimate could reach: the default stages given the true scale (the
+        # default fit's rotation and translation), or the whole true camera, held fixed
+        for label, given in zip(bounds, (Camera(cam.scale, c.rotation, c.translation), cam), strict=True):
+            t = time.thread_time()
+            r = igl_face.fit(L, size, model=model, camera=GivenCamera(given), refine=None, max_iterations=20)
+            times[label].append(time.thread_time() - t)
+            errs[label].append(np.linalg.norm(r.vertices - V, axis=1).mean())
+            aligned[label].append(aligned_error(r.vertices, V))
+    print("| method | mean 3D error (mm) | median 3D error (mm) | median CPU ms/fit | error vs eos "
+          "| aligned 3D error (mm) | aligned vs eos |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
     ref = np.mean(errs["eos-py"]) if errs["eos-py"] else np.nan
+    ref_a = np.mean(aligned["eos-py"]) if aligned["eos-py"] else np.nan
     for label, e in errs.items():
         if e:
+            ea = np.mean(aligned[label])
             print(f"| {label} | {np.mean(e):.3f} | {np.median(e):.3f} | {1e3 * np.median(times[label]):.2f} "
-                  f"| {np.mean(e) / ref:.2f}x |")
+                  f"| {np.mean(e) / ref:.2f}x | {ea:.3f} | {ea / ref_a:.2f}x |")
     prior = np.mean([np.linalg.norm(model.shape(rng.standard_normal(model.n_identity)) - model.mean,
                                     axis=1).mean() for _ in range(200)])
     print(f"\n(the mean shape's own error against prior samples: {prior:.3f} mm)")
@@ -250,7 +294,7 @@ def main(argv=None):
     for _ in range(args.subjects):
         a = rng.standard_normal(model.n_identity)
         V = model.shape(a)
-        Ls = [synthetic_view(model, V, rng, size, args.scale, args.noise) for _ in range(5)]
+        Ls = [synthetic_view(model, V, rng, size, args.scale, args.noise)[0] for _ in range(5)]
         for nv in range(1, 6):
             r = igl_face.fit_multi(Ls[:nv], [size] * nv, model=model)
             res[nv].append(np.linalg.norm(model.shape(r.identity) - V, axis=1).mean())

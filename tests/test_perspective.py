@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ import igl_face
 from igl_face.errors import FitError
 from igl_face.fitting.camera import Camera, CameraModel, rotation_from_euler
 from igl_face.fitting.perspective import PerspectiveCamera, focal_from_35mm, focal_from_mm, refine_camera
+from igl_face.fitting.stages import CameraStage
 from igl_face.registry import registry
 from igl_face.testing.fitting import check_model
 
@@ -225,3 +227,32 @@ def test_apps_work_with_a_perspective_fit():
     drags = np.array([[x, y, x - 6.0, y + 2.0]])
     edited = edit_photo(tgt, Lt, drags, fit_params=persp)
     assert np.asarray(edited.image).shape == tgt.shape and not np.array_equal(edited.image, tgt)
+
+
+class _GivenCamera(CameraStage):
+    """A camera stage returning a given camera: starts the joint refinement at the true pose."""
+
+    name = "given"
+    schema: ClassVar[dict] = {}
+
+    def __init__(self, camera: CameraModel | None = None) -> None:
+        self.camera = camera
+
+    def run(self, state):
+        return state.replace(camera=self.camera)
+
+
+@pytest.mark.parametrize("seed", [4, 5, 6])
+def test_joint_refinement_reaches_the_same_optimum_from_the_true_camera(seed):
+    """On noisy close pinhole views the joint refinement ends at the same MAP optimum whether it
+    starts from the closed-form camera or from the true one: the perspective fit is converged, and
+    what separates it from a fit given the true camera is the estimator (distance and face size are
+    confounded), not the optimiser."""
+    model, _a, _V, cam, L = pinhole_view(seed=seed)
+    L = L + np.random.default_rng(seed).normal(0, 1.5, L.shape)
+    opts = {"model": model, "contour": "none", "noise_px": 1.5, "max_iterations": 30}
+    r0 = igl_face.fit(L, (640, 480), camera=("perspective", {"focal_px": 700.0}), **opts)
+    r1 = igl_face.fit(L, (640, 480), camera=_GivenCamera(cam), **opts)
+    assert r0.rms_residual_px == pytest.approx(r1.rms_residual_px, rel=1e-3)
+    assert np.abs(r0.vertices - r1.vertices).max() < 1e-4 * np.abs(r0.vertices).max()
+    np.testing.assert_allclose(r0.camera.offset, r1.camera.offset, atol=0.01)
