@@ -214,3 +214,24 @@ def test_a_reference_needs_a_folder(tmp_path):
     report = compare(mesh, Handles.load(h_p, mesh.V, mesh.F), methods=["laplacian"], timing=False)
     with pytest.raises(IglFaceError, match="does not exist"):
         write_reference(report, tmp_path / "no" / "such" / "ref.json")
+
+
+def test_sketched_reference_catches_one_moved_vertex_and_ignores_rounding(tmp_path):
+    from igl_face.deform.compare import compare
+    from igl_face.deform.reference import compare_to_reference, make_reference, sketch_vertices
+    from igl_face.mesh.samples import sample
+
+    mesh, handles = sample("plane")
+    report = compare(mesh, handles, methods=["biharmonic"], timing=False)
+    ref = make_reference(report, store="sketch")
+    entry = ref["methods"]["biharmonic"]
+    assert "vertices" not in entry and np.asarray(entry["sketch"]["data"]).shape == (64, 3)
+    assert all(not d.failed for d in compare_to_reference(report, ref))
+    V = report.results["biharmonic"].V
+    diag = mesh.bbox_diagonal
+    noisy = V * (1 + 1e-14)
+    assert np.linalg.norm(sketch_vertices(noisy, mesh.V) - sketch_vertices(V, mesh.V)) < 1e-10
+    moved = V.copy()
+    moved[7, 2] += 1e-5 * diag
+    d = np.linalg.norm(sketch_vertices(moved, mesh.V) - sketch_vertices(V, mesh.V))
+    assert 0.5e-5 < d < 1.5e-5  # one vertex moved by 1e-5 of the diagonal shows as about that

@@ -10,7 +10,10 @@ only on purpose, after a change meant to alter results::
     python -m pytest tests/test_regression.py --igl-face-update-references
 
 and ``tests/references/`` committed. The cases are the project's own (sample meshes and an
-analytic morphable model), never the shared data, whose results must not enter the repository.
+analytic morphable model). The shared data's cases (libigl's knight and bust, the Surrey Face
+Model's smile) are checked too, with references that keep only a sketch of each result (a random
+projection, ``store="sketch"``): a distance over all vertices, and nothing that gives back a mesh
+whose licence forbids copying it.
 """
 
 from __future__ import annotations
@@ -86,6 +89,21 @@ CASES = {
 }
 
 
+def shared_case(name: str) -> tuple[Mesh, Handles]:
+    from conftest import data_path
+
+    from igl_face.deform.cases import libigl_setup, model_face_setup
+
+    if name == "sfm-smile":
+        data_path("sfm/sfm_shape_3448.bin")
+        return model_face_setup("sfm")
+    data_path("meshes/decimated-knight.off")
+    return libigl_setup(name)
+
+
+SHARED_CASES = ("knight", "bust", "sfm-smile")
+
+
 def builtin_methods() -> list[str]:
     """The registered deformers that ship with igl-face (third-party ones have no references)."""
     return [n for n in registry.names("deformer")
@@ -98,6 +116,25 @@ def test_results_match_references(case):
     report = assert_matches_reference(mesh, handles, REFERENCES / f"{case}.json", methods=builtin_methods(),
                                       case=case)
     assert report.results, f"no built-in method applies to {case}"
+
+
+@pytest.mark.needs_data
+@pytest.mark.parametrize("case", SHARED_CASES)
+def test_shared_data_results_match_sketched_references(case):
+    mesh, handles = shared_case(case)
+    report = assert_matches_reference(mesh, handles, REFERENCES / f"{case}.json", methods=builtin_methods(),
+                                      case=case, store="sketch")
+    assert report.results, f"no built-in method applies to {case}"
+
+
+def test_shared_data_references_hold_no_vertices():
+    import json
+
+    for case in SHARED_CASES:
+        path = REFERENCES / f"{case}.json"
+        if path.exists():
+            doc = json.loads(path.read_text())
+            assert all("vertices" not in e for e in doc["methods"].values()), f"{case} stores vertices"
 
 
 def test_references_are_small():

@@ -87,8 +87,45 @@ def decode_vertices(entry: Mapping[str, Any], V0: np.ndarray, where: str = "refe
     return rel.astype(np.float64) * diag + lo
 
 
-def make_reference(report: ComparisonReport, tolerance: float = DEFAULT_TOLERANCE) -> dict[str, Any]:
-    """The reference document of ``report`` (see the module docstring)."""
+SKETCH_ROWS = 64
+SKETCH_ENCODING = ("sketch: (k,3) float64 = G ((V - rest bbox min) / rest bbox diagonal) / sqrt(k), "
+                   "G[i,j] = +-1 from splitmix64(i * n + j)")
+
+
+def _signs(k: int, n: int) -> np.ndarray:
+    """``(k,n)`` +-1, the same on every machine: the top bit of splitmix64 of each entry's index."""
+    z = np.arange(k * n, dtype=np.uint64) + np.uint64(0x9E3779B97F4A7C15)
+    with np.errstate(over="ignore"):
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> np.uint64(31))
+    return np.where(z >> np.uint64(63), 1.0, -1.0).reshape(k, n)
+
+
+def sketch_vertices(V: np.ndarray, V0: np.ndarray, k: int = SKETCH_ROWS) -> np.ndarray:
+    """A ``(k,3)`` random projection of ``V (n,3)`` (relative to the rest box of ``V0``).
+
+    The distance of two sketches estimates the distance of the two vertex sets over all vertices,
+    ``|V - W|_F / diagonal`` (Johnson-Lindenstrauss: within about 20% for k = 64), and one vertex
+    moved by ``d`` shows as about ``d``; the sketch does not give the vertices back, so references
+    of meshes whose licence forbids copying them (the shared data) can be kept in a repository.
+    """
+    lo = V0.min(axis=0)
+    diag = float(np.linalg.norm(V0.max(axis=0) - lo)) or 1.0
+    rel = (np.asarray(V, np.float64) - lo) / diag
+    return _signs(k, len(rel)) @ rel / math.sqrt(k)
+
+
+def make_reference(report: ComparisonReport, tolerance: float = DEFAULT_TOLERANCE,
+                   store: str = "vertices") -> dict[str, Any]:
+    """The reference document of ``report`` (see the module docstring).
+
+    ``store="vertices"`` keeps each result's float32 vertices (a distance per vertex);
+    ``"sketch"`` keeps only a random projection of them (``sketch_vertices``: a distance over all
+    vertices, and nothing that gives the mesh back), for meshes that must not be copied.
+    """
+    if store not in ("vertices", "sketch"):
+        raise IglFaceError(f"store must be 'vertices' or 'sketch', got {store!r}")
     _check_tolerance(tolerance)
     mesh = report.mesh
     lo, hi = mesh.bbox
@@ -100,7 +137,9 @@ def make_reference(report: ComparisonReport, tolerance: float = DEFAULT_TOLERANC
             entry.update({"params": jsonable(r.params), "status": r.status, "reason": r.failure or None,
                           "metrics": {k: v for k, v in jsonable(r.metrics).items()
                                       if not k.endswith("_seconds")},
-                          "vertices": encode_vertices(r.V, mesh.V)})
+                          **({"vertices": encode_vertices(r.V, mesh.V)} if store == "vertices" else
+                             {"sketch": {"encoding": SKETCH_ENCODING,
+                                         "data": sketch_vertices(r.V, mesh.V).tolist()}})})
         elif label in report.failed:
             entry.update({"status": "failed", "reason": report.failed[label]})
         else:
@@ -118,13 +157,14 @@ def make_reference(report: ComparisonReport, tolerance: float = DEFAULT_TOLERANC
 
 def write_reference(report: ComparisonReport, path: str | os.PathLike[str], *,
                     tolerance: float = DEFAULT_TOLERANCE,
-                    inputs: Sequence[str | os.PathLike[str] | None] = ()) -> Path:
-    """Write the reference of ``report`` to ``path`` (atomically; never over one of ``inputs``)."""
+                    inputs: Sequence[str | os.PathLike[str] | None] = (), store: str = "vertices") -> Path:
+    """Write the reference of ``report`` to ``path`` (atomically; never over one of ``inputs``);
+    ``store`` as in ``make_reference``."""
     p = Path(path).expanduser()
     refuse_overwrite(p, *inputs)
     if not p.parent.is_dir():
         raise IglFaceError(f"reference {os.fspath(path)!r}: folder {os.fspath(p.parent)!r} does not exist")
-    write_text(p, json.dumps(make_reference(report, tolerance), indent=1, allow_nan=False) + "\n")
+    write_text(p, json.dumps(make_reference(report, tolerance, store), indent=1, allow_nan=False) + "\n")
     return p
 
 
@@ -242,6 +282,9 @@ def compare_to_reference(report: ComparisonReport, ref: Mapping[str, Any],
                 msg += f"; status {was} -> {now}"
             out.append(Deviation(label, dist, tol, i, moved or changed, msg))
             continue
+        if label in report.results and "sketch" in e:
+            out.append(_sketch_deviation(label, e, report, was, now, tol))
+            continue
         if was == now:
             out.append(Deviation(label, None, tol, None, False, f"{label}: still {now}"))
             continue
@@ -249,6 +292,26 @@ def compare_to_reference(report: ComparisonReport, ref: Mapping[str, Any],
         out.append(Deviation(label, None, tol, None, True,
                              f"{label}: was {was}, now {now}" + (f" ({why})" if why else "")))
     return out
+
+
+def _sketch_deviation(label: str, e: Mapping[str, Any], report: ComparisonReport, was: str, now: str,
+                      tol: float) -> Deviation:
+    try:
+        if e["sketch"]["encoding"] != SKETCH_ENCODING:
+            raise ValueError(f"unknown encoding {e['sketch']['encoding']!r}")
+        S = np.asarray(e["sketch"]["data"], np.float64)
+        if S.ndim != 2 or S.shape[1] != 3:
+            raise ValueError(f"shape {S.shape}")
+    except (KeyError, TypeError, ValueError) as exc:
+        raise IglFaceError(f"reference, method {label!r}: sketch cannot be read ({exc})") from None
+    dist = float(np.linalg.norm(sketch_vertices(report.results[label].V, report.mesh.V, len(S)) - S))
+    moved = not dist <= tol
+    msg = (f"{label}: moved by about {dist:.3g} of the diagonal over all vertices (sketched; "
+           f"tolerance {tol:g})" if moved else
+           f"{label}: within tolerance (about {dist:.3g} <= {tol:g} of the diagonal, sketched)")
+    if was != now:
+        msg += f"; status {was} -> {now}"
+    return Deviation(label, dist, tol, None, moved or was != now, msg)
 
 
 def check_reference(mesh: Mesh, handles: Handles, reference: str | os.PathLike[str] | Mapping[str, Any], *,

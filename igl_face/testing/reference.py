@@ -48,6 +48,7 @@ def assert_matches_reference(
     tolerance: float | None = None,
     update: bool | None = None,
     case: str = "",
+    store: str = "vertices",
 ) -> Any:
     """Assert that every method's result on ``mesh`` and ``handles`` matches ``reference``.
 
@@ -60,6 +61,8 @@ def assert_matches_reference(
     tolerance : largest allowed vertex distance relative to the bounding-box diagonal (default:
         the reference's, ``1e-6``)
     update : write the reference instead of checking it (default: ``updating_references()``)
+    store : what a written reference keeps: ``"vertices"`` (float32; a distance per vertex) or
+        ``"sketch"`` (a random projection: for meshes whose licence forbids copying them)
 
     Returns
     -------
@@ -82,7 +85,8 @@ def assert_matches_reference(
             methods = reference_methods(load_reference(path))
         report = compare(mesh, handles, methods=methods, case=case or path.stem, timing=False)
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_reference(report, path, tolerance=DEFAULT_TOLERANCE if tolerance is None else tolerance)
+        write_reference(report, path, tolerance=DEFAULT_TOLERANCE if tolerance is None else tolerance,
+                        store=store)
         return report
     if not path.exists():
         raise AssertionError(f"no reference {os.fspath(path)!r}; create it on purpose with "
