@@ -12,14 +12,17 @@ camera: ``scaled-orthographic`` (the default), ``perspective`` told the true foc
 EXIF) and ``perspective`` estimating it under its prior; ``--fit-noise`` tells every fit the
 noise level (default: the stages' own 3% of the eye distance). Two more rows bound what a better
 camera estimate could reach: ``perspective`` started at the true camera (true focal length held,
-then the usual joint refinement: if it ends where the closed-form start ends, the refinement is
-converged and the gap is the estimator's, not the optimiser's), and the true camera held fixed
+then the usual stages: no better than the closed-form start means the gap is the estimator's, not
+the optimiser's; with outline landmarks the end point depends on the start through the contour
+correspondences, without them it is the same, see tests/test_perspective.py), and the true camera held fixed
 (no camera stage, no refinement: the shape given the exact pose, distance and focal length, which
 no estimator from the landmarks alone can know, since distance and face size are confounded up to
 the foreshortening). Printed: the mean per-vertex 3D error (mm) against the true shape in model
 space (so face size counts), the same after a similarity alignment of the fitted shape to the true
 one (Umeyama; shape alone), both as ratios to the scaled orthographic fit's on the same faces, the
-median ratio of the estimated focal length to the true one, and the median fit time.
+median ratio of the estimated focal length to the true one, and the median fit time; last, the
+scaled orthographic error at 3 m over that at 40 cm on the same faces, the most that removing its
+foreshortening error (a better camera alone) could gain at 40 cm.
 """
 
 from __future__ import annotations
@@ -108,6 +111,7 @@ def main(argv=None):
     print("| distance | camera | 3D error mm | vs scaled-orthographic | aligned 3D error mm "
           "| vs scaled-orthographic | focal / true (median) | fit ms (median) |")
     print("|---|---|---|---|---|---|---|---|")
+    so = {}
     for distance in (400.0, 1000.0, 3000.0):
         rng = np.random.default_rng(args.seed)
         cases = [view(model, rng, distance, args.noise, not args.no_outline) for _ in range(args.samples)]
@@ -131,12 +135,20 @@ def main(argv=None):
                 fr.append(getattr(r.camera, "focal", np.nan) / f)
             errs[name], aligned[name], focal[name], times[name] = np.array(e), np.array(ea), fr, np.median(t)
         base, base_a = errs["scaled-orthographic"].mean(), aligned["scaled-orthographic"].mean()
+        so[distance] = (base, base_a)
         for name in variants:
             m, ma = errs[name].mean(), aligned[name].mean()
             fm = np.median(focal[name])
             fs = "-" if np.isnan(fm) else f"{fm:.3f}"
             print(f"| {distance / 1000:.1f} m | {name} | {m:.3f} | {m / base:.3f} | {ma:.3f} "
                   f"| {ma / base_a:.3f} | {fs} | {1e3 * times[name]:.1f} |")
+    # the same faces and landmark noise (relative to the eye distance) at every distance: the scaled
+    # orthographic fit's error at 3 m over its error at 40 cm is what removing all of its
+    # foreshortening error would give, the most a better camera alone can gain at 40 cm
+    (f0, a0), (f3, a3) = so[400.0], so[3000.0]
+    print(f"\nscaled-orthographic at 3 m / at 0.4 m on the same faces: {f3 / f0:.3f} "
+          f"(aligned {a3 / a0:.3f})")
+
 
 if __name__ == "__main__":
     main()
