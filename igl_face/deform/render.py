@@ -14,6 +14,7 @@ import os
 import textwrap
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -30,8 +31,9 @@ MAX_COLUMNS = 5
 
 
 @dataclass(frozen=True)
-class Camera:
-    """An orthographic camera: ``toward`` points from the scene to the viewer, ``up`` is screen-up."""
+class View:
+    """How a picture looks at a mesh (orthographic): ``toward`` points from the scene to the viewer,
+    ``up`` is screen-up. Not the fitted camera of a photo (``igl_face.fitting.camera.Camera``)."""
 
     toward: np.ndarray  # (3,)
     up: np.ndarray  # (3,)
@@ -45,7 +47,7 @@ class Camera:
         return np.c_[V @ self.right, V @ self.up], V @ self.toward
 
 
-def auto_camera(V: np.ndarray, F: np.ndarray) -> Camera:
+def auto_camera(V: np.ndarray, F: np.ndarray) -> View:
     """A camera looking along the world axis closest to the mesh's thinnest principal direction.
 
     Screen-up is the positive world axis closest to the longest principal direction; the viewer
@@ -64,10 +66,10 @@ def auto_camera(V: np.ndarray, F: np.ndarray) -> Camera:
     if back > 1.05 * front:  # a closed mesh shows as much area from both sides: keep +axis
         toward = -toward
     up = axes[up_axis].copy()
-    return Camera(toward, up)
+    return View(toward, up)
 
 
-def axis_camera(view: str) -> Camera:
+def axis_camera(view: str) -> View:
     """The camera looking from world axis ``view`` (``"+z"``, ``"-x"``, ...) at the scene.
 
     Screen-up is +y, or +z when looking along y.
@@ -81,7 +83,7 @@ def axis_camera(view: str) -> Camera:
     toward = np.zeros(3)
     toward[a] = sign
     up = np.array([0.0, 0.0, 1.0]) if a == 1 else np.array([0.0, 1.0, 0.0])
-    return Camera(toward, up)
+    return View(toward, up)
 
 
 def decimation(V: np.ndarray, F: np.ndarray, max_faces: int) -> tuple[np.ndarray, np.ndarray] | None:
@@ -110,7 +112,7 @@ def _coarse(V: np.ndarray, mapping: np.ndarray, n_coarse: int) -> np.ndarray:
     return out / np.maximum(counts, 1.0)[:, None]
 
 
-def upright_cameras(V: np.ndarray, F: np.ndarray) -> tuple[Camera, Camera]:
+def upright_cameras(V: np.ndarray, F: np.ndarray) -> tuple[View, View]:
     """A front and a side camera with the mesh's up axis up.
 
     Mesh files put up on +y and the front towards +z (libigl's viewer looks from +z; OBJ and OFF
@@ -139,10 +141,10 @@ def upright_cameras(V: np.ndarray, F: np.ndarray) -> tuple[Camera, Camera]:
     up[up_axis] = 1.0
     side = np.zeros(3)
     side[side_axis] = 1.0
-    return Camera(toward, up), Camera(side, up)
+    return View(toward, up), View(side, up)
 
 
-def camera_label(cam: Camera) -> str:
+def camera_label(cam: View) -> str:
     """``"+z"``-style name of the axis a camera looks from (or ``"custom"``)."""
     a = int(np.argmax(np.abs(cam.toward)))
     if abs(cam.toward[a]) < 0.999:
@@ -181,8 +183,8 @@ def draw_meshes(
     targets: np.ndarray | None = None,
     groups: np.ndarray | None = None,
     max_faces: int = 8000,
-    camera: Camera | None = None,
-    cameras: Sequence[Camera] | None = None,
+    camera: View | None = None,
+    cameras: Sequence[View] | None = None,
     face_values: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
     colour_label: str = "displacement",
     caption: Sequence[str] = (),
@@ -213,7 +215,7 @@ def draw_meshes(
     ``(width, height)`` of the picture in pixels (``figure_size(len(panels) + 1, dpi, ...)``).
     """
     import matplotlib
-    from matplotlib import cm, colors
+    from matplotlib import colors
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -223,23 +225,9 @@ def draw_meshes(
     dec = decimation(V0, F, max_faces)
     Fd = F if dec is None else dec[0]
 
-    def drawn(V: np.ndarray) -> np.ndarray:
-        return V if dec is None else _coarse(V, dec[1], int(dec[1].max()) + 1)
-
     meshes = [("rest mesh", V0, "")] + [(t, None if V is None else np.asarray(V, np.float64), n)
                                         for t, V, n in panels]
-    values: list[np.ndarray | None] = [None]
-    for _, V, _ in meshes[1:]:
-        if V is None:
-            values.append(None)
-            continue
-        fv = np.linalg.norm(V - V0, axis=1)[F].mean(axis=1) if face_values is None else face_values(V0, V, F)
-        fv = np.where(np.isfinite(fv), fv, 0.0)
-        values.append(fv if dec is None else per_vertex(fv, F, len(V0)))
-    finite = [v for v in values if v is not None and v.size]
-    vmax = float(np.percentile(np.concatenate(finite), 99)) if finite else 0.0
-    if not vmax > 0:
-        vmax = max([float(v.max()) for v in finite] + [0.0]) or 1.0
+    values, vmax = _face_colours(meshes, V0, F, face_values, dec is None)
     norm = colors.Normalize(0.0, vmax)
     cmap = matplotlib.colormaps["viridis"]
 
@@ -263,7 +251,7 @@ def draw_meshes(
         mid = 0.5 * (lo + hi)
         light = cam.toward + 0.35 * cam.up + 0.25 * cam.right
         light /= np.linalg.norm(light)
-        marked, arrows, msize = _handle_marks(cam, rest_points, targets, groups)
+        marks = _handle_marks(cam, rest_points, targets, groups)
         for i, ((name, V, note), fv) in enumerate(zip(meshes, values, strict=True)):
             b, c = divmod(i, MAX_COLUMNS)
             r = b * nv + j
@@ -280,31 +268,70 @@ def draw_meshes(
                          ha="center", va="top", fontsize=6)
             if V is None:
                 continue
-            Vd = drawn(V)
             rgb = None
+            Vd = V if dec is None else _coarse(V, dec[1], int(dec[1].max()) + 1)
             if fv is not None:
                 face_v = fv if dec is None else \
                     _coarse(np.c_[fv, fv, fv], dec[1], len(Vd))[:, 0][Fd].mean(axis=1)
                 rgb = cmap(norm(face_v))[:, :3]
             _draw_surface(ax, Vd, Fd, cam, light, rgb)
-            if i == 0 and rest_points is not None:
-                rp = cam.project(np.asarray(rest_points, np.float64))[0]
-                ax.scatter(rp[marked, 0], rp[marked, 1], s=msize, c=HANDLE_COLOR, edgecolors="black",
-                           linewidths=0.4, zorder=3, label="handle")
-                for a, bb in arrows:
-                    if np.linalg.norm(bb - a) > 1e-3 * half:
-                        ax.annotate("", xy=bb, xytext=a, zorder=4,
-                                    arrowprops={"arrowstyle": "->", "color": TARGET_COLOR, "lw": 1.2})
-            elif targets is not None:
-                tp = cam.project(np.asarray(targets, np.float64))[0]
-                ax.scatter(tp[marked, 0], tp[marked, 1], s=msize * 1.6, c=TARGET_COLOR, marker="X",
-                           edgecolors="black", linewidths=0.4, zorder=3, label="handle target")
-    if rest_points is not None:
+            _draw_handles(ax, cam, i == 0, rest_points, targets, marks, half)
+    _decorate(fig, norm, cmap, colour_label, caption, title, rest_points is not None, targets is not None,
+              cap_in, W, H)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi)
+    return figure_size(n, dpi, nv, len(caption))
+
+
+def _face_colours(meshes: Sequence[tuple[str, np.ndarray | None, str]], V0: np.ndarray, F: np.ndarray,
+                  face_values: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None,
+                  full: bool) -> tuple[list[np.ndarray | None], float]:
+    """Each result's per-face (``full``) or per-vertex value, and the top of the shared scale (the
+    99th percentile, so one outlier does not wash out the rest)."""
+    values: list[np.ndarray | None] = [None]
+    for _, V, _ in meshes[1:]:
+        if V is None:
+            values.append(None)
+            continue
+        fv = np.linalg.norm(V - V0, axis=1)[F].mean(axis=1) if face_values is None else face_values(V0, V, F)
+        fv = np.where(np.isfinite(fv), fv, 0.0)
+        values.append(fv if full else per_vertex(fv, F, len(V0)))
+    finite = [v for v in values if v is not None and v.size]
+    vmax = float(np.percentile(np.concatenate(finite), 99)) if finite else 0.0
+    if not vmax > 0:
+        vmax = max([float(v.max()) for v in finite] + [0.0]) or 1.0
+    return values, vmax
+
+
+def _draw_handles(ax: Any, cam: View, rest: bool, rest_points: np.ndarray | None, targets: np.ndarray | None,
+                  marks: tuple, half: float) -> None:
+    """Handles on the rest panel (discs, arrows to their targets), targets (crosses) on the others."""
+    marked, arrows, msize = marks
+    if rest and rest_points is not None:
+        rp = cam.project(np.asarray(rest_points, np.float64))[0]
+        ax.scatter(rp[marked, 0], rp[marked, 1], s=msize, c=HANDLE_COLOR, edgecolors="black",
+                   linewidths=0.4, zorder=3, label="handle")
+        for a, bb in arrows:
+            if np.linalg.norm(bb - a) > 1e-3 * half:
+                ax.annotate("", xy=bb, xytext=a, zorder=4,
+                            arrowprops={"arrowstyle": "->", "color": TARGET_COLOR, "lw": 1.2})
+    elif not rest and targets is not None:
+        tp = cam.project(np.asarray(targets, np.float64))[0]
+        ax.scatter(tp[marked, 0], tp[marked, 1], s=msize * 1.6, c=TARGET_COLOR, marker="X",
+                   edgecolors="black", linewidths=0.4, zorder=3, label="handle target")
+
+
+def _decorate(fig: Any, norm: Any, cmap: Any, colour_label: str, caption: Sequence[str], title: str,
+              handles: bool, targets: bool, cap_in: float, W: float, H: float) -> None:
+    """The legend of the handle marks, the colour bar, the caption and the title."""
+    from matplotlib import cm
+
+    if handles:
         from matplotlib.lines import Line2D
 
         legend = [Line2D([], [], ls="none", marker="o", mfc=HANDLE_COLOR, mec="black", mew=0.4, ms=5,
                          label="handle (rest)")]
-        if targets is not None:
+        if targets:
             legend.append(Line2D([], [], ls="none", marker="X", mfc=TARGET_COLOR, mec="black", mew=0.4,
                                  ms=6, label="handle target"))
         fig.legend(handles=legend, loc="lower right", fontsize=7, frameon=False,
@@ -317,12 +344,9 @@ def draw_meshes(
         fig.text(0.005, (cap_in - 0.1 - 0.14 * k) / H, line, ha="left", va="top", fontsize=7)
     if title:
         fig.text(0.995, 0.003, title, ha="right", va="bottom", fontsize=7, color="#555555")
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=dpi)
-    return figure_size(n, dpi, nv, len(caption))
 
 
-def _draw_surface(ax: object, Vd: np.ndarray, Fd: np.ndarray, cam: Camera, light: np.ndarray,
+def _draw_surface(ax: object, Vd: np.ndarray, Fd: np.ndarray, cam: View, light: np.ndarray,
                   rgb: np.ndarray | None) -> None:
     """Fill the triangles ``Fd`` of ``Vd`` back to front, Lambert-shaded, in colours ``rgb (m,3)``
     (grey when ``None``)."""
@@ -342,7 +366,7 @@ def _draw_surface(ax: object, Vd: np.ndarray, Fd: np.ndarray, cam: Camera, light
 
 
 def _handle_marks(
-    cam: Camera, rest_points: np.ndarray | None, targets: np.ndarray | None, groups: np.ndarray | None,
+    cam: View, rest_points: np.ndarray | None, targets: np.ndarray | None, groups: np.ndarray | None,
     most: int = 40,
 ) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]], float]:
     """Which handles to mark, the arrows (screen start, end) to draw, and the marker size."""

@@ -104,7 +104,7 @@ def draw_grid(path: Path, rows: list[dict[str, Any]], colour: str) -> None:
     from matplotlib.figure import Figure
 
     from igl_face.deform.metrics import FACE_MEASURES
-    from igl_face.deform.render import Camera, _draw_surface
+    from igl_face.deform.render import View, _draw_surface
 
     good = [r for r in rows if r.get("picture")]
     cols = max([len(r["picture"]["panels"]) for r in good] + [1])
@@ -120,7 +120,7 @@ def draw_grid(path: Path, rows: list[dict[str, Any]], colour: str) -> None:
             fig.text(0.05, y0 + 0.5 * ph / H, f"error: {r.get('error')}"[:120], fontsize=7, color="#c00000")
             continue
         pic = r["picture"]
-        cam = Camera(np.asarray(pic["toward"], float), np.asarray(pic["up"], float))
+        cam = View(np.asarray(pic["toward"], float), np.asarray(pic["up"], float))
         vals = np.concatenate([p["values"] for p in pic["panels"][1:]] or [np.zeros(1)])
         vmax = float(np.percentile(vals, 99)) if vals.size else 1.0
         norm = colors.Normalize(0.0, vmax if vmax > 0 else 1.0)
