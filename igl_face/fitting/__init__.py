@@ -7,6 +7,7 @@
 - ``state``: ``FitState``, ``FitCache``; ``stages``: the stage base classes (one per kind)
 - ``outline``: the model vertices that can lie on the projected outline
 - ``solvers``: the bounded least-squares (active set) and small SPD solves
+- ``stage_compare``: every combination of fitter stages on the same photos (``fit-compare``)
 - ``texture``: the photo's colours in the model's UV layout (``extract_texture``, ``merge_textures``)
 """
 
