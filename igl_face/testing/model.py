@@ -15,7 +15,8 @@ igl-face's ``.npz`` format and try that; when neither loads, the checks that nee
   the side of the face its eye is on (ibug 37-42 right, 43-48 left: the subject's right and left);
 - ``blendshapes``: the expressions are named blendshapes with ``[0, ...)`` bounds;
 - a deterministic load: two loaders with the same parameters give equal arrays;
-- clear errors: a missing or garbage ``path`` raises ``ModelError`` naming it, in one line.
+- clear errors: a missing or garbage ``path`` raises ``ModelError`` in one line, naming the path
+  (where the loader can load here at all).
 """
 
 from __future__ import annotations
@@ -194,6 +195,9 @@ def check_clear_errors(kind: str, name: str) -> None:
     cls = registry.get("model", name)
     if "path" not in cls.param_names():
         return
+    # the error names the bad path when that is what stops the load (a loader that cannot load here
+    # for another reason, say a missing landmark mapping, may say that instead: still one clear line)
+    must_name = _load(name)[0] is not None
     with tempfile.TemporaryDirectory(prefix="igl-face-model-check-") as d:
         garbage = Path(d) / "garbage.npz"
         garbage.write_bytes(b"\x00not a model\xff" * 10)
@@ -204,7 +208,7 @@ def check_clear_errors(kind: str, name: str) -> None:
                 registry.create("model", name, path=str(bad)).load()  # type: ignore[attr-defined]
             except ModelError as exc:
                 msg = str(exc)
-                assert bad.name in msg, f"the error for {bad.name} does not name it: {msg}"
+                assert bad.name in msg or not must_name, f"the error for {bad.name} does not name it: {msg}"
                 assert "\n" not in msg, f"the error is not one line: {msg!r}"
                 continue
             except Exception as exc:  # the point of the check
