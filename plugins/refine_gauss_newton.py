@@ -21,7 +21,7 @@ import numpy as np
 
 from igl_face.errors import FitError
 from igl_face.fitting.camera import Camera
-from igl_face.fitting.solvers import bounded_least_squares, spd_solve
+from igl_face.fitting.solvers import bounded_least_squares, levenberg_marquardt, spd_solve
 from igl_face.fitting.stages import RefineStage
 from igl_face.fitting.state import DEFAULT_NOISE, NOISE_SCHEMA, FitState, fit_cache, noise_pixels
 from igl_face.mesh.transform import rotation_vector_matrix
@@ -160,43 +160,45 @@ class GaussNewton(RefineStage):
         def energy_of(r: np.ndarray, x: np.ndarray) -> float:
             return float(ww @ (r * r).sum(1) + (prior * x) @ x)
 
-        sq, proj, r = residual(x, R, s, t)
-        energy = energy_of(r, x)
-        mu = 0.0
-        steps = 0
-        done = False
-        need = True
+        cur = [x, R, s, t, *residual(x, R, s, t)]  # the current point: x, R, s, t, sq, proj, r
+        pending: list = []
         H = np.empty((n, n))
         g = np.empty(n)
-        for _ in range(self.max_steps):
-            steps += 1
-            if need:
-                M = s * (R[:2] * _FLIP_COL)
-                Hcc = ((M.T @ M).ravel() @ Gv).reshape(c, c)
-                if Co.size:
-                    Jo = (np.matmul(M, Co) * so).reshape(-1, c)
-                    Hcc += Jo.T @ Jo
-                Jp[:, :, :3] = (sq @ _ROT_JAC).reshape(k, 2, 3)
-                Jp[:, :, 3] = proj - t
-                Jw = Jp * ww[:, None, None]
-                rw = r * ww[:, None]
-                Jf = Jp.reshape(2 * k, 6)
-                Hcc.flat[:: c + 1] += prior
-                Hcp = Cf.T @ np.matmul(M.T, Jw).reshape(3 * k, 6)
-                # unknowns ordered [identity, pose, expression]: the unbounded ones first
-                H[:p, :p] = Hcc[:p, :p]
-                H[:p, p6:] = Hcc[:p, p:]
-                H[p6:, p6:] = Hcc[p:, p:]
-                H[:p, p:p6] = Hcp[:p]
-                H[p6:, p:p6] = Hcp[p:]
-                H[p:p6, p:p6] = Jw.reshape(2 * k, 6).T @ Jf
-                H[p:, :p] = H[:p, p:].T
-                H[p:p6, p6:] = H[p6:, p:p6].T
-                gc = Cf.T @ (rw @ M).ravel() + prior * x
-                g[:p] = gc[:p]
-                g[p6:] = gc[p:]
-                g[p:p6] = Jf.T @ rw.ravel()
-                need = False
+        lin = [False]  # whether H, g are the normal equations at the current point
+
+        def linearise() -> None:
+            x, R, s, t, sq, proj, r = cur
+            M = s * (R[:2] * _FLIP_COL)
+            Hcc = ((M.T @ M).ravel() @ Gv).reshape(c, c)
+            if Co.size:
+                Jo = (np.matmul(M, Co) * so).reshape(-1, c)
+                Hcc += Jo.T @ Jo
+            Jp[:, :, :3] = (sq @ _ROT_JAC).reshape(k, 2, 3)
+            Jp[:, :, 3] = proj - t
+            Jw = Jp * ww[:, None, None]
+            rw = r * ww[:, None]
+            Jf = Jp.reshape(2 * k, 6)
+            Hcc.flat[:: c + 1] += prior
+            Hcp = Cf.T @ np.matmul(M.T, Jw).reshape(3 * k, 6)
+            # unknowns ordered [identity, pose, expression]: the unbounded ones first
+            H[:p, :p] = Hcc[:p, :p]
+            H[:p, p6:] = Hcc[:p, p:]
+            H[p6:, p6:] = Hcc[p:, p:]
+            H[:p, p:p6] = Hcp[:p]
+            H[p6:, p:p6] = Hcp[p:]
+            H[p:p6, p:p6] = Jw.reshape(2 * k, 6).T @ Jf
+            H[p:, :p] = H[:p, p:].T
+            H[p:p6, p6:] = H[p6:, p:p6].T
+            gc = Cf.T @ (rw @ M).ravel() + prior * x
+            g[:p] = gc[:p]
+            g[p6:] = gc[p:]
+            g[p:p6] = Jf.T @ rw.ravel()
+            lin[0] = True
+
+        def propose(mu: float) -> float:
+            if not lin[0]:
+                linearise()
+            x, R, s, t = cur[:4]
             Hd = H
             if mu > 0.0:
                 Hd = H.copy()
@@ -207,20 +209,16 @@ class GaussNewton(RefineStage):
             R1 = rotation_vector_matrix(dw[:3]) @ R
             s1 = s * math.exp(dw[3])
             t1 = t + d[p + 4 : p6]
-            sq1, proj1, r1 = residual(x1, R1, s1, t1)
-            new_energy = energy_of(r1, x1)
-            if new_energy <= energy:
-                done = energy - new_energy <= self.tolerance * energy
-                x, R, s, t, sq, proj, r = x1, R1, s1, t1, sq1, proj1, r1
-                energy = new_energy
-                mu = mu / 10.0 if mu > 1e-6 else 0.0
-                need = True
-                if done:
-                    break
-            else:
-                mu = 1e-3 if mu == 0.0 else mu * 10.0
-                if mu > 1e6:
-                    break
+            pending[:] = [x1, R1, s1, t1, *residual(x1, R1, s1, t1)]
+            return energy_of(pending[6], x1)
+
+        def accept() -> None:
+            cur[:] = pending
+            lin[0] = False
+
+        energy, steps, done = levenberg_marquardt(energy_of(cur[6], cur[0]), propose, accept,
+                                                  self.max_steps, self.tolerance)
+        x, R, s, t = cur[:4]
         diag = {**st.diagnostics, "refine_steps": steps, "energy": energy,
                 "refine_converged": bool(done)}
         return st.replace(camera=Camera(s, R, t), identity=x[:p], expression=x[p:], diagnostics=diag)
@@ -292,14 +290,14 @@ class GaussNewton(RefineStage):
             H[np.diag_indices(n)] += prior
             return H, g
 
-        a = states[0].identity.copy()
-        energy = energy_of(a)
-        mu = 0.0
-        steps = 0
-        done = False
-        H, g = normal_equations(a)
-        for _ in range(self.max_steps):
-            steps += 1
+        cur = [states[0].identity.copy()]
+        lin: list = []  # the normal equations at the current point, once made
+        saved: list = []
+
+        def propose(mu: float) -> float:
+            if not lin:
+                lin.extend(normal_equations(cur[0]))
+            H, g = lin
             Hd = H.copy()
             Hd[np.diag_indices(n)] += mu * (np.diag(H) + 1e-9)
             if bounded and q:
@@ -313,30 +311,30 @@ class GaussNewton(RefineStage):
                 d[perm] = dp
             else:
                 d = -np.linalg.solve(Hd, g)
-            saved = (a, [(v.cam, v.e) for v in views])
-            a = a + d[:p]
+            saved[:] = [(v.cam, v.e) for v in views]
+            a = cur[0] + d[:p]
+            cur.append(a)
             try:
                 for o, v in zip(offsets[:-1], views, strict=False):
                     v.cam = v.cam.updated(d[o : o + v.npose])
                     if q:
                         v.e = np.clip(v.e + d[o + v.npose : o + v.npose + q], lo, hi)
-                new_energy = energy_of(a)
+                return energy_of(a)
             except FitError:  # the step left a camera invalid (a point behind a pinhole camera)
-                new_energy = math.inf
-            if new_energy <= energy:
-                done = energy - new_energy <= self.tolerance * energy
-                energy = new_energy
-                mu = mu / 10.0 if mu > 1e-6 else 0.0
-                if done:
-                    break
-                H, g = normal_equations(a)
-            else:
-                a = saved[0]
-                for v, (cam, e) in zip(views, saved[1], strict=False):
-                    v.cam, v.e = cam, e
-                mu = 1e-3 if mu == 0.0 else mu * 10.0
-                if mu > 1e6:
-                    break
+                return math.inf
+
+        def accept() -> None:
+            cur[:] = [cur[-1]]
+            lin.clear()
+
+        def reject() -> None:
+            cur[:] = [cur[0]]
+            for v, (cam, e) in zip(views, saved, strict=False):
+                v.cam, v.e = cam, e
+
+        energy, steps, done = levenberg_marquardt(energy_of(cur[0]), propose, accept, self.max_steps,
+                                                  self.tolerance, reject)
+        a = cur[0]
         out = []
         for st, v in zip(states, views, strict=False):
             diag = {**st.diagnostics, "refine_steps": steps, "energy": energy,

@@ -7,6 +7,7 @@ of the MAP energy for fixed cameras, which the stages then solve with these.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from scipy.linalg.lapack import dposv as _posv
@@ -127,6 +128,47 @@ def spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     if info != 0:
         return np.linalg.solve(A, b)
     return x
+
+
+def levenberg_marquardt(
+    energy: float,
+    propose: Callable[[float], float],
+    accept: Callable[[], None],
+    max_steps: int,
+    tolerance: float,
+    reject: Callable[[], None] | None = None,
+) -> tuple[float, int, bool]:
+    """The Levenberg-Marquardt loop: damping, acceptance and stopping, for any Gauss-Newton step.
+
+    ``propose(mu)`` makes the step from the current point with the normal equations damped by
+    ``mu`` (``H + mu diag(H)``) and returns its energy (``inf`` when the step leaves the domain);
+    ``accept()`` moves to the proposed point, ``reject()`` (if given) drops it. A step that lowers
+    the energy is taken and the damping relaxed (to none below 1e-6); one that does not is dropped
+    and the damping raised (from 1e-3, tenfold, up to 1e6). Stops after ``max_steps`` proposals, when the damping runs
+    out, or when an accepted step lowers the energy by at most ``tolerance`` of it (converged).
+
+    Returns ``(energy, steps, converged)``.
+    """
+    mu = 0.0
+    steps = 0
+    done = False
+    for _ in range(max_steps):
+        steps += 1
+        new_energy = propose(mu)
+        if new_energy <= energy:
+            done = energy - new_energy <= tolerance * energy
+            energy = new_energy
+            accept()
+            mu = mu / 10.0 if mu > 1e-6 else 0.0
+            if done:
+                break
+        else:
+            if reject is not None:
+                reject()
+            mu = 1e-3 if mu == 0.0 else mu * 10.0
+            if mu > 1e6:
+                break
+    return energy, steps, done
 
 
 def coefficient_system(state: FitState, block: str, sigma: float) -> tuple[np.ndarray, np.ndarray]:
