@@ -144,8 +144,9 @@ def levenberg_marquardt(
     ``mu`` (``H + mu diag(H)``) and returns its energy (``inf`` when the step leaves the domain);
     ``accept()`` moves to the proposed point, ``reject()`` (if given) drops it. A step that lowers
     the energy is taken and the damping relaxed (to none below 1e-6); one that does not is dropped
-    and the damping raised (from 1e-3, tenfold, up to 1e6). Stops after ``max_steps`` proposals, when the damping runs
-    out, or when an accepted step lowers the energy by at most ``tolerance`` of it (converged).
+    and the damping raised (from 1e-3, tenfold, up to 1e6). Stops after ``max_steps`` proposals,
+    when the damping runs out, or when an accepted step lowers the energy by at most ``tolerance``
+    of it (converged).
 
     Returns ``(energy, steps, converged)``.
     """
