@@ -36,6 +36,8 @@ _LAZY = {
     "load_landmarks": "igl_face.fitting.landmarks",
     "fit": "igl_face.fitting.api",
     "fit_multi": "igl_face.fitting.api",
+    "fit_batch": "igl_face.fitting.batch_fit",
+    "BatchFitResult": "igl_face.fitting.batch_result",
     "FitResult": "igl_face.fitting.result",
     "compare": "igl_face.deform.compare",
     "swap_mouth": "igl_face.apps.mouth",

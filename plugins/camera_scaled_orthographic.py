@@ -8,6 +8,15 @@ Geometry, 2nd ed., Alg. 7.2) with the orthogonality constraint imposed afterward
 
 from __future__ import annotations
 
+import numpy as np
+
+from igl_face.fitting.batch_algebra import (
+    NotVectorisable,
+    Slots,
+    batch_affine_camera,
+    batch_nearest_scaled_rotation,
+)
+from igl_face.fitting.batch_state import BatchCamera, BatchState
 from igl_face.fitting.camera import FLIP, Camera, affine_camera, nearest_scaled_rotation
 from igl_face.fitting.stages import CameraStage
 from igl_face.fitting.state import FitState, fit_cache
@@ -40,3 +49,34 @@ class ScaledOrthographic(CameraStage):
         else:
             t = (w @ (L - s * P @ (FLIP @ R[:2]).T)) / w.sum()
         return state.replace(camera=Camera(s, R, t))
+
+    def run_batch(self, batch: BatchState) -> BatchState:
+        """``run`` on every face at once (stacked normal equations, closed-form polar factors)."""
+        try:
+            sl = Slots(batch)
+        except NotVectorisable:
+            return super().run_batch(batch)
+        Pf, Pc = sl.points(batch.identity, batch.expression)
+        P = np.concatenate([Pf, Pc], axis=1)
+        L = np.concatenate([sl.L_f, sl.L_c], axis=1)
+        w = np.concatenate([sl.w_f, sl.w_c], axis=1)
+        A, t, ok = batch_affine_camera(P, L, w)
+        s, R = batch_nearest_scaled_rotation(A)
+        FR = FLIP @ R[:, :2]  # (B,2,3)
+        wsum = w.sum(1)
+        if self.refit_scale:
+            sw = w / wsum[:, None]
+            pc = np.matmul(sw[:, None], P)[:, 0]
+            lc = np.matmul(sw[:, None], L)[:, 0]
+            Q = np.matmul(P - pc[:, None], FR.transpose(0, 2, 1))
+            num = np.einsum("bk,bk->b", sw, ((L - lc[:, None]) * Q).sum(2))
+            den = np.einsum("bk,bk->b", sw, (Q * Q).sum(2))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                s = np.maximum(num / den, 1e-12)
+            t = lc - s[:, None] * np.matmul(FR, pc[:, :, None])[..., 0]
+        else:
+            proj = s[:, None, None] * np.matmul(P, FR.transpose(0, 2, 1))
+            t = np.matmul(w[:, None], L - proj)[:, 0] / wsum[:, None]
+        ok &= np.isfinite(s) & np.isfinite(R).all(axis=(1, 2)) & np.isfinite(t).all(1)
+        out = batch.replace(camera=BatchCamera(s, R, t))
+        return out.with_errors(~ok, "camera: the correspondences do not determine a camera")

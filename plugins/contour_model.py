@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from igl_face.errors import PluginError
+from igl_face.fitting.batch_algebra import batch_points
+from igl_face.fitting.batch_state import BatchState
 from igl_face.fitting.model import CONTOUR_LEFT, CONTOUR_RIGHT
 from igl_face.fitting.outline import contour_landmarks
 from igl_face.fitting.stages import ContourStage
@@ -32,11 +34,14 @@ class ModelContour(ContourStage):
         self.frontal = frontal
         self.weight = weight
 
-    def run(self, state: FitState) -> FitState:
+    def _check(self) -> None:
         if self.sides not in ("yaw", "both"):
             raise PluginError(
                 f"contour plugin 'model-contour': sides must be 'yaw' or 'both', not {self.sides!r}"
             )
+
+    def run(self, state: FitState) -> FitState:
+        self._check()
         cache = fit_cache(state.model)
         c = contour_landmarks()
         corr = state.correspondences.copy()
@@ -61,3 +66,30 @@ class ModelContour(ContourStage):
         return state.replace(
             correspondences=corr, weights=w, diagnostics={"contour": self.name, "yaw": yaw}
         )
+
+    def run_batch(self, batch: BatchState) -> BatchState:
+        """``run`` on every face at once: each side's candidates projected for the whole batch,
+        the nearest one per landmark by ``argmin`` over a ``(B,8,c)`` distance array."""
+        self._check()
+        cache = fit_cache(batch.model)
+        c = contour_landmarks()
+        corr = batch.correspondences.copy()
+        w = batch.weights.copy()
+        corr[:, c], w[:, c] = -1, 0.0
+        if batch.camera is None:
+            return batch.replace(correspondences=corr, weights=w)
+        yaw = batch.camera.yaw
+        both = self.sides == "both"
+        front = np.abs(yaw) < self.frontal
+        for lms, rows, use in ((CONTOUR_RIGHT, cache.contour_right, both | front | (yaw >= 0)),
+                               (CONTOUR_LEFT, cache.contour_left, both | front | (yaw < 0))):
+            have = np.isfinite(batch.landmarks[:, lms, 0]) & use[:, None]
+            if not (have.any() and rows.size):
+                continue
+            xy = batch.camera.project(batch_points(cache, rows, batch.identity, batch.expression))
+            d = ((batch.landmarks[:, lms, None, :] - xy[:, None]) ** 2).sum(-1)
+            best = cache.vertices[rows[np.argmin(np.nan_to_num(d, nan=np.inf), axis=2)]]
+            corr[:, lms] = np.where(have, best, corr[:, lms])
+            w[:, lms] = np.where(have, self.weight, w[:, lms])
+        names = np.full(len(batch), self.name, object)
+        return batch.replace(correspondences=corr, weights=w, diagnostics={"contour": names, "yaw": yaw})

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import numpy as np
+
+from igl_face.fitting.batch_state import BatchState
 from igl_face.fitting.outline import contour_landmarks
 from igl_face.fitting.stages import ContourStage
 from igl_face.fitting.state import FitState
@@ -22,3 +25,13 @@ class NoContour(ContourStage):
         corr[c] = -1
         w[c] = 0.0
         return state.replace(correspondences=corr, weights=w, diagnostics={"contour": "none"})
+
+    def run_batch(self, batch: BatchState) -> BatchState:
+        """``run`` on every face at once."""
+        c = contour_landmarks()
+        corr = batch.correspondences.copy()
+        w = batch.weights.copy()
+        corr[:, c] = -1
+        w[:, c] = 0.0
+        return batch.replace(correspondences=corr, weights=w,
+                             diagnostics={"contour": np.full(len(batch), "none", object)})

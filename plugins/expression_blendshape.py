@@ -9,6 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from igl_face.fitting.batch_algebra import (
+    NotVectorisable,
+    Slots,
+    batch_bounded_least_squares,
+    batch_coefficient_system,
+    batch_noise_pixels,
+)
+from igl_face.fitting.batch_state import BatchState
 from igl_face.fitting.solvers import bounded_least_squares, coefficient_system
 from igl_face.fitting.stages import ExpressionStage
 from igl_face.fitting.state import DEFAULT_NOISE, FitState, noise_pixels
@@ -37,3 +45,19 @@ class Blendshapes(ExpressionStage):
         lo, hi = model.expression_bounds[:, 0], model.expression_bounds[:, 1]
         e = bounded_least_squares(H, g, lo, hi, state.expression)
         return state.replace(expression=e)
+
+    def run_batch(self, batch: BatchState) -> BatchState:
+        """``run`` on every face at once (stacked normal equations, a batched active set)."""
+        model = batch.model
+        q = model.n_expression
+        if q == 0:
+            return batch
+        try:
+            sl = Slots(batch)
+        except NotVectorisable:
+            return super().run_batch(batch)
+        H, g = batch_coefficient_system(batch, sl, "expression",
+                                        batch_noise_pixels(batch, self.noise, self.noise_px))
+        H = H + self.regularisation * np.eye(q)
+        lo, hi = model.expression_bounds[:, 0], model.expression_bounds[:, 1]
+        return batch.replace(expression=batch_bounded_least_squares(H, g, lo, hi, batch.expression))

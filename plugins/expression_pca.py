@@ -4,6 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from igl_face.fitting.batch_algebra import (
+    NotVectorisable,
+    Slots,
+    batch_coefficient_system,
+    batch_noise_pixels,
+    batch_solve,
+)
+from igl_face.fitting.batch_state import BatchState
 from igl_face.fitting.solvers import coefficient_system
 from igl_face.fitting.stages import ExpressionStage
 from igl_face.fitting.state import DEFAULT_NOISE, FitState, noise_pixels
@@ -25,3 +33,16 @@ class PCAExpression(ExpressionStage):
             return state
         H, g = coefficient_system(state, "expression", noise_pixels(state, self.noise, self.noise_px))
         return state.replace(expression=np.linalg.solve(H + np.eye(q), g))
+
+    def run_batch(self, batch: BatchState) -> BatchState:
+        """``run`` on every face at once (stacked normal equations, batched solves)."""
+        q = batch.model.n_expression
+        if q == 0:
+            return batch
+        try:
+            sl = Slots(batch)
+        except NotVectorisable:
+            return super().run_batch(batch)
+        H, g = batch_coefficient_system(batch, sl, "expression",
+                                        batch_noise_pixels(batch, self.noise, self.noise_px))
+        return batch.replace(expression=batch_solve(H + np.eye(q), g))

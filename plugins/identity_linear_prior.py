@@ -12,6 +12,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from igl_face.fitting.batch_algebra import (
+    NotVectorisable,
+    Slots,
+    batch_coefficient_system,
+    batch_noise_pixels,
+    batch_solve,
+)
+from igl_face.fitting.batch_state import BatchState
 from igl_face.fitting.solvers import coefficient_system
 from igl_face.fitting.stages import IdentityStage
 from igl_face.fitting.state import DEFAULT_NOISE, FitState, noise_pixels
@@ -42,3 +50,15 @@ class LinearPrior(IdentityStage):
             g += gv
         a = np.linalg.solve(H, g)
         return tuple(s.replace(identity=a) for s in states)
+
+    def run_batch(self, batch: BatchState) -> BatchState:
+        """``run`` on every face at once, each face its own person (the fixed landmarks' Hessian
+        from the memoised Gram tensor of their missing-landmark pattern, batched solves)."""
+        try:
+            sl = Slots(batch)
+        except NotVectorisable:
+            return super().run_batch(batch)
+        p = batch.model.n_identity
+        H, g = batch_coefficient_system(batch, sl, "identity",
+                                        batch_noise_pixels(batch, self.noise, self.noise_px))
+        return batch.replace(identity=batch_solve(H + np.eye(p), g))

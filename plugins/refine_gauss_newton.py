@@ -16,6 +16,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from igl_face.fitting.batch_algebra import NotVectorisable
+from igl_face.fitting.batch_refine import gauss_newton_batch
+from igl_face.fitting.batch_state import BatchState
 from igl_face.fitting.camera import Camera, nearest_scaled_rotation
 from igl_face.fitting.solvers import bounded_least_squares, spd_solve
 from igl_face.fitting.stages import RefineStage
@@ -126,6 +129,18 @@ class GaussNewton(RefineStage):
         if len(states) == 1 and states[0].camera.affine is None:
             return (self._run_single(states[0]),)
         return self._run_numpy(states)
+
+    def run_batch(self, batch: BatchState) -> BatchState:
+        """``run`` on every face at once, each face one view (scaled orthographic cameras; affine
+        ones take the loop over faces)."""
+        if batch.camera is None or batch.camera.affine is not None:
+            return super().run_batch(batch)
+        try:
+            return gauss_newton_batch(
+                batch, max_steps=self.max_steps, tolerance=self.tolerance, noise=self.noise,
+                noise_px=self.noise_px, blendshape_regularisation=self.blendshape_regularisation)
+        except NotVectorisable:
+            return super().run_batch(batch)
 
     def _run_single(self, st: FitState) -> FitState:
         """One scaled-orthographic view: the same iteration as ``_run_numpy`` with the coefficient

@@ -1,6 +1,9 @@
 """Fitting a morphable face model to 2D landmarks, and the pieces the fitter stages share.
 
 - ``api``: ``fit`` (one photo) and ``fit_multi`` (several photos of one person)
+- ``batch_fit``: ``fit_batch`` (many independent faces, vectorised); ``batch_result``:
+  ``BatchFitResult``; ``batch_state``: ``BatchState`` (the stages' batched form);
+  ``batch_algebra``, ``batch_refine``: the vectorised primitives and Gauss-Newton
 - ``result``: ``FitResult``, ``MultiFitResult``; ``driver``: ``Fitter`` (orders the stages, stops)
 - ``model``: ``MorphableModel``, ``ModelInstance``, ``ModelLoader``; ``model_io``: load, cache, fetch
 - ``camera``: the fitted camera and its estimation primitives; ``landmarks``: ibug-68, readers
@@ -17,6 +20,9 @@ from typing import Any
 _LAZY = {
     "fit": "igl_face.fitting.api",
     "fit_multi": "igl_face.fitting.api",
+    "fit_batch": "igl_face.fitting.batch_fit",
+    "BatchFitResult": "igl_face.fitting.batch_result",
+    "BatchState": "igl_face.fitting.batch_state",
     "FitResult": "igl_face.fitting.result",
     "MultiFitResult": "igl_face.fitting.result",
     "Fitter": "igl_face.fitting.driver",
