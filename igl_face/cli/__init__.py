@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "igl_face.cli.fit",
     "igl_face.cli.model",
     "igl_face.cli.apps",
+    "igl_face.cli.batch",
 )
 
 

@@ -395,3 +395,13 @@ def batch_coefficient_system(batch: BatchState, slots: Slots, block: str,
     else:
         Hf = gram_product(left_multiply(M, Bf4), slots.w_f / s2[:, None])
     return Hf + Hc, g
+
+
+def rotation_from_quaternion(qv: np.ndarray) -> np.ndarray:
+    """``(B,3,3)`` rotations of unit quaternions ``qv (B,4)`` ``(w, x, y, z)``."""
+    w, x, y, z = (qv / np.linalg.norm(qv, axis=1, keepdims=True)).T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], 1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], 1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], 1),
+    ], 1)

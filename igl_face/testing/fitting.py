@@ -165,3 +165,38 @@ def check_refine_does_not_increase_residual(kind: str, name: str) -> None:
     assert isinstance(out, tuple) and len(out) == 1 and isinstance(out[0].camera, Camera)
     assert _same(before, start), "modified its input state"
     assert _rms(out[0]) < _rms(start), "did not reduce the residual"
+
+
+def synthetic_faces(model: MorphableModel, n: int, *, noise_px: float = 3.0, seed: int = 0,
+                    image_size: tuple[int, int] = (640, 480)) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                        np.ndarray]:
+    """``n`` random faces of ``model`` seen by random cameras, as 68 landmarks with pixel noise.
+
+    Identities from the prior, blendshape weights ``|N(0, 0.3)|`` (PCA: ``N(0, 0.5)``), yaw within
+    40 degrees, pitch 20, roll 15, the face about 200 px wide in a ``image_size`` image; the mapped
+    landmarks are their vertices' projections, each outline landmark the projection of one of
+    its side's contour vertices (alternating along the side). Returns ``landmarks (n,68,2)``,
+    ``image_sizes (n,2)``, ``identity (n,p)`` and ``expression (n,q)``, deterministic in ``seed``.
+    """
+    rng = np.random.default_rng(seed)
+    p, q = model.n_identity, model.n_expression
+    a = rng.standard_normal((n, p))
+    blend = model.expression_kind == "blendshapes"
+    e = np.abs(rng.normal(0, 0.3, (n, q))) if blend else rng.normal(0, 0.5, (n, q))
+    width = float(np.ptp(model.mean[:, 0])) or 1.0
+    L = np.full((n, 68, 2), np.nan)
+    mk = np.flatnonzero(model.landmark_vertices >= 0)
+    out = contour_landmarks()
+    w, h = image_size
+    for i in range(n):
+        cam = Camera(rng.uniform(150, 250) / width,
+                     rotation_from_euler(rng.uniform(-40, 40), rng.uniform(-20, 20), rng.uniform(-15, 15)),
+                     [w / 2 + rng.uniform(-40, 40), h / 2 + rng.uniform(-40, 40)])
+        V = model.shape(a[i], e[i])
+        L[i, mk] = cam.project(V[model.landmark_vertices[mk]])
+        for j in out:
+            side = model.contour_right if j < 8 else model.contour_left
+            if side.size:
+                L[i, j] = cam.project(V[side[(j % 9) * side.size // 9]][None])[0]
+    L += rng.normal(0, noise_px, L.shape)
+    return L, np.tile(np.array(image_size, np.int64), (n, 1)), a, e

@@ -1,0 +1,195 @@
+"""One chunk of a batch: read its files, fit its faces, return its rows as an Arrow table.
+
+``fit_chunk(task)`` is what a Dask worker runs. It reads the chunk's landmark files (unless the
+driver shipped the arrays: ``--ship-landmarks``) and the image sizes from the image headers,
+fits every face with ``fit_batch`` (or each subject's photos jointly with ``fit_multi``), writes
+the meshes if asked, and returns one row per input in the schema of ``igl_face.batch.schema``. A
+face that cannot be read or fitted becomes a row with its status and message; only a problem of
+the whole job (the model cannot be loaded, a stage name is unknown) raises.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from igl_face.batch.headers import image_size_from_header
+from igl_face.batch.inputs import Rows
+from igl_face.errors import IglFaceError
+
+
+@dataclass(frozen=True)
+class JobConfig:
+    """What every chunk of one run shares: the model, the stages and their parameters."""
+
+    model: str = "sfm"
+    camera: str = "scaled-orthographic"
+    contour: str = "model-contour"
+    expression: str | None = None
+    identity: str = "linear-prior"
+    refine: str | None = "gauss-newton"
+    max_iterations: int = 10
+    tolerance: float = 1e-2
+    noise: float | None = None
+    group_by_subject: bool = False
+    meshes: str | None = None
+
+    def fit_options(self) -> dict[str, Any]:
+        return {"camera": self.camera, "contour": self.contour, "expression": self.expression,
+                "identity": self.identity, "refine": self.refine, "max_iterations": self.max_iterations,
+                "tolerance": self.tolerance, "noise": self.noise}
+
+
+@dataclass
+class ChunkTask:
+    """One chunk: its index, its rows and, with ``--ship-landmarks``, their landmarks (and
+    read errors) read by the driver."""
+
+    index: int
+    rows: Rows
+    config: JobConfig
+    landmarks: np.ndarray | None = None
+    errors: list[str | None] = field(default_factory=list)
+
+
+def read_landmarks(paths: list[str | None]) -> tuple[np.ndarray, list[str | None]]:
+    """``(n,68,2)`` landmarks of the files (NaN where unreadable) and each file's error or None."""
+    from igl_face.fitting.landmarks import load_landmarks
+
+    L = np.full((len(paths), 68, 2), np.nan)
+    err: list[str | None] = [None] * len(paths)
+    for i, p in enumerate(paths):
+        if p is None:
+            err[i] = "no landmark file given"
+            continue
+        try:
+            L[i] = load_landmarks(p)
+        except IglFaceError as exc:
+            err[i] = str(exc)
+    return L, err
+
+
+def _sizes(rows: Rows, err: list[str | None]) -> np.ndarray:
+    n = len(rows["id"])
+    S = np.zeros((n, 2), np.int64)
+    for i in range(n):
+        if err[i] is not None:
+            continue
+        w, h = rows["width"][i], rows["height"][i]
+        if w is not None and h is not None:
+            S[i] = w, h
+            continue
+        img = rows["image"][i]
+        if img is None:
+            err[i] = f"{rows['landmarks'][i]}: no image beside it (and no width, height) for the image size"
+            continue
+        try:
+            S[i] = image_size_from_header(img)
+        except IglFaceError as exc:
+            err[i] = str(exc)
+    return S
+
+
+def fit_chunk(task: ChunkTask) -> Any:
+    """The chunk's rows as a ``pyarrow.Table`` (``igl_face.batch.schema``), one per input row."""
+    from igl_face.batch.schema import result_table
+    from igl_face.fitting.model_io import load_model
+
+    t0 = time.perf_counter()
+    cfg = task.config
+    model = load_model(cfg.model)
+    rows = task.rows
+    if task.landmarks is None:
+        L, err = read_landmarks(rows["landmarks"])
+    else:
+        L, err = task.landmarks, list(task.errors)
+    S = _sizes(rows, err)
+    read = np.array([e is None for e in err], bool)
+    if cfg.group_by_subject:
+        res = _fit_subjects(model, cfg, L, S, rows, read)
+    else:
+        from igl_face.fitting.batch_fit import fit_batch
+
+        res = fit_batch(L, S, model=model, names=[str(i) for i in rows["id"]], **cfg.fit_options())
+    status = np.where(read, res.status, "read-error").astype(object)
+    message = np.where(read, res.message, np.array([e or "" for e in err], object)).astype(object)
+    mesh_files = _write_meshes(cfg, res, rows, status) if cfg.meshes else None
+    seconds = (time.perf_counter() - t0) / max(len(rows["id"]), 1)
+    return result_table(res, rows, status, message, cfg, seconds, mesh_files, chunk=task.index)
+
+
+def _fit_subjects(model: Any, cfg: JobConfig, L: np.ndarray, S: np.ndarray, rows: Rows,
+                  read: np.ndarray) -> Any:
+    """``fit_multi`` per subject (each one's valid photos together), as a ``BatchFitResult``."""
+    from igl_face.fitting.api import fit_multi, initial_state
+    from igl_face.fitting.batch_fit import fit_batch
+
+    # validate every photo and keep the layout of fit_batch's arrays: fit_batch with one
+    # iteration gives the statuses of invalid faces; the joint fits then replace the rest
+    base = fit_batch(L, S, model=model, names=[str(i) for i in rows["id"]],
+                     **{**cfg.fit_options(), "max_iterations": 1})
+    arrays = {k: np.array(v, copy=True) for k, v in base.__dict__.items() if isinstance(v, np.ndarray)}
+    subjects: dict[str, list[int]] = {}
+    for i, s in enumerate(rows["subject"]):
+        subjects.setdefault(str(s), []).append(i)
+    for idx in subjects.values():
+        good = []
+        for i in idx:
+            if not read[i]:
+                continue
+            try:
+                initial_state(L[i], tuple(S[i]), model, name=str(rows["id"][i]))
+                good.append(i)
+            except IglFaceError:
+                pass  # its status is fit_batch's 'invalid'
+        if not good:
+            continue
+        try:
+            m = fit_multi([L[i] for i in good], [tuple(S[i]) for i in good], model=model, **cfg.fit_options())
+        except IglFaceError as exc:
+            for i in good:
+                arrays["status"][i], arrays["message"][i] = "failed", str(exc)
+            continue
+        for i, v in zip(good, m.views, strict=True):
+            _store(arrays, i, v)
+    return type(base)(**{**base.__dict__, **arrays})
+
+
+def _store(arrays: dict[str, np.ndarray], i: int, r: Any) -> None:
+    """Put ``FitResult`` ``r`` into row ``i`` of ``BatchFitResult`` arrays."""
+    cam = r.camera
+    arrays["identity"][i], arrays["expression"][i] = r.identity, r.expression
+    arrays["scale"][i], arrays["rotation"][i], arrays["translation"][i] = cam.scale, cam.rotation, cam.translation
+    if "affine" in arrays and cam.affine is not None:
+        arrays["affine"][i] = cam.affine
+    arrays["correspondences"][i], arrays["projected"][i] = r.correspondences, r.projected
+    arrays["residuals"][i], arrays["rms_residual"][i] = r.residuals, r.rms_residual
+    arrays["iterations"][i], arrays["converged"][i] = r.iterations, r.converged
+    arrays["status"][i] = "ok" if r.converged else "not-converged"
+    arrays["message"][i] = "" if r.converged else f"not converged after {r.iterations} iterations"
+
+
+def _write_meshes(cfg: JobConfig, res: Any, rows: Rows, status: np.ndarray) -> list[str | None]:
+    """Each fitted face's mesh as ``DIR/<id>.ply`` (binary, atomic); the paths, None where no fit."""
+    from igl_face.mesh.io import write
+
+    root = Path(cfg.meshes)
+    out: list[str | None] = []
+    F = res.model.faces
+    for i, fid in enumerate(rows["id"]):
+        if status[i] not in ("ok", "not-converged"):
+            out.append(None)
+            continue
+        rel = Path(str(fid))
+        if rel.is_absolute() or ".." in rel.parts:
+            rel = Path(str(fid).replace("/", "_").replace("\\", "_").lstrip("."))
+        p = root / rel.with_name(rel.name + ".ply")
+        p.parent.mkdir(parents=True, exist_ok=True)
+        write(p, res.vertices(i), F, binary=True)
+        out.append(os.fspath(p))
+    return out
