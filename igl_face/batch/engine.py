@@ -89,8 +89,8 @@ def _progress(total: int | None) -> Any:
                 disable=None, file=sys.stderr, desc="fit-batch")
 
 
-def run_batch(input_path: str, out: str, *, config: JobConfig, chunk: int = 1000, scheduler: str | None = None,
-              workers: int | None = None, ship_landmarks: bool = False,
+def run_batch(input_path: str, out: str, *, config: JobConfig, chunk: int = 1000,
+              scheduler: str | None = None, workers: int | None = None, ship_landmarks: bool = False,
               progress: bool = True) -> dict[str, Any]:
     """Fit every face of ``input_path`` into the results folder ``out``; returns a summary
     (rows, chunks, status counts, seconds, faces per second, peak memory per worker)."""

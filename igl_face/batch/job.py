@@ -164,7 +164,8 @@ def _store(arrays: dict[str, np.ndarray], i: int, r: Any) -> None:
     """Put ``FitResult`` ``r`` into row ``i`` of ``BatchFitResult`` arrays."""
     cam = r.camera
     arrays["identity"][i], arrays["expression"][i] = r.identity, r.expression
-    arrays["scale"][i], arrays["rotation"][i], arrays["translation"][i] = cam.scale, cam.rotation, cam.translation
+    arrays["scale"][i], arrays["rotation"][i] = cam.scale, cam.rotation
+    arrays["translation"][i] = cam.translation
     if "affine" in arrays and cam.affine is not None:
         arrays["affine"][i] = cam.affine
     arrays["correspondences"][i], arrays["projected"][i] = r.correspondences, r.projected

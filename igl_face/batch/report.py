@@ -110,8 +110,9 @@ def _overlays(results: str | os.PathLike[str], folder: Path, d: dict, idx: np.nd
     models: dict[str, Any] = {}
     n = 0
     for rank, i in enumerate(have):
-        row = {c: full[c][int(i)].as_py() for c in ("model", "identity", "expression", "landmarks", "projected",
-                                                     cam_col, "iterations", "converged", "width", "height")}
+        cols = ("model", "identity", "expression", "landmarks", "projected", cam_col, "iterations",
+                "converged", "width", "height")
+        row = {c: full[c][int(i)].as_py() for c in cols}
         try:
             img = read_image(d["image_file"][i])
             name = row["model"]
@@ -123,7 +124,8 @@ def _overlays(results: str | os.PathLike[str], folder: Path, d: dict, idx: np.nd
                 model=models[name], identity=np.array(row["identity"], np.float64),
                 expression=np.array(row["expression"], np.float64), camera=_camera(row[cam_col]),
                 landmarks=np.array(row["landmarks"], np.float64).reshape(68, 2),
-                correspondences=np.full(68, -1), projected=np.array(row["projected"], np.float64).reshape(68, 2),
+                correspondences=np.full(68, -1),
+                projected=np.array(row["projected"], np.float64).reshape(68, 2),
                 residuals=np.full(68, np.nan), iterations=row["iterations"], converged=row["converged"],
                 history=(), image_size=(row["width"], row["height"]))
             safe = re.sub(r"[^A-Za-z0-9._-]+", "_", str(d["id"][i]))[:80]

@@ -22,7 +22,8 @@ iterations             int16                                       fitter iterat
 converged              bool                                        the stopping rule was met
 seconds                float32                                     the chunk's time (reading, fitting,
                                                                    writing) per face
-landmarks              fixed_size_list<float32>[136] (null)        input landmarks x0, y0, x1, ... (NaN: missing)
+landmarks              fixed_size_list<float32>[136] (null)        input landmarks x0, y0, x1, ... (NaN:
+                                                                   missing)
 projected              fixed_size_list<float32>[136] (null)        the fitted model's landmark projections
 mesh_file              string (null)                               with ``--meshes``: the face's PLY mesh
 chunk                  int32                                       the chunk the row was fitted in
@@ -50,7 +51,8 @@ def stages_json(res: Any, cfg: Any) -> str:
     """The stages' names and parameters (``res.stages``) and the stopping rule, as JSON."""
     from igl_face.fitting.result import _json_params
 
-    d = {k: (None if s is None else {"name": s.name, "params": _json_params(s)}) for k, s in res.stages.items()}
+    d: dict[str, Any] = {k: (None if s is None else {"name": s.name, "params": _json_params(s)})
+                         for k, s in res.stages.items()}
     d["max_iterations"] = cfg.max_iterations
     d["tolerance"] = cfg.tolerance
     d["group_by_subject"] = cfg.group_by_subject

@@ -77,7 +77,8 @@ def run_fit_batch(args: argparse.Namespace) -> int:
     counts = ", ".join(f"{k} {v}" for k, v in sorted(s["status"].items()))
     resumed = f", {s['resumed_chunks']} chunks from a previous run" if s["resumed_chunks"] else ""
     print(f"fit-batch: {s['rows']} faces in {s['chunks']} chunks ({counts}){resumed}; "
-          f"{s['seconds']:.1f} s, {s['faces_per_second']:.0f} faces/s on {s['workers']} workers -> {args.out}")
+          f"{s['seconds']:.1f} s, {s['faces_per_second']:.0f} faces/s on {s['workers']} workers "
+          f"-> {args.out}")
     return 0
 
 
