@@ -65,7 +65,7 @@ def initial_batch(landmarks: np.ndarray, image_sizes: Any, model: MorphableModel
             raise LandmarkError(f"fit_batch: image_sizes must be ({B},2) (width, height), got {S.shape}")
         good = np.isfinite(S).all(1) & (S > 0).all(1) & (np.round(S) == S).all(1)
         reject(~good, lambda i: f"{names[i]}: image_size must be positive integers (width, height), "
-               f"got {tuple(S[i].tolist())!r}")
+               f"got {tuple(int(v) if np.isfinite(v) and v == int(v) else float(v) for v in S[i])!r}")
         sizes = np.where(good[:, None], np.nan_to_num(S), 0).astype(np.int64)
     corr0 = fixed_correspondences(model)
     usable = np.isfinite(L[:, :, 0]) & (corr0 >= 0)

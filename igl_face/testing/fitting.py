@@ -12,6 +12,7 @@ import functools
 
 import numpy as np
 
+from igl_face.fitting.batch_state import BatchState
 from igl_face.fitting.camera import Camera, rotation_from_euler
 from igl_face.fitting.model import MorphableModel
 from igl_face.fitting.outline import contour_landmarks
@@ -200,3 +201,67 @@ def synthetic_faces(model: MorphableModel, n: int, *, noise_px: float = 3.0, see
                 L[i, j] = cam.project(V[side[(j % 9) * side.size // 9]][None])[0]
     L += rng.normal(0, noise_px, L.shape)
     return L, np.tile(np.array(image_size, np.int64), (n, 1)), a, e
+
+
+# ---- batched stages ---------------------------------------------------------------------------
+def _batch_case(kind: str, n: int = 12) -> BatchState:
+    """A batch of ``n`` views of known faces, some missing landmarks, prepared for ``kind``:
+    coefficients set (camera), a camera too (contour), correspondences too (the others)."""
+    from igl_face.fitting.api import initial_state
+
+    model = check_model()
+    rng = np.random.default_rng(7)
+    L, S, a, e = synthetic_faces(model, n, noise_px=1.0, seed=11)
+    for i in range(1, n, 3):
+        L[i, rng.choice(np.arange(17, 68), 5, replace=False)] = np.nan
+    states = []
+    for i in range(n):
+        s = initial_state(L[i], tuple(S[i]), model).replace(identity=0.7 * a[i], expression=0.7 * e[i])
+        if kind != "camera":
+            s = registry.create("camera", "scaled-orthographic").run(s)
+        if kind not in ("camera", "contour"):
+            s = registry.create("contour", "model-contour").run(s)
+        states.append(s)
+    return BatchState.from_states(states)
+
+
+def _assert_batches_equal(got: BatchState, want: BatchState, what: str) -> None:
+    def close(x: np.ndarray, y: np.ndarray, field: str) -> None:
+        scale = max(float(np.max(np.abs(y), initial=0.0)), 1.0)
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-9 * scale, err_msg=f"{what}: {field} differs")
+
+    assert len(got) == len(want), f"{what}: {len(got)} faces out of {len(want)}"
+    close(got.identity, want.identity, "identity")
+    close(got.expression, want.expression, "expression")
+    assert np.array_equal(got.correspondences, want.correspondences), f"{what}: correspondences differ"
+    close(got.weights, want.weights, "weights")
+    assert (got.camera is None) == (want.camera is None), f"{what}: camera set in one only"
+    if want.camera is not None:
+        close(got.camera.matrix, want.camera.matrix, "camera matrix")
+        close(got.camera.translation, want.camera.translation, "camera translation")
+    assert np.array_equal(got.failed, want.failed), f"{what}: different faces failed"
+
+
+@check("camera")
+@check("contour")
+@check("expression")
+@check("identity")
+@check("refine")
+def check_batched_equals_loop(kind: str, name: str) -> None:
+    """``run_batch`` on a batch equals ``run`` on each face (to 1e-9 relative), input untouched."""
+    batch = _batch_case(kind)
+    fields = ("identity", "expression", "correspondences", "weights")
+    before = [getattr(batch, f).copy() for f in fields]
+    stage = registry.create(kind, name)
+    got = stage.run_batch(batch)
+    assert isinstance(got, BatchState), "run_batch must return a BatchState"
+    for x, f in zip(before, fields, strict=True):
+        assert np.array_equal(x, getattr(batch, f)), "run_batch modified its input batch"
+    if kind in ("identity", "refine"):
+        singles = [stage.run([batch.state(i)])[0] for i in range(len(batch))]
+    else:
+        singles = [stage.run(batch.state(i)) for i in range(len(batch))]
+    _assert_batches_equal(got, BatchState.from_states(singles), f"{kind} '{name}' batched vs single")
+    sub = stage.run_batch(batch.take(np.array([2, 0])))  # any subset, in any order
+    _assert_batches_equal(sub, BatchState.from_states([singles[2], singles[0]]),
+                          f"{kind} '{name}' on a subset")
