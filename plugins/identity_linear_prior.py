@@ -9,6 +9,7 @@ Morphable Model", PAMI 2013), with every view of one person adding its own term 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import ClassVar
 
 import numpy as np
 
@@ -22,7 +23,8 @@ from igl_face.fitting.batch_algebra import (
 from igl_face.fitting.batch_state import BatchState
 from igl_face.fitting.solvers import coefficient_system
 from igl_face.fitting.stages import IdentityStage
-from igl_face.fitting.state import DEFAULT_NOISE, FitState, noise_pixels
+from igl_face.fitting.state import DEFAULT_NOISE, NOISE_SCHEMA, FitState, noise_pixels
+from igl_face.plugin import Param
 
 
 class LinearPrior(IdentityStage):
@@ -33,6 +35,7 @@ class LinearPrior(IdentityStage):
     """
 
     name = "linear-prior"
+    schema: ClassVar[dict[str, Param]] = dict(NOISE_SCHEMA)
     capabilities = frozenset({"multi_view", "prior"})
 
     def __init__(self, *, noise: float = DEFAULT_NOISE, noise_px: float | None = None) -> None:

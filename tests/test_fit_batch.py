@@ -38,7 +38,7 @@ def _compare(model, L, S, block_size=256, **opts):
             assert res.status[i] in ("invalid", "failed"), (i, res.status[i])
             # the same message as fit's, with the face's name in place of "landmarks"
             assert res.message[i].split(":", 1)[1] == str(exc).split(":", 1)[1]
-            assert np.isnan(res.identity[i]).all() and np.isnan(res.rms_residual[i])
+            assert np.isnan(res.identity[i]).all() and np.isnan(res.rms_residual_px[i])
             with pytest.raises(FitError):
                 res.result(i)
             continue
@@ -48,8 +48,8 @@ def _compare(model, L, S, block_size=256, **opts):
         assert np.abs(got.vertices - want.vertices).max() < 0.01, f"face {i}: vertices differ"
         np.testing.assert_allclose(got.camera.matrix, want.camera.matrix, rtol=1e-7, atol=1e-9)
         np.testing.assert_array_equal(got.correspondences, want.correspondences)
-        assert got.rms_residual == pytest.approx(want.rms_residual, rel=1e-7)
-        assert res.rms_residual[i] == pytest.approx(want.rms_residual, rel=1e-7)
+        assert got.rms_residual_px == pytest.approx(want.rms_residual_px, rel=1e-7)
+        assert res.rms_residual_px[i] == pytest.approx(want.rms_residual_px, rel=1e-7)
     return res
 
 

@@ -169,7 +169,7 @@ def _store(arrays: dict[str, np.ndarray], i: int, r: Any) -> None:
     if "affine" in arrays and cam.affine is not None:
         arrays["affine"][i] = cam.affine
     arrays["correspondences"][i], arrays["projected"][i] = r.correspondences, r.projected
-    arrays["residuals"][i], arrays["rms_residual"][i] = r.residuals, r.rms_residual
+    arrays["residuals"][i], arrays["rms_residual_px"][i] = r.residuals, r.rms_residual_px
     arrays["iterations"][i], arrays["converged"][i] = r.iterations, r.converged
     arrays["status"][i] = "ok" if r.converged else "not-converged"
     arrays["message"][i] = "" if r.converged else f"not converged after {r.iterations} iterations"

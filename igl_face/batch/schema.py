@@ -92,7 +92,7 @@ def result_table(res: Any, rows: Rows, status: np.ndarray, message: np.ndarray, 
     camera = pa.StructArray.from_arrays([v for _, v in cam_fields], names=[k for k, _ in cam_fields],
                                         mask=pa.array(~ok))
     stages = stages_json(res, cfg)
-    rms = np.where(ok, res.rms_residual, np.nan).astype(np.float32)
+    rms = np.where(ok, res.rms_residual_px, np.nan).astype(np.float32)
     cols = {
         "id": pa.array([str(v) for v in rows["id"]], pa.string()),
         "landmarks_file": pa.array(rows["landmarks"], pa.string()),

@@ -10,7 +10,7 @@ at its own iteration; a face whose input is rejected or that a stage cannot fit 
 a message, and never spoils the others::
 
     res = igl_face.fit_batch(landmarks, image_sizes)      # (B,68,2), (B,2)
-    res.identity, res.quaternion, res.rms_residual, res.status
+    res.identity, res.quaternion, res.rms_residual_px, res.status
     res.result(i)                                          # face i as the usual FitResult
 
 The result of each face equals ``fit`` on it (to rounding: about 1e-12 relative).
@@ -29,10 +29,11 @@ from igl_face.fitting.api import _check_model
 from igl_face.fitting.batch_algebra import NotVectorisable, Slots
 from igl_face.fitting.batch_result import BatchFitResult
 from igl_face.fitting.batch_state import BatchState
-from igl_face.fitting.driver import Fitter, StageSpec, _single_thread, make_fitter
+from igl_face.fitting.driver import DEFAULT_STAGES, Fitter, StageSpec, make_fitter
 from igl_face.fitting.model import MorphableModel
 from igl_face.fitting.outline import contour_landmarks, fixed_correspondences
 from igl_face.fitting.state import fit_cache
+from igl_face.threads import single_blas_thread
 
 
 # ---- input ----------------------------------------------------------------------------------
@@ -270,7 +271,7 @@ def _block_result(fitter: Fitter, block: BatchState, msg: np.ndarray, iterations
     return BatchFitResult(
         model=model, identity=ident, expression=expr, scale=scale, rotation=rot, translation=tr,
         affine=affine, landmarks=block.landmarks, image_sizes=block.image_sizes, correspondences=corr,
-        projected=proj, residuals=res, rms_residual=rms, iterations=iters, converged=converged & good,
+        projected=proj, residuals=res, rms_residual_px=rms, iterations=iters, converged=converged & good,
         status=status.astype(str), message=message.astype(str), history_change=h_change, history_rms=h_rms,
         stages=fitter.stages, timings=times,
     )
@@ -281,11 +282,11 @@ def fit_batch(
     image_sizes: Any = None,
     *,
     model: MorphableModel | str | None = None,
-    camera: StageSpec = "scaled-orthographic",
-    contour: StageSpec = "model-contour",
+    camera: StageSpec = DEFAULT_STAGES["camera"],
+    contour: StageSpec = DEFAULT_STAGES["contour"],
     expression: StageSpec = None,
-    identity: StageSpec = "linear-prior",
-    refine: StageSpec = "gauss-newton",
+    identity: StageSpec = DEFAULT_STAGES["identity"],
+    refine: StageSpec = DEFAULT_STAGES["refine"],
     max_iterations: int = 10,
     tolerance: float = 1e-2,
     noise: float | None = None,
@@ -321,7 +322,7 @@ def fit_batch(
     batch, msg = initial_batch(landmarks, image_sizes, model, names)
     fit_cache(model)
     parts = []
-    with _single_thread():
+    with single_blas_thread():
         for lo in range(0, max(len(batch), 1), block_size):
             sel = np.arange(lo, min(lo + block_size, len(batch)))
             block = batch.take(sel)

@@ -34,7 +34,7 @@ class BatchFitResult:
     landmarks : (B,68,2) input pixels (NaN: missing); image_sizes : (B,2) int64 (0: unknown)
     correspondences : (B,68) int64 model vertex per landmark (-1: none)
     projected : (B,68,2), residuals : (B,68) pixels (NaN where unused)
-    rms_residual : (B,) pixels, iterations : (B,) int64, converged : (B,) bool
+    rms_residual_px : (B,) pixels, iterations : (B,) int64, converged : (B,) bool
     status : (B,) str (``STATUSES``), message : (B,) str ('' when ok)
     history_change, history_rms : (B,T) float64 per-iteration coefficient change and rms residual
         (NaN after a face stopped)
@@ -53,7 +53,7 @@ class BatchFitResult:
     correspondences: np.ndarray
     projected: np.ndarray
     residuals: np.ndarray
-    rms_residual: np.ndarray
+    rms_residual_px: np.ndarray
     iterations: np.ndarray
     converged: np.ndarray
     status: np.ndarray
@@ -137,7 +137,7 @@ class BatchFitResult:
 
         cat = {}
         for name in ("identity", "expression", "scale", "rotation", "translation", "landmarks", "image_sizes",
-                     "correspondences", "projected", "residuals", "rms_residual", "iterations", "converged",
+                     "correspondences", "projected", "residuals", "rms_residual_px", "iterations", "converged",
                      "status", "message"):
             cat[name] = np.concatenate([getattr(p, name) for p in parts])
         if all(p.affine is None for p in parts):

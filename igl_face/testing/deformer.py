@@ -27,6 +27,7 @@ from igl_face.deform import Deformer
 from igl_face.deform.handles import Handles
 from igl_face.errors import IglFaceError
 from igl_face.mesh import Mesh
+from igl_face.mesh.transform import axis_angle_matrix
 from igl_face.registry import registry
 from igl_face.testing import check
 
@@ -51,12 +52,6 @@ def tube(n_around: int = 12, n_along: int = 9) -> tuple[np.ndarray, np.ndarray]:
     v3 = v1 + n_around
     F = np.r_[np.c_[v0, v1, v3], np.c_[v0, v3, v2]]
     return V, F
-
-
-def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    u = np.asarray(axis, float) / np.linalg.norm(axis)
-    K = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
 @functools.cache
@@ -123,7 +118,7 @@ def case_for(name: str) -> Case:
     moved = h.targets.copy()
     top = h.groups == 1
     c = moved[top].mean(axis=0)
-    moved[top] = (moved[top] - c) @ _rotation([0.3, 0.2, 1.0], 0.7).T + c + [0.4, -0.2, 0.3]
+    moved[top] = (moved[top] - c) @ axis_angle_matrix([0.3, 0.2, 1.0], 0.7).T + c + [0.4, -0.2, 0.3]
     return Case(mesh, h, moved)
 
 
@@ -182,7 +177,7 @@ def check_deformer_inputs_unchanged(kind: str, name: str) -> None:
     c = case_for(name)
     mesh = c.mesh
     h = c.handles
-    saved = [a.copy() for a in (mesh.V, mesh.F, h.vertices, h.bary, h.targets, h.groups)]
+    saved = [a.copy() for a in (mesh.V, mesh.F, h.vertex_ids, h.bary, h.targets, h.groups)]
     targets = np.array(c.moved, copy=True)
     targets_saved = targets.copy()
     p = _deformer(name).prepare(mesh, h)
@@ -190,7 +185,7 @@ def check_deformer_inputs_unchanged(kind: str, name: str) -> None:
     initial = np.array(X, copy=True)
     initial_saved = initial.copy()
     p.solve(targets, initial=initial)
-    now = (mesh.V, mesh.F, h.vertices, h.bary, h.targets, h.groups)
+    now = (mesh.V, mesh.F, h.vertex_ids, h.bary, h.targets, h.groups)
     for label, a, b in zip(("V", "F", "vertices", "bary", "targets", "groups"), saved, now, strict=True):
         assert np.array_equal(a, b), f"the {label} array was modified"
     assert np.array_equal(targets, targets_saved), "the caller's targets array was modified"
@@ -219,11 +214,11 @@ def check_deformer_rigid_invariance(kind: str, name: str) -> None:
     if "rigid_invariant" not in _caps(name):
         return
     c = case_for(name)
-    R = _rotation([1.0, -2.0, 0.5], 1.1)
+    R = axis_angle_matrix([1.0, -2.0, 0.5], 1.1)
     t = np.array([3.0, -1.0, 2.0])
     X = _deformer(name).prepare(c.mesh, c.handles).solve(c.moved)
     mesh2 = Mesh(c.mesh.V @ R.T + t, c.mesh.F)
-    h2 = Handles(c.handles.vertices, c.handles.bary, c.handles.targets @ R.T + t, None, c.handles.groups)
+    h2 = Handles(c.handles.vertex_ids, c.handles.bary, c.handles.targets @ R.T + t, None, c.handles.groups)
     X2 = _deformer(name).prepare(mesh2, h2).solve(c.moved @ R.T + t)
     err = float(np.abs(X2 - (X @ R.T + t)).max())
     assert err <= RIGID_TOL * c.diag, f"a rigid motion of the inputs changed the result by {err / c.diag:.3g}"
@@ -260,12 +255,12 @@ def check_deformer_surface_handles(kind: str, name: str) -> None:
     F = c.mesh.F
     rng = np.random.default_rng(5)
     fixed = np.flatnonzero(c.handles.groups == 0)
-    used = set(c.handles.vertices[fixed, 0].tolist())
+    used = set(c.handles.vertex_ids[fixed, 0].tolist())
     free_faces = [f for f in range(len(F)) if not used.intersection(F[f].tolist())]
     faces = rng.choice(free_faces, 4, replace=False)
     bary = rng.dirichlet([2.0, 2.0, 2.0], size=4)
     sv = Handles.from_surface_points(F, faces, bary, np.zeros((4, 3)))
-    vertices = np.r_[c.handles.vertices[fixed], sv.vertices]
+    vertices = np.r_[c.handles.vertex_ids[fixed], sv.vertex_ids]
     bb = np.r_[c.handles.bary[fixed], sv.bary]
     rest = Handles(vertices, bb, np.zeros((len(bb), 3)))
     rest = rest.with_targets(rest.points(c.mesh.V))
