@@ -136,9 +136,9 @@ class BatchFitResult:
             return np.pad(a, ((0, 0), (0, T - a.shape[1])), constant_values=np.nan)
 
         cat = {}
-        for name in ("identity", "expression", "scale", "rotation", "translation", "landmarks", "image_sizes",
-                     "correspondences", "projected", "residuals", "rms_residual_px", "iterations", "converged",
-                     "status", "message"):
+        for name in ("identity", "expression", "scale", "rotation", "translation", "landmarks",
+                     "image_sizes", "correspondences", "projected", "residuals", "rms_residual_px",
+                     "iterations", "converged", "status", "message"):
             cat[name] = np.concatenate([getattr(p, name) for p in parts])
         if all(p.affine is None for p in parts):
             affine = None
