@@ -110,12 +110,12 @@ def _overlays(results: str | os.PathLike[str], folder: Path, d: dict, idx: np.nd
     models: dict[str, Any] = {}
     n = 0
     for rank, i in enumerate(have):
-        cols = ("model", "identity", "expression", "landmarks", "projected", cam_col, "iterations",
+        cols = ("model_source", "identity", "expression", "landmarks", "projected", cam_col, "iterations",
                 "converged", "width", "height")
         row = {c: full[c][int(i)].as_py() for c in cols}
         try:
             img = read_image(d["image_file"][i])
-            name = row["model"]
+            name = row["model_source"]
             if name not in models:
                 from igl_face.fitting.model_io import load_model
 

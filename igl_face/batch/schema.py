@@ -12,6 +12,8 @@ status                 string                                      ok, not-conve
                                                                    read-error
 message                string                                      why, for every status but ok
 model                  string                                      the model's name
+model_source           string                                      the model as given: a loader name or a
+                                                                   ``.npz`` path
 stages                 string                                      JSON: each stage kind's plugin name and
                                                                    parameters, and the stopping rule
 identity               fixed_size_list<float32>[p] (null)          identity coefficients (standard deviations)
@@ -103,6 +105,7 @@ def result_table(res: Any, rows: Rows, status: np.ndarray, message: np.ndarray, 
         "status": pa.array([str(s) for s in status], pa.string()),
         "message": pa.array([str(m) for m in message], pa.string()),
         "model": pa.array([res.model.name] * n, pa.string()),
+        "model_source": pa.array([str(cfg.model)] * n, pa.string()),
         "stages": pa.array([stages] * n, pa.string()),
         "identity": _fsl(np.nan_to_num(res.identity), p, ok, np.float32),
         "expression": _fsl(np.nan_to_num(res.expression), q, ok, np.float32),
