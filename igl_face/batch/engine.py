@@ -151,12 +151,13 @@ def run_batch(input_path: str, out: str, *, config: JobConfig, chunk: int = 1000
         peak = _peak_memory(client)
     if bar is not None:
         bar.close()
-    folder.finish(rows_total, n_chunks)
     seconds = time.perf_counter() - t0
     resumed = sum(1 for i in range(n_chunks) if i in done)
-    return {"rows": rows_total, "chunks": n_chunks, "resumed_chunks": resumed, "status": counts,
-            "seconds": seconds, "faces_per_second": rows_total / seconds if seconds > 0 else 0.0,
-            "workers": n_workers, "peak_worker_memory_mb": peak}
+    summary = {"rows": rows_total, "chunks": n_chunks, "resumed_chunks": resumed, "status": counts,
+               "seconds": seconds, "faces_per_second": rows_total / seconds if seconds > 0 else 0.0,
+               "workers": n_workers, "peak_worker_memory_mb": peak}
+    folder.finish(rows_total, n_chunks, summary)
+    return summary
 
 
 def _status_counts(table: Any) -> tuple[list[str], list[int]]:

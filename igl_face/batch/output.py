@@ -40,7 +40,8 @@ class ResultsFolder:
                 old = json.loads(manifest.read_text(encoding="utf-8"))
             except (OSError, ValueError) as exc:
                 raise IglFaceError(f"{manifest}: unreadable run manifest ({exc}); use a new --out") from None
-            old_run = {k: v for k, v in old.items() if k not in ("complete", "rows", "chunks")}
+            old_run = {k: v for k, v in old.items()
+                       if k not in ("complete", "rows", "chunks", "last_invocation")}
             if old_run != self.run:
                 keys = sorted(k for k in set(old_run) | set(self.run) if old_run.get(k) != self.run.get(k))
                 raise IglFaceError(
@@ -75,10 +76,12 @@ class ResultsFolder:
         except OSError as exc:
             raise IglFaceError(f"cannot write {self.part_path(index)}: {exc.strerror or exc}") from None
 
-    def finish(self, rows: int, chunks: int) -> None:
-        write_text(self.path / RUN_FILE,
-                   json.dumps({**self.run, "complete": True, "rows": rows, "chunks": chunks}, indent=1,
-                              sort_keys=True))
+    def finish(self, rows: int, chunks: int, summary: dict[str, Any] | None = None) -> None:
+        """Record the run as complete (``summary``: what this last invocation measured)."""
+        d = {**self.run, "complete": True, "rows": rows, "chunks": chunks}
+        if summary is not None:
+            d["last_invocation"] = summary
+        write_text(self.path / RUN_FILE, json.dumps(d, indent=1, sort_keys=True, default=float))
 
 
 def read_results(path: str | os.PathLike[str], columns: list[str] | None = None) -> Any:
