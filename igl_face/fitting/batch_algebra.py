@@ -340,8 +340,8 @@ class PatternGram:
 def gram_product(J: np.ndarray, w: np.ndarray) -> np.ndarray:
     """``(B,n,n)``: ``sum_k w[b,k] J[b,k]' J[b,k]`` of Jacobians ``J (B,k,2,n)``, ``w (B,k)``."""
     B, k, _, n = J.shape
-    Jw = (J * w[:, :, None, None]).reshape(B, 2 * k, n)
-    return np.matmul(Jw.transpose(0, 2, 1), J.reshape(B, 2 * k, n))
+    JwT = np.ascontiguousarray((J * w[:, :, None, None]).reshape(B, 2 * k, n).transpose(0, 2, 1))
+    return np.matmul(JwT, J.reshape(B, 2 * k, n))
 
 
 def left_multiply(M: np.ndarray, X: np.ndarray) -> np.ndarray:

@@ -53,6 +53,7 @@ def gauss_newton_batch(batch: BatchState, *, max_steps: int, tolerance: float, n
     mean_f = cache.mean[sl.rows_f]
     Cc = cache.coefficients[sl.rows_c] if m else np.zeros((B, 0, 3, c))  # (B,m,3,c)
     Cc2 = Cc.reshape(B, 3 * m, c)
+    CcT = np.ascontiguousarray(Cc2.transpose(0, 2, 1))  # (B,c,3m)
     mean_c = cache.mean[sl.rows_c] if m else np.zeros((B, 0, 3))
     L = np.concatenate([sl.L_f, sl.L_c], 1)
     ww = np.concatenate([sl.w_f, sl.w_c], 1) / s2[:, None]
@@ -83,7 +84,8 @@ def gauss_newton_batch(batch: BatchState, *, max_steps: int, tolerance: float, n
     def energy_of(f: np.ndarray, r: np.ndarray, x: np.ndarray) -> np.ndarray:
         return np.einsum("bk,bk->b", ww[f], (r * r).sum(2)) + ((prior * x) * x).sum(1)
 
-    def normal_equations(f: np.ndarray) -> None:
+    def normal_equations(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``H (b,n,n)``, ``g (b,n)`` of the faces ``f`` at their current parameters."""
         b = f.size
         Rf, sf, tf, xf = R[f], s[f], t[f], x[f]
         M = sf[:, None, None] * (Rf[:, :2] * _FLIP_ROW[:, None])  # (b,2,3)
@@ -97,7 +99,7 @@ def gauss_newton_batch(batch: BatchState, *, max_steps: int, tolerance: float, n
         Hcc = pg.hessian(f, MtM, sigma[f], explicit).reshape(b, c, c)
         if m:
             Jo = (left_multiply(M, Cc[f]) * so[f]).reshape(b, 2 * m, c)
-            Hcc += np.matmul(Jo.transpose(0, 2, 1), Jo)
+            Hcc += np.matmul(np.ascontiguousarray(Jo.transpose(0, 2, 1)), Jo)
         Jp = np.zeros((b, k, 2, 6))
         Jp[:, :, :, :3] = (sq[f] @ _ROT_JAC).reshape(b, k, 2, 3)
         Jp[:, :, :, 3] = proj[f] - tf[:, None]
@@ -111,27 +113,21 @@ def gauss_newton_batch(batch: BatchState, *, max_steps: int, tolerance: float, n
         Hcp = (Cf2.T @ X[:, :kf].reshape(b, 3 * kf, 6).transpose(1, 0, 2).reshape(3 * kf, 6 * b))
         Hcp = Hcp.reshape(c, b, 6).transpose(1, 0, 2)
         if m:
-            Hcp = Hcp + np.matmul(Cc2[f].transpose(0, 2, 1), X[:, kf:].reshape(b, 3 * m, 6))
+            Hcp = Hcp + np.matmul(CcT[f], X[:, kf:].reshape(b, 3 * m, 6))
+        # unknowns ordered [pose (6), identity (p), expression (q)]: the unbounded ones first
         Hm = np.empty((b, n, n))
-        Hm[:, :p, :p] = Hcc[:, :p, :p]
-        Hm[:, :p, p6:] = Hcc[:, :p, p:]
-        Hm[:, p6:, p6:] = Hcc[:, p:, p:]
-        Hm[:, :p, p:p6] = Hcp[:, :p]
-        Hm[:, p6:, p:p6] = Hcp[:, p:]
+        Hm[:, 6:, 6:] = Hcc
+        Hm[:, 6:, :6] = Hcp
+        Hm[:, :6, 6:] = Hcp.transpose(0, 2, 1)
         Jf = Jp.reshape(b, 2 * k, 6)
-        Hm[:, p:p6, p:p6] = np.matmul(Jw.reshape(b, 2 * k, 6).transpose(0, 2, 1), Jf)
-        Hm[:, p:, :p] = Hm[:, :p, p:].transpose(0, 2, 1)
-        Hm[:, p:p6, p6:] = Hm[:, p6:, p:p6].transpose(0, 2, 1)
+        Hm[:, :6, :6] = np.matmul(np.ascontiguousarray(Jw.reshape(b, 2 * k, 6).transpose(0, 2, 1)), Jf)
         YM = np.matmul(rw, M)  # (b,k,3)
-        gc = (Cf2.T @ YM[:, :kf].reshape(b, 3 * kf).T).T + prior * xf
-        if m:
-            gc += np.matmul(YM[:, kf:].reshape(b, 1, 3 * m), Cc2[f])[:, 0]
         gm = np.empty((b, n))
-        gm[:, :p] = gc[:, :p]
-        gm[:, p6:] = gc[:, p:]
-        gm[:, p:p6] = np.matmul(rw.reshape(b, 1, 2 * k), Jf)[:, 0]
-        H[f] = Hm
-        g[f] = gm
+        gm[:, 6:] = (Cf2.T @ YM[:, :kf].reshape(b, 3 * kf).T).T + prior * xf
+        if m:
+            gm[:, 6:] += np.matmul(YM[:, kf:].reshape(b, 1, 3 * m), Cc2[f])[:, 0]
+        gm[:, :6] = np.matmul(rw.reshape(b, 1, 2 * k), Jf)[:, 0]
+        return Hm, gm
 
     allf = np.arange(B)
     sq, proj, r = residual(allf, x, R, s, t)
@@ -141,27 +137,35 @@ def gauss_newton_batch(batch: BatchState, *, max_steps: int, tolerance: float, n
     done = np.zeros(B, bool)
     need = np.ones(B, bool)
     live = np.ones(B, bool)
+    # H, g of the faces whose last step was rejected (the others' are rebuilt before use)
     H = np.empty((B, n, n))
     g = np.empty((B, n))
+    dg = np.arange(n)
     for _ in range(max_steps):
         f = np.flatnonzero(live)
         if f.size == 0:
             break
         steps[f] += 1
         nf = f[need[f]]
-        if nf.size:
-            normal_equations(nf)
-            need[nf] = False
-        Hd = H[f]
+        if nf.size == f.size:  # every face moved: fresh equations, no copy of stored ones
+            Hd, gd = normal_equations(f)
+            need[f] = False
+        else:
+            if nf.size:
+                H[nf], g[nf] = normal_equations(nf)
+                need[nf] = False
+            Hd, gd = H[f], g[f]
         mf = mu[f]
-        dg = np.arange(n)
-        Hd[:, dg, dg] += mf[:, None] * (Hd[:, dg, dg] + 1e-9)
+        diag = Hd[:, dg, dg]
+        damp = mf > 0.0
+        if damp.any():
+            Hd[:, dg, dg] = diag + mf[:, None] * (diag + 1e-9)
         xf = x[f]
-        d = _bounded_step(Hd, g[f], p6, lo - xf[:, p:], hi - xf[:, p:], bounded)
-        x1 = np.concatenate([xf[:, :p] + d[:, :p], np.clip(xf[:, p:] + d[:, p6:], lo, hi)], 1)
-        R1 = np.matmul(batch_rotation(d[:, p : p + 3]), R[f])
-        s1 = s[f] * np.exp(d[:, p + 3])
-        t1 = t[f] + d[:, p + 4 : p6]
+        d = _bounded_step(Hd, gd, p6, lo - xf[:, p:], hi - xf[:, p:], bounded)
+        x1 = np.concatenate([xf[:, :p] + d[:, 6:p6], np.clip(xf[:, p:] + d[:, p6:], lo, hi)], 1)
+        R1 = np.matmul(batch_rotation(d[:, :3]), R[f])
+        s1 = s[f] * np.exp(d[:, 3])
+        t1 = t[f] + d[:, 4:6]
         sq1, proj1, r1 = residual(f, x1, R1, s1, t1)
         e1 = energy_of(f, r1, x1)
         acc = e1 <= energy[f]
@@ -176,6 +180,10 @@ def gauss_newton_batch(batch: BatchState, *, max_steps: int, tolerance: float, n
             live[a[done[a]]] = False
         rj = f[~acc]
         if rj.size:
+            ri = np.flatnonzero(~acc)
+            Hr = Hd[ri]
+            Hr[:, dg, dg] = diag[ri]  # undamped, for the retry with more damping
+            H[rj], g[rj] = Hr, gd[ri]
             mu[rj] = np.where(mu[rj] == 0.0, 1e-3, mu[rj] * 10.0)
             live[rj[mu[rj] > 1e6]] = False
     diag = {**batch.diagnostics, "refine_steps": steps, "energy": energy, "refine_converged": done}
@@ -194,7 +202,7 @@ def _bounded_step(H: np.ndarray, g: np.ndarray, nu: int, lo: np.ndarray, hi: np.
     Hue = H[:, :nu, nu:]
     X = batch_solve(Huu, np.concatenate([g[:, :nu, None], Hue], 2))
     x0, XC = X[:, :, 0], X[:, :, 1:]
-    HueT = Hue.transpose(0, 2, 1)
+    HueT = np.ascontiguousarray(Hue.transpose(0, 2, 1))
     S = H[:, nu:, nu:] - np.matmul(HueT, XC)
     rr = g[:, nu:] - np.matmul(HueT, x0[:, :, None])[..., 0]
     db = batch_bounded_least_squares(S, -rr, lo, hi, np.zeros(rr.shape))
