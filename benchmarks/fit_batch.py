@@ -1,9 +1,11 @@
 """Batch fitting benchmark: ``igl-face fit-batch`` end to end against eos-py in a process pool.
 
-    IGL_FACE_DATA=/work/shared/data python benchmarks/fit_batch.py [--faces 20000] [--eos-faces 2000]
+    IGL_FACE_DATA=../shared/data python benchmarks/fit_batch.py [--faces 20000] [--eos-faces 1000]
 
 Everything runs in this one invocation, so a busy machine slows every row alike: compare the
-ratios. Prints markdown tables:
+ratios. On a shared machine the wall-clock rate of 2 workers depends on how much of the second
+core the neighbours leave; the fits per worker CPU-second (the workers' own CPU time, summed)
+show the work per fit, which does not. Prints markdown tables:
 
 1. Throughput, end to end as a user runs it: ``igl-face fit-batch MANIFEST --out DIR`` in a fresh
    process (interpreter start, model load, cluster start, reading the landmark files and image
@@ -87,7 +89,7 @@ def cli_run(manifest: Path, out: Path, workers: int, chunk: int) -> dict:
         sys.exit(f"fit-batch failed:\n{r.stderr}")
     info = json.loads((out / "_run.json").read_text())["last_invocation"]
     return {"wall": wall, "rows": info["rows"], "peak": info["peak_worker_memory_mb"],
-            "status": info["status"]}
+            "status": info["status"], "cpu": info["worker_cpu_seconds"]}
 
 
 _EOS = None
@@ -142,17 +144,18 @@ def main() -> None:
     for label, man in (("synthetic", syn), ("3 photos repeated", pho)):
         for workers in (1, 2):
             r = cli_run(man, tmp / f"out-{label[:3]}-{workers}", workers, args.chunk)
-            rows.append((label, f"igl-face fit-batch --workers {workers}", r["rows"], r["wall"], r["peak"]))
+            rows.append((label, f"igl-face fit-batch --workers {workers}", r["rows"], r["wall"], r["peak"],
+                         r["cpu"]))
     mem_quarter = cli_run(quarter, tmp / "out-quarter", 2, args.chunk)
 
     igl_face.fit_batch(L[:64], S[:64], model=model)  # warm
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     inproc = igl_face.fit_batch(L, S, model=model)
-    t_in = time.perf_counter() - t
+    t_in, c_in = time.perf_counter() - t, time.process_time() - c
     m = min(n, 500)
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     singles = [igl_face.fit(L[i], tuple(int(v) for v in S[i]), model=model) for i in range(m)]
-    t_single = (time.perf_counter() - t) * n / m
+    t_single, c_single = (time.perf_counter() - t) * n / m, (time.process_time() - c) * n / m
 
     eos_rows = []
     if args.eos_faces:
@@ -168,21 +171,22 @@ def main() -> None:
         eos_rows.append(("3 photos repeated", eos_label, ne, t_eos_p))
 
     print("## Throughput (end to end from files, start-up included)\n")
-    print("| faces | method | fits | seconds | fits/s | vs 1 worker | peak worker MB |")
-    print("|---|---|---|---|---|---|---|")
+    print("| faces | method | fits | seconds | fits/s | vs 1 worker | fits per worker CPU-second "
+          "| peak worker MB |")
+    print("|---|---|---|---|---|---|---|---|")
     one = {}
-    for label, method, cnt, wall, peak in rows:
+    for label, method, cnt, wall, peak, cpu in rows:
         fps = cnt / wall
         if method.endswith("1"):
             one[label] = fps
         print(f"| {label} | {method} | {cnt} | {wall:.1f} | {fps:.0f} | {fps / one[label]:.2f}x "
-              f"| {peak:.0f} |")
+              f"| {cnt / cpu:.0f} | {peak:.0f} |")
     for label, method, cnt, wall in eos_rows:
-        print(f"| {label} | {method} | {cnt} | {wall:.1f} | {cnt / wall:.0f} | | |")
+        print(f"| {label} | {method} | {cnt} | {wall:.1f} | {cnt / wall:.0f} | | | |")
     print(f"| synthetic | fit_batch in-process (arrays in memory, 1 process) | {n} | {t_in:.1f} | "
-          f"{n / t_in:.0f} | | |")
+          f"{n / t_in:.0f} | | {n / c_in:.0f} | |")
     print(f"| synthetic | fit, one face per call (1 process; {m} faces timed) | {n} | {t_single:.1f} | "
-          f"{n / t_single:.0f} | | |")
+          f"{n / t_single:.0f} | | {n / c_single:.0f} | |")
 
     print("\n## Memory per worker (2 workers, synthetic)\n")
     print("| faces | peak worker MB |")

@@ -142,6 +142,32 @@ def test_fit_batch_folder_and_report(tmp_path, model_file, capsys):
     assert rms[0] == pytest.approx(np.nanmax(want.rms_residual_px), rel=1e-6)
 
 
+def test_fit_batch_group_by_subject(tmp_path, model_file):
+    """Each subject's photos fitted jointly: one row per photo, the subject's identity shared and
+    equal to fit_multi's; a photo that cannot be used leaves its subject's others fitted."""
+    model = check_model()
+    L, S, _, _ = synthetic_faces(model, 9, seed=8)
+    L[4] = np.nan  # subject 1's second photo: nothing to fit
+    for i in range(9):
+        sub = tmp_path / "in" / f"person{i // 3}"
+        sub.mkdir(parents=True, exist_ok=True)
+        save_landmarks(sub / f"photo{i}.pts", L[i])
+        cv2.imwrite(os.fspath(sub / f"photo{i}.png"), np.zeros((480, 640), np.uint8))
+    out = tmp_path / "res"
+    assert _run("fit-batch", tmp_path / "in", "--out", out, "--model", model_file, "--group-by", "subject",
+                "--chunk", 2, "--workers", 1) == 0
+    rows = _check_complete(out, 9)
+    assert rows["person1/photo4"]["status"] == "invalid"
+    for s in range(3):
+        views = [i for i in range(3 * s, 3 * s + 3) if i != 4]
+        want = igl_face.fit_multi([L[i] for i in views], [tuple(int(v) for v in S[i]) for i in views],
+                                  model=model)
+        for i in views:
+            r = rows[f"person{s}/photo{i}"]
+            assert r["subject"] == f"person{s}" and r["status"] in ("ok", "not-converged")
+            np.testing.assert_allclose(r["identity"], want.identity, rtol=1e-5, atol=1e-6)
+
+
 def test_fit_batch_manifest_with_broken_files(tmp_path, manifest, model_file):
     """2,000 rows with broken files: one row per input, the errors as statuses, exit 0."""
     path, L = manifest

@@ -24,7 +24,7 @@ from dataclasses import asdict
 from typing import Any
 
 from igl_face.batch.inputs import InputSource
-from igl_face.batch.job import ChunkTask, JobConfig, fit_chunk, read_landmarks
+from igl_face.batch.job import ChunkTask, JobConfig, fit_chunk, image_sizes, read_landmarks
 from igl_face.batch.output import ResultsFolder
 from igl_face.errors import IglFaceError
 
@@ -139,8 +139,10 @@ def run_batch(input_path: str, out: str, *, config: JobConfig, chunk: int = 1000
                     bar.update(len(rows["id"]))
                 continue
             task = ChunkTask(idx, rows, config)
-            if ship_landmarks:
+            if ship_landmarks:  # the workers then read no file at all
                 task.landmarks, task.errors = read_landmarks(rows["landmarks"])
+                sizes = image_sizes(rows, task.errors)
+                rows["width"], rows["height"] = sizes[:, 0].tolist(), sizes[:, 1].tolist()
             fut = client.submit(fit_chunk, task, key=f"igl-face-chunk-{idx:06d}-{os.getpid()}-{t0}",
                                 pure=False)
             inflight[fut] = idx
@@ -148,14 +150,14 @@ def run_batch(input_path: str, out: str, *, config: JobConfig, chunk: int = 1000
                 collect(wait(list(inflight), return_when="FIRST_COMPLETED").done)
         while inflight:
             collect(wait(list(inflight), return_when="FIRST_COMPLETED").done)
-        peak = _peak_memory(client)
+        peak, cpu = _worker_usage_all(client)
     if bar is not None:
         bar.close()
     seconds = time.perf_counter() - t0
     resumed = sum(1 for i in range(n_chunks) if i in done)
     summary = {"rows": rows_total, "chunks": n_chunks, "resumed_chunks": resumed, "status": counts,
                "seconds": seconds, "faces_per_second": rows_total / seconds if seconds > 0 else 0.0,
-               "workers": n_workers, "peak_worker_memory_mb": peak}
+               "workers": n_workers, "peak_worker_memory_mb": peak, "worker_cpu_seconds": cpu}
     folder.finish(rows_total, n_chunks, summary)
     return summary
 
@@ -177,17 +179,21 @@ def _check_config(config: JobConfig) -> None:
     make_fitter(model, **config.fit_options())
 
 
-def _worker_peak_mb() -> float:
+def _worker_usage() -> tuple[float, float]:
+    """This process's peak resident memory (MB) and CPU seconds (user + system)."""
     import resource
 
-    r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return r / 1024.0 if sys.platform != "darwin" else r / 2**20
+    u = resource.getrusage(resource.RUSAGE_SELF)
+    mb = u.ru_maxrss / 1024.0 if sys.platform != "darwin" else u.ru_maxrss / 2**20
+    return mb, u.ru_utime + u.ru_stime
 
 
-def _peak_memory(client: Any) -> float:
-    """The largest peak resident memory (MB) of the workers."""
+def _worker_usage_all(client: Any) -> tuple[float, float]:
+    """The largest peak memory (MB) of the workers and their CPU seconds in all."""
     try:
-        peaks = client.run(_worker_peak_mb)
+        usage = client.run(_worker_usage)
     except Exception:  # a worker went away while asked: report what is known
-        return float("nan")
-    return max(peaks.values()) if peaks else float("nan")
+        return float("nan"), float("nan")
+    if not usage:
+        return float("nan"), float("nan")
+    return max(u[0] for u in usage.values()), sum(u[1] for u in usage.values())

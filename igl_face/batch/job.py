@@ -57,6 +57,44 @@ class ChunkTask:
     errors: list[str | None] = field(default_factory=list)
 
 
+_PTS_HEADER = (b"version", b"n_points", b"image_size", b"#")
+
+
+def _plain_pts(path: str) -> np.ndarray | None:
+    """A well-formed 68-point ibug ``.pts`` file parsed in a few calls (``load_landmarks``'s
+    result), or None for anything else: the caller then reads it with ``load_landmarks``, which
+    names the problem. Reading tens of thousands of files, the general parser's time per line
+    would cost as much as the fits."""
+    if not path.lower().endswith(".pts"):
+        return None
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError:
+        return None
+    head, sep, rest = data.partition(b"{")
+    body, sep2, _tail = rest.partition(b"}")
+    if not (sep and sep2) or b"#" in body:
+        return None
+    for line in head.splitlines():
+        s = line.strip().lower()
+        if s and not s.startswith(_PTS_HEADER):
+            return None
+        if s.startswith(b"n_points") and s.split(b":", 1)[-1].strip() != b"68":
+            return None
+    lines = body.split()
+    if len(lines) != 136 or body.count(b"\n") < 68:
+        return None
+    try:
+        pts = np.array([float(t) for t in lines]).reshape(68, 2)
+    except ValueError:
+        return None
+    if np.isinf(pts).any() or any(len(x.split()) != 2 for x in body.strip().splitlines()):
+        return None
+    pts[np.isnan(pts).any(axis=1)] = np.nan
+    return pts
+
+
 def read_landmarks(paths: list[str | None]) -> tuple[np.ndarray, list[str | None]]:
     """``(n,68,2)`` landmarks of the files (NaN where unreadable) and each file's error or None."""
     from igl_face.fitting.landmarks import load_landmarks
@@ -67,6 +105,10 @@ def read_landmarks(paths: list[str | None]) -> tuple[np.ndarray, list[str | None
         if p is None:
             err[i] = "no landmark file given"
             continue
+        fast = _plain_pts(p)
+        if fast is not None:
+            L[i] = fast
+            continue
         try:
             L[i] = load_landmarks(p)
         except IglFaceError as exc:
@@ -74,7 +116,9 @@ def read_landmarks(paths: list[str | None]) -> tuple[np.ndarray, list[str | None
     return L, err
 
 
-def _sizes(rows: Rows, err: list[str | None]) -> np.ndarray:
+def image_sizes(rows: Rows, err: list[str | None]) -> np.ndarray:
+    """``(n,2)`` image sizes of the rows: ``width``/``height`` where given, else from the image
+    header; a row without either gets its message in ``err`` (and size 0)."""
     n = len(rows["id"])
     S = np.zeros((n, 2), np.int64)
     for i in range(n):
@@ -108,7 +152,7 @@ def fit_chunk(task: ChunkTask) -> Any:
         L, err = read_landmarks(rows["landmarks"])
     else:
         L, err = task.landmarks, list(task.errors)
-    S = _sizes(rows, err)
+    S = image_sizes(rows, err)
     read = np.array([e is None for e in err], bool)
     if cfg.group_by_subject:
         res = _fit_subjects(model, cfg, L, S, rows, read)
@@ -134,6 +178,8 @@ def _fit_subjects(model: Any, cfg: JobConfig, L: np.ndarray, S: np.ndarray, rows
     base = fit_batch(L, S, model=model, names=[str(i) for i in rows["id"]],
                      **{**cfg.fit_options(), "max_iterations": 1})
     arrays = {k: np.array(v, copy=True) for k, v in base.__dict__.items() if isinstance(v, np.ndarray)}
+    arrays["status"] = arrays["status"].astype(object)  # messages of any length
+    arrays["message"] = arrays["message"].astype(object)
     subjects: dict[str, list[int]] = {}
     for i, s in enumerate(rows["subject"]):
         subjects.setdefault(str(s), []).append(i)

@@ -35,7 +35,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--group-by", choices=["subject"], default=None,
                    help="fit each subject's photos jointly (one identity), one row per photo")
     p.add_argument("--ship-landmarks", action="store_true",
-                   help="the driver reads the landmark files and sends the arrays (no shared storage)")
+                   help="the driver reads the landmark files and image headers and sends the arrays "
+                        "(for workers without shared storage)")
     p.add_argument("--model", default="sfm", help="model name or .npz path (default: sfm)")
     p.add_argument("--camera", default="scaled-orthographic", help="camera stage")
     p.add_argument("--contour", default="model-contour", help="contour stage")
