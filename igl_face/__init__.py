@@ -48,6 +48,10 @@ _LAZY = {
     "fit_batch": "igl_face.fitting.batch_fit",
     "BatchFitResult": "igl_face.fitting.batch_result",
     "FitResult": "igl_face.fitting.result",
+    "extract_texture": "igl_face.fitting.texture",
+    "merge_textures": "igl_face.fitting.texture",
+    "write_glb": "igl_face.mesh.textured_io",
+    "write_textured_obj": "igl_face.mesh.textured_io",
     "MultiFitResult": "igl_face.fitting.result",
     "FitState": "igl_face.fitting.state",
     "CameraStage": "igl_face.fitting.stages",
@@ -55,6 +59,11 @@ _LAZY = {
     "ExpressionStage": "igl_face.fitting.stages",
     "IdentityStage": "igl_face.fitting.stages",
     "RefineStage": "igl_face.fitting.stages",
+    # photos: landmark detection
+    "Detection": "igl_face.image.detection",
+    "Detector": "igl_face.image.detection",
+    "detect_faces": "igl_face.image.detection",
+    "detect_landmarks": "igl_face.image.detection",
     # photo applications
     "swap_mouth": "igl_face.apps.mouth",
     "edit_photo": "igl_face.apps.edit",

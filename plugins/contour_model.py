@@ -87,6 +87,8 @@ class ModelContour(ContourStage):
         corr[:, c], w[:, c] = -1, 0.0
         if batch.camera is None:
             return batch.replace(correspondences=corr, weights=w)
+        if batch.camera.objects is not None:  # a non-affine camera model: face by face
+            return super().run_batch(batch)
         yaw = batch.camera.yaw
         both = self.sides == "both"
         front = np.abs(yaw) < self.frontal

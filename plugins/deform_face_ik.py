@@ -72,6 +72,17 @@ class FaceIK(Deformer):
         {"needs_model", "surface_handles", "soft_handles", "approximate_handles"}
     )
 
+    def handle_tolerance(self, mesh: Mesh) -> float:
+        """Face IK's declared handle tolerance: ``max(3 sigma, 0.025 diagonal)``.
+
+        Each handle is a measurement with Gaussian noise of deviation ``sigma``, so a handle within
+        ``3 sigma`` of its target is met by the method's own account; and a model whose span does
+        not hold the drag exactly leaves a residual of its reach (about 1% of the diagonal for a
+        smile on the Surrey Face Model), allowed up to 2.5% of the diagonal. A comparison judges
+        Face IK's approximate handles against this; farther is a miss.
+        """
+        return max(3.0 * float(self.sigma), 0.025 * mesh.bbox_diagonal)
+
     def __init__(
         self,
         *,

@@ -66,6 +66,7 @@ def test_fit_batch_equals_fit_per_face():
 @pytest.mark.parametrize("opts", [
     {"refine": None, "max_iterations": 3},  # coordinate descent, faces stopped unconverged
     {"camera": "affine", "contour": "none"},
+    {"camera": "perspective"},  # a camera model without a vectorised form: the loop over faces
 ])
 def test_fit_batch_equals_fit_other_stages(opts):
     model = check_model()

@@ -210,8 +210,9 @@ def _store(arrays: dict[str, np.ndarray], i: int, r: Any) -> None:
     """Put ``FitResult`` ``r`` into row ``i`` of ``BatchFitResult`` arrays."""
     cam = r.camera
     arrays["identity"][i], arrays["expression"][i] = r.identity, r.expression
-    arrays["scale"][i], arrays["rotation"][i] = cam.scale, cam.rotation
-    arrays["translation"][i] = cam.translation
+    arrays["scale"][i] = cam.depth_scale
+    arrays["rotation"][i] = getattr(cam, "rotation", np.full((3, 3), np.nan))
+    arrays["translation"][i] = getattr(cam, "translation", np.full(2, np.nan))
     if "affine" in arrays and cam.affine is not None:
         arrays["affine"][i] = cam.affine
     arrays["correspondences"][i], arrays["projected"][i] = r.correspondences, r.projected

@@ -46,6 +46,8 @@ class Slots:
         cmask[c] = True
         fixed = np.flatnonzero((corr0 >= 0) & ~cmask)
         other = np.flatnonzero((corr0 < 0) & ~cmask)
+        if batch.camera is not None and batch.camera.objects is not None:
+            raise NotVectorisable  # a camera model other than the affine ones
         corr, w = batch.correspondences, batch.weights
         act = (corr >= 0) & (w > 0)
         if (act[:, fixed] & (corr[:, fixed] != corr0[fixed])).any() or act[:, other].any():

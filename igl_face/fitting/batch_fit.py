@@ -274,6 +274,7 @@ def _block_result(fitter: Fitter, block: BatchState, msg: np.ndarray, iterations
         projected=proj, residuals=res, rms_residual_px=rms, iterations=iters, converged=converged & good,
         status=status.astype(str), message=message.astype(str), history_change=h_change, history_rms=h_rms,
         stages=fitter.stages, timings=times,
+        cameras=None if cam is None or cam.objects is None else np.where(good, cam.objects, None),
     )
 
 

@@ -39,6 +39,8 @@ class BatchFitResult:
     history_change, history_rms : (B,T) float64 per-iteration coefficient change and rms residual
         (NaN after a face stopped)
     timings : seconds, total and per stage kind, for the whole batch
+    cameras : (B,) object, each face's camera model, where the camera stage gives cameras other
+        than ``Camera`` (e.g. perspective; ``scale`` then holds their ``depth_scale``), else None
     """
 
     model: MorphableModel
@@ -62,6 +64,7 @@ class BatchFitResult:
     history_rms: np.ndarray
     stages: Mapping[str, Plugin | None] = field(default_factory=dict)
     timings: Mapping[str, float] = field(default_factory=dict)
+    cameras: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.identity.shape[0])
@@ -89,7 +92,9 @@ class BatchFitResult:
                                     np.arctan2(-R[:, 0, 1], R[:, 1, 1])], 1))
 
     def camera(self, i: int) -> Camera:
-        """Face ``i``'s ``Camera``."""
+        """Face ``i``'s ``Camera`` (its camera model, for other camera stages)."""
+        if self.cameras is not None and self.cameras[i] is not None:
+            return self.cameras[i]
         A = None
         if self.affine is not None and np.isfinite(self.affine[i]).all():
             A = self.affine[i]
@@ -145,6 +150,14 @@ class BatchFitResult:
         else:
             affine = np.concatenate([np.full((len(p), 2, 3), np.nan) if p.affine is None else p.affine
                                      for p in parts])
+        cameras = None
+        if any(p.cameras is not None for p in parts):
+            cameras = np.empty(sum(len(p) for p in parts), object)
+            o = 0
+            for p in parts:
+                if p.cameras is not None:
+                    cameras[o : o + len(p)] = p.cameras
+                o += len(p)
         timings: dict[str, float] = {}
         for p in parts:
             for k, v in p.timings.items():
@@ -153,5 +166,5 @@ class BatchFitResult:
             model=p0.model, affine=affine,
             history_change=np.concatenate([pad(p.history_change) for p in parts]),
             history_rms=np.concatenate([pad(p.history_rms) for p in parts]), stages=p0.stages,
-            timings=timings, **cat,
+            timings=timings, cameras=cameras, **cat,
         )

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from igl_face.errors import IglFaceError
-from igl_face.fitting.camera import FLIP, Camera
+from igl_face.fitting.camera import FLIP, Camera, CameraModel
 from igl_face.fitting.model import MorphableModel
 from igl_face.fitting.state import FitState
 
@@ -28,12 +28,18 @@ from igl_face.fitting.state import FitState
 @dataclass(frozen=True, eq=False)
 class BatchCamera:
     """Cameras of ``B`` faces: ``scale (B,)``, ``rotation (B,3,3)``, ``translation (B,2)`` pixels,
-    ``affine (B,2,3)`` or None (NaN rows: that face's camera is scaled orthographic)."""
+    ``affine (B,2,3)`` or None (NaN rows: that face's camera is scaled orthographic).
+
+    Cameras of other models (``CameraModel`` that is not a ``Camera``, e.g. perspective) are kept
+    as ``objects (B,)``: the arrays then hold what each one has (NaN otherwise), the methods loop
+    over the objects, and the vectorised stages hand such batches to the loop over faces.
+    """
 
     scale: np.ndarray
     rotation: np.ndarray
     translation: np.ndarray
     affine: np.ndarray | None = None
+    objects: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.scale.shape[0])
@@ -41,6 +47,8 @@ class BatchCamera:
     @property
     def matrix(self) -> np.ndarray:
         """``(B,2,3)``: the linear part of each projection (``Camera.matrix``)."""
+        if self.objects is not None:
+            return np.stack([c.matrix for c in self.objects]) if len(self) else np.zeros((0, 2, 3))
         M = self.scale[:, None, None] * (FLIP @ self.rotation[:, :2])
         if self.affine is not None:
             has = np.isfinite(self.affine[:, 0, 0])
@@ -50,6 +58,8 @@ class BatchCamera:
     @property
     def depth_scale(self) -> np.ndarray:
         """``(B,)`` pixels per model unit (``Camera.depth_scale``)."""
+        if self.objects is not None:
+            return np.array([c.depth_scale for c in self.objects], np.float64)
         d = self.scale.copy()
         if self.affine is not None:
             has = np.isfinite(self.affine[:, 0, 0])
@@ -60,15 +70,22 @@ class BatchCamera:
     @property
     def yaw(self) -> np.ndarray:
         """``(B,)`` yaw in degrees (``Camera.euler_angles[0]``)."""
+        if self.objects is not None:
+            return np.array([c.euler_angles[0] for c in self.objects], np.float64)
         R = self.rotation
         return np.degrees(np.arctan2(-R[:, 2, 0], R[:, 2, 2]))
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """``points (B,m,3)`` -> ``(B,m,2)`` pixels."""
+        if self.objects is not None:
+            return np.stack([c.project(P) for c, P in zip(self.objects, points, strict=True)]).reshape(
+                *points.shape[:2], 2)
         return np.matmul(points, self.matrix.transpose(0, 2, 1)) + self.translation[:, None, :]
 
     def camera(self, i: int) -> Camera:
-        """Face ``i``'s ``Camera``."""
+        """Face ``i``'s ``Camera`` (or its camera model)."""
+        if self.objects is not None:
+            return self.objects[i]
         A = None
         if self.affine is not None and np.isfinite(self.affine[i, 0, 0]):
             A = self.affine[i]
@@ -76,14 +93,25 @@ class BatchCamera:
 
     def take(self, idx: np.ndarray) -> BatchCamera:
         return BatchCamera(self.scale[idx], self.rotation[idx], self.translation[idx],
-                           None if self.affine is None else self.affine[idx])
+                           None if self.affine is None else self.affine[idx],
+                           None if self.objects is None else self.objects[idx])
 
     @staticmethod
-    def stack(cameras: Sequence[Camera | None]) -> BatchCamera | None:
+    def stack(cameras: Sequence[CameraModel | None]) -> BatchCamera | None:
         """The cameras stacked (None if every one is None; NaN for a missing one)."""
         if all(c is None for c in cameras):
             return None
         n = len(cameras)
+        if any(c is not None and not isinstance(c, Camera) for c in cameras):
+            objects = np.empty(n, object)
+            objects[:] = list(cameras)
+            def attr(c: Any, name: str, shape: tuple) -> np.ndarray:
+                v = getattr(c, name, None) if c is not None else None
+                return np.full(shape, np.nan) if v is None else np.asarray(v, np.float64).reshape(shape)
+
+            return BatchCamera(np.array([c.depth_scale if c is not None else np.nan for c in cameras]),
+                               np.stack([attr(c, "rotation", (3, 3)) for c in cameras]),
+                               np.stack([attr(c, "translation", (2,)) for c in cameras]), None, objects)
         s, R, t = np.full(n, np.nan), np.full((n, 3, 3), np.nan), np.full((n, 2), np.nan)
         A = None
         for i, c in enumerate(cameras):
@@ -217,7 +245,14 @@ class BatchState:
     def put(self, idx: np.ndarray, sub: BatchState) -> BatchState:
         """This batch with the faces ``idx`` replaced by ``sub``'s (in order)."""
         cam = self.camera
-        if sub.camera is not None:
+        if sub.camera is not None and (sub.camera.objects is not None or (
+                cam is not None and cam.objects is not None)):
+            cams = [None if cam is None or not np.isfinite(cam.scale[i]) else cam.camera(i)
+                    for i in range(len(self))]
+            for j, i in enumerate(idx):
+                cams[int(i)] = sub.camera.camera(j)
+            cam = BatchCamera.stack(cams)
+        elif sub.camera is not None:
             if cam is None:
                 n = len(self)
                 cam = BatchCamera(np.full(n, np.nan), np.full((n, 3, 3), np.nan), np.full((n, 2), np.nan))

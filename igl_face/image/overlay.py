@@ -7,9 +7,11 @@ in a corner. Each kind of point has one ``PointStyle`` (colour, marker, size, le
 ``POINT_STYLES``; the given landmarks are blue discs and the fitted points orange crosses (the
 Okabe-Ito colours, told apart with every common colour-vision deficiency, and by shape alone).
 
-Another kind of point (e.g. landmarks found by a detector) is drawn by passing it to
-``draw_fit(points={"detected": xy})`` with a style of its own, registered in ``POINT_STYLES`` or
-given through ``styles``; it joins the legend and the crop.
+Another kind of point is drawn by passing it to ``draw_fit(points={kind: xy})`` with a style of
+its own, registered in ``POINT_STYLES`` or given through ``styles``; it joins the legend and the
+crop. Landmarks found by a detector rather than given (``draw_fit(detected=True)``) are drawn in the
+``detected`` style, sky-blue diamonds, in place of the given landmarks' discs; ``draw_detections``
+draws a detector's faces (box, its own points, the 68 ibug points in that style).
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ OKABE_ITO = {"blue": (0, 114, 178), "orange": (230, 159, 0), "sky": (86, 180, 23
 POINT_STYLES: dict[str, PointStyle] = {
     "given": PointStyle(OKABE_ITO["blue"], "disc", 3.5, "given landmarks"),
     "fitted": PointStyle(OKABE_ITO["orange"], "cross", 4.5, "fitted model points"),
+    "detected": PointStyle(OKABE_ITO["sky"], "diamond", 4.5, "detected landmarks"),
 }
 """The style of each kind of point; a new kind adds an entry (or passes ``styles`` to ``draw_fit``)."""
 
@@ -179,6 +182,7 @@ def draw_fit(
     long_side: tuple[int, int] = (640, 1024),
     points: Mapping[str, np.ndarray] | None = None,
     styles: Mapping[str, PointStyle] | None = None,
+    detected: bool = False,
 ) -> np.ndarray:
     """An RGB uint8 picture of ``result`` (a ``FitResult``) over ``image``.
 
@@ -191,6 +195,8 @@ def draw_fit(
         enlarged (bilinear) so the markers are readable, a large one reduced (area averaging)
     points : further kinds of points, ``{kind: (k,2) float64 pixels}``, drawn with their style
     styles : styles over ``POINT_STYLES`` (a kind not in either is an error)
+    detected : the fit's landmarks came from a detector: drawn (and labelled) in the ``detected``
+        style instead of the ``given`` one
 
     Returns ``(H,W,3) uint8``; the crop's box in the photo is ``face_box`` of every point drawn and
     of the mesh's camera-facing vertices.
@@ -228,13 +234,49 @@ def draw_fit(
     for p, q in zip(g[ok], f[ok], strict=True):
         cv2.line(out, tuple(int(v) for v in _fixed(p)), tuple(int(v) for v in _fixed(q)), RESIDUAL_COLOR,
                  1, cv2.LINE_AA, SHIFT)
-    draw_marker(out, g, st["given"], scale)
+    inputs = st["detected" if detected else "given"]
+    draw_marker(out, g, inputs, scale)
     draw_marker(out, f, st["fitted"], scale)
     for k, P in extra.items():
         draw_marker(out, to_out(P), st[k], scale)
-    entries: list[tuple[PointStyle | None, str]] = [(st["given"], st["given"].label),
+    entries: list[tuple[PointStyle | None, str]] = [(inputs, inputs.label),
                                                     (st["fitted"], st["fitted"].label)]
     entries += [(st[k], st[k].label) for k in extra]
     entries.append((None, f"rms residual {result.rms_residual_px:.2f} px"))
     draw_legend(out, entries, "top-left", scale)
+    return out
+
+
+def draw_detections(image: np.ndarray, detections: list, *, box_color: Color = OKABE_ITO["orange"],
+                    native_color: Color = (200, 200, 200),
+                    long_side: tuple[int, int] = (640, 2048)) -> np.ndarray:
+    """An RGB uint8 picture of the whole ``image`` with each ``Detection``'s box and number (largest
+    first, from 0), its detector's own points (small grey dots) and its 68 ibug points in the
+    ``detected`` style; resized (bilinear up, area averaging down) so that its longer side lies in
+    ``long_side``, as ``draw_fit`` does, so that the markers are readable."""
+    img = _to_uint8_rgb(image)
+    h, w = img.shape[:2]
+    s = float(np.clip(max(h, w), *long_side)) / max(h, w)
+    size = (max(1, round(w * s)), max(1, round(h * s)))
+    interp = cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR
+    out = np.ascontiguousarray(cv2.resize(img, size, interpolation=interp) if s != 1 else img.copy())
+    scale = float(np.clip(max(out.shape[:2]) / 800.0, 0.8, 1.6))
+    t = max(1, round(scale))
+
+    def to_out(p: np.ndarray) -> np.ndarray:  # photo pixel coordinates -> OpenCV coordinates in `out`
+        return np.asarray(p, np.float64) * s - 0.5
+
+    st = POINT_STYLES["detected"]
+    for k, d in enumerate(detections):
+        (x0, y0), (x1, y1) = to_out(np.asarray(d.box, np.float64).reshape(2, 2))
+        cv2.rectangle(out, tuple(int(v) for v in _fixed((x0, y0))), tuple(int(v) for v in _fixed((x1, y1))),
+                      box_color, t, cv2.LINE_AA, SHIFT)
+        cv2.putText(out, str(k), (int(x0), max(int(y0) - 4, 12)), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale,
+                    box_color, t, cv2.LINE_AA)
+        if d.scheme != "ibug68":
+            for p in to_out(d.landmarks):
+                cv2.circle(out, tuple(int(v) for v in _fixed(p)), _ONE, native_color, -1, cv2.LINE_AA, SHIFT)
+        size_px = float(np.clip(0.012 * (x1 - x0) / scale, 2.0, st.size))
+        draw_marker(out, to_out(d.ibug68()), PointStyle(st.color, st.marker, size_px, st.label), scale)
+    draw_legend(out, [(st, st.label)], "top-left", scale)
     return out
