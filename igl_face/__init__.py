@@ -45,6 +45,8 @@ _LAZY = {
     "save_landmarks": "igl_face.fitting.landmarks",
     "fit": "igl_face.fitting.api",
     "fit_multi": "igl_face.fitting.api",
+    "fit_batch": "igl_face.fitting.batch_fit",
+    "BatchFitResult": "igl_face.fitting.batch_result",
     "FitResult": "igl_face.fitting.result",
     "extract_texture": "igl_face.fitting.texture",
     "merge_textures": "igl_face.fitting.texture",

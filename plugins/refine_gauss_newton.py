@@ -20,6 +20,9 @@ from typing import ClassVar
 import numpy as np
 
 from igl_face.errors import FitError
+from igl_face.fitting.batch_algebra import NotVectorisable
+from igl_face.fitting.batch_refine import gauss_newton_batch
+from igl_face.fitting.batch_state import BatchState
 from igl_face.fitting.camera import Camera
 from igl_face.fitting.solvers import bounded_least_squares, levenberg_marquardt, spd_solve
 from igl_face.fitting.stages import RefineStage
@@ -115,6 +118,18 @@ class GaussNewton(RefineStage):
         if len(states) == 1 and isinstance(cam, Camera) and cam.affine is None:
             return (self._run_single(states[0]),)
         return self._run_numpy(states)
+
+    def run_batch(self, batch: BatchState) -> BatchState:
+        """``run`` on every face at once, each face one view (scaled orthographic cameras; affine
+        ones take the loop over faces)."""
+        if batch.camera is None or batch.camera.affine is not None or batch.camera.objects is not None:
+            return super().run_batch(batch)
+        try:
+            return gauss_newton_batch(
+                batch, max_steps=self.max_steps, tolerance=self.tolerance, noise=self.noise,
+                noise_px=self.noise_px, blendshape_regularisation=self.blendshape_regularisation)
+        except NotVectorisable:
+            return super().run_batch(batch)
 
     def _run_single(self, st: FitState) -> FitState:
         """One scaled-orthographic view: the same iteration as ``_run_numpy`` with the coefficient
