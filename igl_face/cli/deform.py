@@ -80,6 +80,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--write-reference", metavar="REF.json",
                    help="store every method's result (float32 vertices, compressed), parameters and "
                    "library versions as a regression reference")
+    c.add_argument("--sketch", action="store_true",
+                   help="with --write-reference: keep only a random projection of each result (a distance "
+                   "over all vertices; nothing that gives the mesh back, for meshes you may not copy)")
     c.add_argument("--check", metavar="REF.json", help="re-run the reference's methods (or --methods) and "
                    "exit 1 naming each method that moved beyond the tolerance, and by how much")
     c.add_argument("--tolerance", type=float, metavar="T", help="largest allowed vertex distance from the "
@@ -356,6 +359,7 @@ def run_compare(args: argparse.Namespace) -> int:
         print(f"{name}: skipped: {why}", file=sys.stderr)
     if args.write_reference:
         p = write_reference(report, args.write_reference, inputs=inputs,
+                            store="sketch" if args.sketch else "vertices",
                             **({"tolerance": args.tolerance} if args.tolerance else {}))
         print(f"wrote reference {p} ({len(report.methods)} methods)")
     status = 1 if report.all_failed and ref is None else 0
