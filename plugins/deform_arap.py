@@ -6,13 +6,25 @@ positions for those rotations: one back-substitution with the constrained cotang
 factorised once in ``prepare``, ``igl_face.quadratic``). The energies are those of libigl
 (``igl_face.energies``): ``"spokes"`` (Sorkine & Alexa 2007), ``"spokes-and-rims"`` (Chao et al.
 2010) and ``"elements"`` (one rotation per triangle). With the same energy, handles and number of
-iterations the result is that of libigl's ``arap_solve`` computed in double precision throughout
-(libigl fits its rotations in single precision, which moves its result by 1e-5 to 1e-4 of the
-bounding-box diagonal after 10 iterations).
+iterations, ``acceleration="none"`` gives libigl's ``arap_solve`` computed in double precision
+throughout (libigl fits its rotations in single precision, which moves its result by 1e-5 to 1e-4
+of the bounding-box diagonal after 10 iterations).
+
+The local/global iteration is a fixed-point map ``U -> G(U)`` that lowers the energy every step but
+converges linearly, slowly on large drags. ``acceleration="anderson"`` (the default) extrapolates
+it with Anderson acceleration (Walker & Ni 2011) under an energy safeguard, as in Peng, Deng,
+Zhang and Zhang, "Anderson acceleration for geometry optimization and physics simulation",
+SIGGRAPH 2018: the next iterate is the combination of the last ``history`` images ``G(U_j)``
+whose residuals ``G(U_j) - U_j`` combine to the least norm, kept only if its energy is below the
+current one, otherwise the plain step ``G(U)`` is taken (and the history restarted). The energy
+at the candidate costs nothing extra: its local step is the next iteration's. So the energy never
+increases from one iteration to the next, and the limit is a fixed point of the same map.
 """
 
 from __future__ import annotations
 
+import math
+import time
 from typing import Any
 
 import numpy as np
@@ -32,6 +44,24 @@ from igl_face.mesh import Mesh
 from igl_face.quadratic import ConstrainedQuadratic, single_blas_thread
 from igl_face.rotations import METHODS, fit_rotations_sparse, fit_rotations_svd, scatter_rotations
 
+ACCELERATIONS = ("anderson", "lbfgs", "none")
+
+MAX_ITERATIONS = 100_000
+"""The largest ``iterations`` accepted (a bound on the work one ``solve`` may do)."""
+
+MAX_HISTORY = 50
+"""The largest Anderson ``history`` accepted (the least-squares problem is ``history`` wide)."""
+
+ARMIJO = 1e-4
+"""L-BFGS accepts its full step when the energy falls by at least this fraction of the predicted decrease."""
+
+CURVATURE_MIN = 1e-10
+"""L-BFGS keeps a pair ``(s, y)`` only when ``s.y > CURVATURE_MIN |s| |y|`` (positive curvature)."""
+
+ANDERSON_REGULARISATION = 1e-10
+"""Tikhonov term of Anderson's small least-squares problem, relative to its largest diagonal
+entry: keeps the combination bounded when the stored residual differences are nearly dependent."""
+
 
 class Arap(Deformer):
     """As-rigid-as-possible deformation (Sorkine & Alexa 2007) by local/global iterations.
@@ -39,17 +69,34 @@ class Arap(Deformer):
     Parameters
     ----------
     energy : ``"spokes"``, ``"spokes-and-rims"`` (Chao et al. 2010) or ``"elements"``.
-    iterations : number of local/global iterations; with ``tolerance``, the most to run.
+    iterations : the most local/global iterations to run, 1 to ``MAX_ITERATIONS`` (100000).
     tolerance : stop once an iteration moves no vertex farther than ``tolerance`` times the
-        bounding-box diagonal (``None``: always run ``iterations``).
+        bounding-box diagonal (``None``: no displacement criterion).
+    energy_tolerance : stop once an iteration lowers the energy by less than ``energy_tolerance``
+        times its value (``(E_prev - E) <= energy_tolerance * |E_prev|``; ``None``: no energy
+        criterion). With neither criterion, exactly ``iterations`` iterations run.
     rotation_fit : ``"horn"`` (compiled closed form, default) or ``"svd"`` (numpy, the reference).
+    acceleration : ``"anderson"`` (default: Anderson acceleration with an energy safeguard, Peng
+        et al. 2018) or ``"none"`` (the plain local/global iteration, libigl's ``arap_solve``).
+    history : how many past iterates Anderson acceleration combines (1 to ``MAX_HISTORY``).
+
+    Defaults: Anderson acceleration until the energy falls by less than 1e-7 of itself in an
+    iteration, at most 100 iterations. On every mesh and drag measured (``benchmarks/deform.py``,
+    convergence table: the shared bust, ``face.obj``, a 112k-vertex bunny, bottom fixed and top
+    turned 40 degrees and moved by 20% of the diagonal, and the samples in ``meshes/``) it reaches
+    a given energy in far fewer iterations and less time than the plain iteration, which is
+    why it is the default; ``acceleration="none", iterations=10, energy_tolerance=None`` is
+    libigl's default setting.
 
     Soft handles add ``sum_i w_i |p_i(U) - t_i|^2`` to the ARAP energy. ``solve`` starts, when
     no ``initial`` is given, from the rest mesh with the handle targets written in, as libigl
     2.6.3 does (a surface handle moves its three vertices by its displacement). ``info`` holds
     ``energies`` (the energy after each iteration, best rotations, soft terms included),
-    ``initial_energy``, ``iterations``, ``converged`` and ``max_change`` (of the last iteration,
-    relative to the bounding-box diagonal).
+    ``initial_energy``, ``times`` (seconds from the start of ``solve`` to the end of each
+    iteration), ``seconds`` (the whole solve), ``iterations``, ``converged``, ``criterion``
+    (``"tolerance"``, ``"energy_tolerance"`` or ``"iterations"``: which stopping rule ended the
+    solve), ``max_change`` (of the last iteration, relative to the bounding-box diagonal),
+    ``acceleration`` and ``rejected`` (Anderson steps refused by the energy safeguard).
     """
 
     name = "arap"
@@ -59,28 +106,40 @@ class Arap(Deformer):
         self,
         *,
         energy: str = "spokes-and-rims",
-        iterations: int = 10,
+        iterations: int = 100,
         tolerance: float | None = None,
+        energy_tolerance: float | None = 1e-7,
         rotation_fit: str = "horn",
+        acceleration: str = "anderson",
+        history: int = 5,
     ) -> None:
         self.energy = energy
         self.iterations = iterations
         self.tolerance = tolerance
+        self.energy_tolerance = energy_tolerance
         self.rotation_fit = rotation_fit
+        self.acceleration = acceleration
+        self.history = history
 
     def _check_params(self) -> None:
         if self.energy not in ARAP_ENERGIES:
             raise PluginError(f"arap: energy must be one of {', '.join(ARAP_ENERGIES)}, got {self.energy!r}")
-        if isinstance(self.iterations, bool) or not isinstance(self.iterations, (int, np.integer)) \
-                or self.iterations < 1:
-            raise PluginError(f"arap: iterations must be an integer >= 1, got {self.iterations!r}")
-        if self.tolerance is not None and not (
-            isinstance(self.tolerance, (int, float)) and np.isfinite(self.tolerance) and self.tolerance > 0
-        ):
-            raise PluginError(f"arap: tolerance must be a positive number or None, got {self.tolerance!r}")
+        _check_int("iterations", self.iterations, MAX_ITERATIONS)
+        _check_int("history", self.history, MAX_HISTORY)
+        for name in ("tolerance", "energy_tolerance"):
+            value = getattr(self, name)
+            if value is not None and not (
+                isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+                and math.isfinite(value) and value > 0
+            ):
+                raise PluginError(f"arap: {name} must be a positive finite number or None, got {value!r}")
         if self.rotation_fit not in METHODS:
             raise PluginError(
                 f"arap: rotation_fit must be one of {', '.join(METHODS)}, got {self.rotation_fit!r}"
+            )
+        if self.acceleration not in ACCELERATIONS:
+            raise PluginError(
+                f"arap: acceleration must be one of {', '.join(ACCELERATIONS)}, got {self.acceleration!r}"
             )
 
     def prepare(self, mesh: Mesh, handles: Handles) -> PreparedArap:
@@ -88,6 +147,11 @@ class Arap(Deformer):
         self._check_params()
         check_inputs(self.name, mesh, handles)
         return PreparedArap(self, mesh, handles)
+
+
+def _check_int(name: str, value: object, most: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= most:
+        raise PluginError(f"arap: {name} must be an integer from 1 to {most}, got {value!r}")
 
 
 class PreparedArap(PreparedDeformation):
@@ -106,7 +170,8 @@ class PreparedArap(PreparedDeformation):
         self._rest = laplacian_form(self._L, V0)
         self._diag = max(mesh.bbox_diagonal, np.finfo(float).tiny)
         # E = tr(U^T (-L) U) - 2 tr(U^T rhs) + const  <=>  1/2 tr(U^T Q U) - tr(U^T B), Q = -2L, B = 2 rhs
-        self._quad = ConstrainedQuadratic(-2.0 * self._L, handles, mesh.n_vertices)
+        self._Q = -2.0 * self._L
+        self._quad = ConstrainedQuadratic(self._Q, handles, mesh.n_vertices)
         self._C = handles.constraint_matrix(mesh.n_vertices) if not handles.hard else None
         self._vertex = handles.is_vertex
         self._info: dict[str, Any] = {}
@@ -146,6 +211,16 @@ class PreparedArap(PreparedDeformation):
             e += float(np.einsum("k,ki,ki->", self.handles.weights, res, res))
         return e
 
+    def _evaluate(self, U: np.ndarray, P: np.ndarray, T: np.ndarray) -> float:
+        """The local step at ``U`` (rotations into ``P``) and the energy there."""
+        return self._energy(U, self._local(U, P), T)
+
+    def _global(self, P: np.ndarray, T: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """The global step: the best positions for rotations ``P`` (``B`` is scratch)."""
+        sc = self._scatter
+        scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0)
+        return self._quad.solve(T, B)
+
     def solve(self, targets: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
         """Deformed vertices ``(n,3) float64``; ``initial (n,3)`` starts from a previous result."""
         T = self.handles.check_targets(targets)
@@ -153,44 +228,253 @@ class PreparedArap(PreparedDeformation):
         # The back-substitutions gain nothing from BLAS threads, whose spinning would stall the
         # compiled kernels' threads on a machine with few cores.
         with single_blas_thread():
+            if self.params["acceleration"] == "anderson":
+                return self._iterate_anderson(T, U)
+            if self.params["acceleration"] == "lbfgs":
+                return self._iterate_lbfgs(T, U)
             return self._iterate(T, U)
 
+    def _stopping(self) -> tuple[float | None, float | None, int]:
+        p = self.params
+        return p["tolerance"], p["energy_tolerance"], int(p["iterations"])
+
+    def _change(self, U_new: np.ndarray, U: np.ndarray) -> float:
+        D = U_new - U
+        return float(np.sqrt(np.max(np.einsum("ij,ij->i", D, D)))) / self._diag
+
     def _iterate(self, T: np.ndarray, U: np.ndarray) -> np.ndarray:
-        tol = self.params["tolerance"]
-        n_iter = int(self.params["iterations"])
-        sc = self._scatter
-        P = np.empty((sc.n_rotations, 3, 3))
+        """The plain local/global iteration (libigl's ``arap_solve``)."""
+        t0 = time.perf_counter()
+        tol, etol, n_iter = self._stopping()
+        P = np.empty((self._scatter.n_rotations, 3, 3))
         B = np.empty_like(U)
         energies: list[float] = []
+        times: list[float] = []
         initial_energy = float("nan")
-        converged = False
+        criterion = ""
         change = float("nan")
         it = 0
         while True:
-            e = self._energy(U, self._local(U, P), T)
+            e = self._evaluate(U, P, T)
             if it == 0:
                 initial_energy = e
             else:
                 energies.append(e)
-            if it == n_iter or converged:
+                times.append(time.perf_counter() - t0)
+                prev = energies[-2] if it > 1 else initial_energy
+                if not criterion and etol is not None and prev - e <= etol * abs(prev):
+                    criterion = "energy_tolerance"
+            if criterion:
                 break
-            scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0)
-            U_new = self._quad.solve(T, B)
+            if it == n_iter:
+                criterion = "iterations"
+                break
+            U_new = self._global(P, T, B)
             it += 1
             if tol is not None or it == n_iter:
-                D = U_new - U
-                change = float(np.sqrt(np.max(np.einsum("ij,ij->i", D, D)))) / self._diag
-                converged = tol is not None and change < tol
+                change = self._change(U_new, U)
+                if tol is not None and change < tol:
+                    criterion = "tolerance"
             U = U_new
-        self._info = {
-            "energies": energies,
-            "initial_energy": initial_energy,
-            "iterations": it,
-            "converged": converged,
-            "max_change": change,
-            "energy": self.params["energy"],
-        }
+        self._info = _info(self, energies, times, initial_energy, it, criterion, change, 0, t0)
         return U
+
+    def _iterate_anderson(self, T: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Anderson-accelerated local/global iteration with the energy safeguard (Peng et al. 2018).
+
+        With ``G`` the local/global map and ``F(U) = G(U) - U`` its residual, the candidate after
+        ``U_k`` is ``G(U_k) - dG theta``, where the rows of ``dG`` and ``dF`` are the differences of
+        the last ``history`` images and residuals and ``theta`` minimises ``|F(U_k) - dF theta|``
+        (type-II Anderson, Walker & Ni 2011). It is accepted if its energy is below ``E(U_k)``;
+        otherwise the plain ``G(U_k)`` (whose energy is never above ``E(U_k)``) is taken and the
+        history starts again from it. Every candidate is a combination of global-step results,
+        so it meets hard handles exactly (their rows of ``dG`` are zero).
+        """
+        run = _Run(self, T, U)
+        m = int(self.params["history"])
+        n = U.size
+        dG = np.zeros((m, n))  # ring buffers of image and residual differences, one row each
+        dF = np.zeros((m, n))
+        gram = np.zeros((m, m))  # dF dF^T
+        count = 0
+        slot = 0
+        g_prev = np.empty(n)
+        f_prev = np.empty(n)
+        have_prev = False
+        while not run.done:
+            G = self._global(run.P, T, run.B)
+            g = G.ravel()
+            f = g - run.U.ravel()
+            if have_prev:
+                dG[slot] = g - g_prev
+                dF[slot] = f - f_prev
+                gram[slot, :] = dF @ dF[slot]
+                gram[:, slot] = gram[slot, :]
+                slot = (slot + 1) % m
+                count = min(count + 1, m)
+            g_prev[:] = g
+            f_prev[:] = f
+            have_prev = True
+            if count:
+                rows = np.arange(count)
+                H = gram[np.ix_(rows, rows)]
+                reg = ANDERSON_REGULARISATION * max(float(np.max(np.diag(H))), np.finfo(float).tiny)
+                try:
+                    theta = np.linalg.solve(H + reg * np.eye(count), dF[rows] @ f)
+                except np.linalg.LinAlgError:  # pragma: no cover - regularised, so not singular
+                    theta = np.full(count, np.nan)
+                if np.isfinite(theta).all() and run.try_step((g - theta @ dG[rows]).reshape(U.shape)):
+                    continue
+                count = 0
+                slot = 0
+            run.plain_step(G)
+        return run.finish()
+
+    def _gradient(self, U: np.ndarray, P: np.ndarray, T: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """``dE/dU (n,3)`` at ``U`` whose best rotations are ``P`` (envelope theorem: ``Q U - B(P)``)."""
+        sc = self._scatter
+        scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0)
+        g = self._Q @ U
+        g -= B
+        if self._C is not None:
+            res = self._C @ U - T
+            g += 2.0 * (self._C.T @ (self.handles.weights[:, None] * res))
+        return g
+
+    def _iterate_lbfgs(self, T: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """L-BFGS on the ARAP energy with the constrained Laplacian as initial Hessian (Liu et al. 2017).
+
+        The energy with best rotations, ``E(U) = min_R E(U, R)``, has gradient ``Q U - B(R(U))``;
+        the local/global step is the gradient step preconditioned by the system matrix ``Q``,
+        ``G(U) - U = -Q^{-1} grad E(U)`` (on the unknowns the hard handles leave free). L-BFGS's
+        two-loop recursion with ``H0 = Q^{-1}`` (one back-substitution, as the global step) turns
+        it into a quasi-Newton step from the last ``history`` pairs ``(s, y)``. The full step is
+        taken when it meets Armijo's condition; otherwise the plain local/global step (a sure
+        decrease) and the history starts again. Steps are zero on hard-handle vertices.
+        """
+        run = _Run(self, T, U)
+        m = int(self.params["history"])
+        zero_targets = np.zeros_like(T)
+        S: list[np.ndarray] = []
+        Y: list[np.ndarray] = []
+        grad = self._gradient(run.U, run.P, T, run.B)
+        while not run.done:
+            stepped = False
+            if S:
+                q = grad.copy()
+                coef = []
+                for s_i, y_i in zip(reversed(S), reversed(Y), strict=True):
+                    rho = 1.0 / float(np.vdot(y_i, s_i))
+                    a = rho * float(np.vdot(s_i, q))
+                    q -= a * y_i
+                    coef.append((a, rho))
+                r = self._quad.solve(zero_targets, q)
+                for (a, rho), s_i, y_i in zip(reversed(coef), S, Y, strict=True):
+                    r += (a - rho * float(np.vdot(y_i, r))) * s_i
+                slope = -float(np.vdot(grad, r))
+                U_old = run.U
+                if slope < 0 and run.try_step(U_old - r, ARMIJO * slope):
+                    stepped = True
+                else:
+                    S.clear()
+                    Y.clear()
+            if not stepped:
+                U_old = run.U
+                if not run.plain_step(self._global(run.P, T, run.B)):
+                    break
+            grad_new = self._gradient(run.U, run.P, T, run.B)
+            s_k = run.U - U_old
+            y_k = grad_new - grad
+            sy = float(np.vdot(s_k, y_k))
+            if sy > CURVATURE_MIN * float(np.linalg.norm(s_k)) * float(np.linalg.norm(y_k)):
+                S.append(s_k)
+                Y.append(y_k)
+                if len(S) > m:
+                    S.pop(0)
+                    Y.pop(0)
+            grad = grad_new
+        return run.finish()
+
+class _Run:
+    """The state of one accelerated solve: iterate, energy, rotations, history of energies, stopping."""
+
+    def __init__(self, prepared: PreparedArap, T: np.ndarray, U: np.ndarray) -> None:
+        self.t0 = time.perf_counter()
+        self.prepared = prepared
+        self.T = T
+        self.tol, self.etol, self.n_iter = prepared._stopping()
+        self.U = U
+        self.P = np.empty((prepared._scatter.n_rotations, 3, 3))
+        self._P_try = np.empty_like(self.P)
+        self.B = np.empty_like(U)
+        self.e = prepared._evaluate(U, self.P, T)
+        self.initial_energy = self.e
+        self.energies: list[float] = []
+        self.times: list[float] = []
+        self.it = 0
+        self.rejected = 0
+        self.criterion = ""
+        self.change = float("nan")
+        self.done = self.n_iter == 0
+
+    def try_step(self, cand: np.ndarray, margin: float = 0.0) -> bool:
+        """Move to ``cand`` if its energy is below the current one plus ``margin`` (<= 0)."""
+        e_try = self.prepared._evaluate(cand, self._P_try, self.T)
+        if e_try < self.e + margin:
+            self._accept(cand, e_try)
+            return True
+        self.rejected += 1
+        return False
+
+    def plain_step(self, G: np.ndarray) -> bool:
+        """Move to the global step's result ``G``; at a fixed point (no decrease left but rounding)
+        stay and stop (``criterion = "stationary"``)."""
+        e_new = self.prepared._evaluate(G, self._P_try, self.T)
+        if e_new > self.e:
+            self.criterion = "stationary"
+            self.done = True
+            return False
+        self._accept(G, e_new)
+        return True
+
+    def _accept(self, U_new: np.ndarray, e_new: float) -> None:
+        self.P, self._P_try = self._P_try, self.P
+        self.change = self.prepared._change(U_new, self.U)
+        e_old = self.e
+        self.U, self.e = U_new, e_new
+        self.it += 1
+        self.energies.append(e_new)
+        self.times.append(time.perf_counter() - self.t0)
+        if self.tol is not None and self.change < self.tol:
+            self.criterion = "tolerance"
+        elif self.etol is not None and e_old - e_new <= self.etol * abs(e_old):
+            self.criterion = "energy_tolerance"
+        elif self.it >= self.n_iter:
+            self.criterion = "iterations"
+        self.done = bool(self.criterion)
+
+    def finish(self) -> np.ndarray:
+        p = self.prepared
+        p._info = _info(p, self.energies, self.times, self.initial_energy, self.it, self.criterion,
+                        self.change, self.rejected, self.t0)
+        return self.U
+
+
+def _info(p: PreparedArap, energies: list[float], times: list[float], initial_energy: float, it: int,
+          criterion: str, change: float, rejected: int, t0: float) -> dict[str, Any]:
+    return {
+        "energies": energies,
+        "initial_energy": initial_energy,
+        "times": times,
+        "seconds": time.perf_counter() - t0,
+        "iterations": it,
+        "converged": criterion in ("tolerance", "energy_tolerance", "stationary"),
+        "criterion": criterion,
+        "max_change": change,
+        "energy": p.params["energy"],
+        "acceleration": p.params["acceleration"],
+        "rejected": rejected,
+    }
 
 
 def _check_initial(initial: object, shape: tuple[int, ...]) -> np.ndarray:
