@@ -1,6 +1,7 @@
 """Deformation benchmark: every registered deformer against raw libigl, in the same run.
 
     python benchmarks/deform.py [--sizes 3500,28000,112000] [--repeat 5] [--iterations 10]
+    python benchmarks/deform.py --table convergence [--cases bust,face,bunny] [--budget 60]
 
 Meshes: pymeshlab's sample bunny (28k vertices), decimated with fast-simplification and
 upsampled with igl.upsample to the requested sizes. Handles: about 10% of the vertices, in two
@@ -16,6 +17,11 @@ except ``prepare / libigl`` (ours over libigl's: below 1 is faster). Baselines:
 ``igl.arap_precomputation`` / ``igl.arap_solve`` (the same iteration count, spokes-and-rims),
 ``igl.min_quad_with_fixed_precompute`` / ``_solve`` with the biharmonic operator
 ``L M^-1 L``, and ``igl.harmonic(k=2)`` (a one-shot call that factorises every time).
+The convergence table (``--table convergence``, ``benchmarks/arap_convergence.py``) gives, for
+libigl's ``arap_solve`` and each ARAP setting, the time and iterations from a prepared solver to
+within 1e-3 and 1e-5 of the converged energy on the shared bust (``decimated-max.obj``),
+``face.obj`` (``IGL_FACE_DATA``) and the bunny subdivided to 112k vertices, each with a large drag;
+then warm-started drags (small steps from the last converged shape).
 Face IK runs on the Surrey Face Model (3448 vertices, 10 landmark handles) when the model is
 available (``IGL_FACE_DATA``).
 """
@@ -199,6 +205,63 @@ def ratio(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None or b == 0 else a / b
 
 
+def _reach(r: tuple[int, float] | None) -> str:
+    return "not reached" if r is None else f"{fmt(r[1])} ({r[0]} it)"
+
+
+def convergence_table(args: argparse.Namespace, V0: np.ndarray, F0: np.ndarray) -> None:
+    """Print the ARAP convergence table and the warm-started drags (see arap_convergence.py)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import arap_convergence as ac
+
+    cases: list[tuple[str, ig.Mesh]] = []
+    names = [c for c in args.cases.split(",") if c]
+    data = os.environ.get("IGL_FACE_DATA")
+    for c in names:
+        if c in ("bust", "face"):
+            if not data:
+                print(f"skipped: {c} (IGL_FACE_DATA is not set)")
+                continue
+            f = {"bust": "decimated-max.obj", "face": "face.obj"}[c]
+            cases.append((c, ig.load_mesh(Path(data) / "meshes" / f)))
+        elif c == "bunny":
+            cases.append((c, mesh_of_size(V0, F0, args.bunny_size)))
+    print("## ARAP convergence: bottom 5% fixed, top 5% turned 40 degrees and moved 20% of the diagonal\n")
+    print("time (iterations) from a prepared solver to an energy within 1e-3 / 1e-5 of the converged "
+          f"energy; at most {args.max_iterations} iterations or {args.budget:g} s; ratio: our time "
+          "over libigl's to the same energy (below 1 is faster)\n")
+    print("| case | vertices | method | to 1e-3 | to 1e-5 | best gap | 1e-3 / libigl | 1e-5 / libigl |")
+    print("|" + "---|" * 8)
+    for name, mesh in cases:
+        rows = ac.convergence_rows(name, mesh, args.max_iterations, args.budget, args.max_iterations)
+        lib = rows[0]
+        for r in rows:
+            ratios = []
+            for lv in ac.LEVELS:
+                ours, base = r["reach"][lv], lib["reach"][lv]
+                if r is lib or ours is None:
+                    ratios.append("—")
+                elif base is None:
+                    ratios.append(f"< {ours[1] / lib['times'][-1]:.3f}x (libigl not there in "
+                                  f"{fmt(lib['times'][-1])})")
+                else:
+                    ratios.append(f"{ours[1] / base[1]:.3f}x")
+            print(f"| {name} | {r['n']} | {r['method']} | {_reach(r['reach'][1e-3])} | "
+                  f"{_reach(r['reach'][1e-5])} | {r['best_gap']:.1e} | {ratios[0]} | {ratios[1]} |")
+        sys.stdout.flush()
+    if args.warm_steps > 0:
+        print("\n## Warm-started drags: each step turns the top 2 degrees further and moves it 1% of "
+              "the diagonal, from the previous converged shape\n")
+        print("| case | step | method | gap after 1 iteration | to 1e-3 | to 1e-5 |")
+        print("|" + "---|" * 6)
+        for name, mesh in cases:
+            for r in ac.warm_drag_rows(name, mesh, args.warm_steps, args.max_iterations):
+                print(f"| {name} | {r['step']} | {r['method']} | {r['first_gap']:.1e} "
+                      f"| {_reach(r['reach'][1e-3])} | {_reach(r['reach'][1e-5])} |")
+            sys.stdout.flush()
+    print()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="3500,28000,112000", help="vertex counts, comma-separated")
@@ -207,6 +270,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--deformers", default="", help="only these deformers (comma-separated)")
     ap.add_argument("--stat", choices=("median", "min"), default="median",
                     help="summary of the timed runs (min is steadier on a busy machine)")
+    ap.add_argument("--table", choices=("speed", "convergence", "all"), default="all",
+                    help="the speed table, the ARAP convergence table, or both")
+    ap.add_argument("--cases", default="bust,face,bunny", help="convergence cases (comma-separated)")
+    ap.add_argument("--bunny-size", type=int, default=112000, help="vertices of the convergence bunny")
+    ap.add_argument("--budget", type=float, default=60.0,
+                    help="seconds at most per method and case in the convergence table")
+    ap.add_argument("--max-iterations", type=int, default=3000, help="iterations at most, convergence table")
+    ap.add_argument("--warm-steps", type=int, default=3, help="warm-started drag steps per case")
     args = ap.parse_args(argv)
     global STAT
     STAT = statistics.median if args.stat == "median" else min
@@ -222,6 +293,10 @@ def main(argv: list[str] | None = None) -> int:
           f"libigl {getattr(igl, '__version__', '2.6')}, {args.stat} of {args.repeat}, "
           f"ARAP iterations {args.iterations})\n")
     V0, F0 = bunny()
+    if args.table in ("convergence", "all"):
+        convergence_table(args, V0, F0)
+    if args.table == "convergence":
+        return 0
     header = ("| vertices | method | prepare | solve, rigid groups | solve, arbitrary targets | "
               "per iteration | first call | prepare / libigl | solve speed-up vs libigl |")
     print(header)

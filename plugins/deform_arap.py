@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
-from igl_face.deform.arap import ARAP_ENERGIES, arap_scatter, covariances
+from igl_face.deform.arap import ARAP_ENERGIES, arap_energy_terms, arap_scatter, covariances
 from igl_face.deform.handles import Handles
 from igl_face.deform.laplacian import cotangent_weights, cotmatrix, laplacian_form
 from igl_face.deform.quadratic import ConstrainedQuadratic, single_blas_thread
@@ -45,6 +45,10 @@ MAX_ITERATIONS = 100_000
 
 MAX_HISTORY = 50
 """The largest Anderson ``history`` accepted (the least-squares problem is ``history`` wide)."""
+
+ROUNDING = 1e-12
+"""Relative rounding of the expanded energy ``tr(U^T (-L) U) + rest - 2 fit`` (to its terms' size):
+comparisons closer than this are redone on the energy summed term by term."""
 
 ARMIJO = 1e-4
 """L-BFGS accepts its full step when the energy falls by at least this fraction of the predicted decrease."""
@@ -158,6 +162,7 @@ class PreparedArap(PreparedDeformation):
         V0 = mesh.V
         self._V0 = V0
         C = cotangent_weights(V0, mesh.F)
+        self._cot = C
         self._L = cotmatrix(V0, mesh.F, C)
         self._scatter = arap_scatter(V0, mesh.F, params.energy, C, (self._L.indptr, self._L.indices))
         self._A = self._scatter.matrix() if params.rotation_fit == "svd" else None
@@ -198,16 +203,30 @@ class PreparedArap(PreparedDeformation):
         P[:] = fit_rotations_svd(S)
         return float(np.einsum("rij,rij->", P, S))
 
+    def _soft(self, U: np.ndarray, targets: np.ndarray) -> float:
+        if self._C is None:
+            return 0.0
+        res = self._C @ U - targets
+        return float(np.einsum("k,ki,ki->", self.handles.weights, res, res))
+
     def _energy(self, U: np.ndarray, fit: float, targets: np.ndarray) -> float:
-        e = laplacian_form(self._L, U) + self._rest - 2.0 * fit
-        if self._C is not None:
-            res = self._C @ U - targets
-            e += float(np.einsum("k,ki,ki->", self.handles.weights, res, res))
-        return e
+        return laplacian_form(self._L, U) + self._rest - 2.0 * fit + self._soft(U, targets)
 
     def _evaluate(self, U: np.ndarray, P: np.ndarray, T: np.ndarray) -> float:
-        """The local step at ``U`` (rotations into ``P``) and the energy there."""
+        """The local step at ``U`` (rotations into ``P``) and the energy there (expanded form)."""
         return self._energy(U, self._local(U, P), T)
+
+    def _evaluate_scaled(self, U: np.ndarray, P: np.ndarray, T: np.ndarray) -> tuple[float, float]:
+        """``_evaluate`` and the size of its terms, which bounds its rounding."""
+        fit = self._local(U, P)
+        lap = laplacian_form(self._L, U)
+        soft = self._soft(U, T)
+        return lap + self._rest - 2.0 * fit + soft, abs(lap) + abs(self._rest) + 2.0 * abs(fit) + soft
+
+    def _accurate(self, U: np.ndarray, P: np.ndarray, T: np.ndarray) -> float:
+        """The energy at ``U`` for its best rotations ``P``, summed term by term (no cancellation)."""
+        terms = arap_energy_terms(self._V0, self.mesh.F, self._cot, self.params["energy"], U, P)
+        return terms + self._soft(U, T)
 
     def _global(self, P: np.ndarray, T: np.ndarray, B: np.ndarray) -> np.ndarray:
         """The global step: the best positions for rotations ``P`` (``B`` is scratch)."""
@@ -401,7 +420,8 @@ class _Run:
         self.P = np.empty((prepared._scatter.n_rotations, 3, 3))
         self._P_try = np.empty_like(self.P)
         self.B = np.empty_like(U)
-        self.e = prepared._evaluate(U, self.P, T)
+        self.e, self.scale = prepared._evaluate_scaled(U, self.P, T)
+        self.accurate = False  # energies summed term by term, once differences near the rounding
         self.initial_energy = self.e
         self.energies: list[float] = []
         self.times: list[float] = []
@@ -411,9 +431,26 @@ class _Run:
         self.change = float("nan")
         self.done = self.n_iter == 0
 
+    def _energy_of(self, U: np.ndarray, bound: float) -> float:
+        """The energy at ``U`` (its rotations into the spare buffer), compared against ``bound``:
+        summed term by term once the expanded form's rounding could decide the comparison."""
+        p = self.prepared
+        e, scale = p._evaluate_scaled(U, self._P_try, self.T)
+        if not self.accurate and abs(e - bound) <= ROUNDING * max(scale, self.scale):
+            self.accurate = True
+            shift = p._accurate(self.U, self.P, self.T) - self.e
+            self.e += shift
+            bound += shift
+            if self.energies:
+                self.energies[-1] = self.e
+        if self.accurate:
+            e = p._accurate(U, self._P_try, self.T)
+        self.scale = scale
+        return e
+
     def try_step(self, cand: np.ndarray, margin: float = 0.0) -> bool:
         """Move to ``cand`` if its energy is below the current one plus ``margin`` (<= 0)."""
-        e_try = self.prepared._evaluate(cand, self._P_try, self.T)
+        e_try = self._energy_of(cand, self.e + margin)
         if e_try < self.e + margin:
             self._accept(cand, e_try)
             return True
@@ -422,9 +459,10 @@ class _Run:
 
     def plain_step(self, G: np.ndarray) -> bool:
         """Move to the global step's result ``G``; at a fixed point (no decrease left but rounding)
-        stay and stop (``criterion = "stationary"``)."""
-        e_new = self.prepared._evaluate(G, self._P_try, self.T)
-        if e_new > self.e:
+        stay and stop (``criterion = "stationary"``). The first step is always taken: a caller's
+        ``initial`` need not meet the handles, so its energy is no bound."""
+        e_new = self._energy_of(G, self.e)
+        if e_new > self.e and self.it > 0:
             self.criterion = "stationary"
             self.done = True
             return False

@@ -130,6 +130,11 @@ def reference_arap(V, F, energy, C, T, U0, iterations, weights=None, fit="svd"):
     return U
 
 
+def plain(**params):
+    """The plain local/global iteration, a fixed number of iterations (libigl's arap_solve)."""
+    return Arap(acceleration="none", energy_tolerance=None, **params)
+
+
 def start(V, b, T):
     U = V.copy()
     U[b] = T
@@ -155,7 +160,7 @@ def test_knight_matches_double_reference(knight, energy, t):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, t)
     h = ig.Handles.from_vertices(b, T, groups=g)
-    U = Arap(energy=energy, iterations=10).prepare(mesh, h).solve(T)
+    U = plain(energy=energy, iterations=10).prepare(mesh, h).solve(T)
     Ur = reference_arap(mesh.V, mesh.F, energy, h.constraint_matrix(mesh.n_vertices), T,
                         start(mesh.V, b, T), 10)
     assert rel(U, Ur, mesh) < 1e-9
@@ -166,7 +171,7 @@ def test_knight_matches_double_reference(knight, energy, t):
 def test_bar_matches_double_reference_and_libigl(energy):
     mesh, b, T = bent_bar()
     h = ig.Handles.from_vertices(b, T)
-    U = Arap(energy=energy, iterations=10).prepare(mesh, h).solve(T)
+    U = plain(energy=energy, iterations=10).prepare(mesh, h).solve(T)
     Ur = reference_arap(mesh.V, mesh.F, energy, h.constraint_matrix(mesh.n_vertices), T,
                         start(mesh.V, b, T), 10)
     assert rel(U, Ur, mesh) < 1e-9
@@ -177,7 +182,7 @@ def test_bar_matches_double_reference_and_libigl(energy):
 def test_knight_matches_libigl_default_energy(knight, t):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, t)
-    U = Arap(iterations=10).prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
+    U = plain(iterations=10).prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
     assert rel(U, libigl_arap(mesh.V, mesh.F, b, T, "spokes-and-rims", 10), mesh) < 2e-5
 
 
@@ -192,7 +197,7 @@ def test_libigl_differs_only_by_its_single_precision_rotations(knight, energy):
     V, F = mesh.V, mesh.F
     T = tutorial_targets(V, b, g, 1.0)
     h = ig.Handles.from_vertices(b, T)
-    U = Arap(energy=energy, iterations=10).prepare(mesh, h).solve(T)
+    U = plain(energy=energy, iterations=10).prepare(mesh, h).solve(T)
     C = h.constraint_matrix(mesh.n_vertices)
     U0 = start(V, b, T)
     assert rel(U, reference_arap(V, F, energy, C, T, U0, 10, fit="igl-double"), mesh) < 1e-9
@@ -205,8 +210,8 @@ def test_svd_rotation_fit_path_agrees(knight):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
     h = ig.Handles.from_vertices(b, T)
-    U1 = Arap(rotation_fit="horn").prepare(mesh, h).solve(T)
-    U2 = Arap(rotation_fit="svd").prepare(mesh, h).solve(T)
+    U1 = plain(rotation_fit="horn").prepare(mesh, h).solve(T)
+    U2 = plain(rotation_fit="svd").prepare(mesh, h).solve(T)
     assert rel(U1, U2, mesh) < 1e-11
 
 
@@ -215,7 +220,7 @@ def test_svd_rotation_fit_path_agrees(knight):
 def test_energy_never_increases(knight, energy):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
-    p = Arap(energy=energy, iterations=30).prepare(mesh, ig.Handles.from_vertices(b, T))
+    p = plain(energy=energy, iterations=30).prepare(mesh, ig.Handles.from_vertices(b, T))
     p.solve(T)
     e = np.array([p.info["initial_energy"], *p.info["energies"]])
     assert len(e) == 31 and p.info["iterations"] == 30
@@ -229,7 +234,7 @@ def test_reported_energy_is_the_arap_energy(knight):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
     for energy in ENERGIES:
-        p = Arap(energy=energy, iterations=4).prepare(mesh, ig.Handles.from_vertices(b, T))
+        p = plain(energy=energy, iterations=4).prepare(mesh, ig.Handles.from_vertices(b, T))
         U = p.solve(T)
         assert p.info["energies"][-1] == pytest.approx(arap_energy(mesh.V, U, mesh.F, energy), rel=1e-9)
 
@@ -238,27 +243,27 @@ def test_warm_start_continues_the_iteration(knight):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
     h = ig.Handles.from_vertices(b, T)
-    p5 = Arap(iterations=5).prepare(mesh, h)
+    p5 = plain(iterations=5).prepare(mesh, h)
     U5 = p5.solve(T)
     e5 = p5.info["energies"][-1]
     U55 = p5.solve(T, initial=U5)
     assert p5.info["initial_energy"] == pytest.approx(e5, rel=1e-12)
     assert p5.info["energies"][-1] <= e5
-    p10 = Arap(iterations=10).prepare(mesh, h)
+    p10 = plain(iterations=10).prepare(mesh, h)
     assert rel(U55, p10.solve(T), mesh) < 1e-10
 
 
 def test_drag_loop_from_previous_result(knight):
     """Dragging: each frame starts from the last one and stays on its handles."""
     mesh, b, g = knight
-    p = Arap(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, mesh.V[b]))
+    p = plain(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, mesh.V[b]))
     U = mesh.V
     for t in np.linspace(0.0, 1.0, 6)[1:]:
         T = tutorial_targets(mesh.V, b, g, t)
         U_prev = U
         U = p.solve(T, initial=U_prev)
         assert rel(U[b], T, mesh) < 1e-9
-        cold = Arap(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
+        cold = plain(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
         cold.solve(T)
         assert p.info["energies"][-1] <= cold.info["energies"][-1] * (1 + 1e-9)
 
@@ -267,12 +272,12 @@ def test_tolerance_stops_early_and_reports(knight):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 0.5)
     h = ig.Handles.from_vertices(b, T)
-    p = Arap(iterations=500, tolerance=1e-5).prepare(mesh, h)
+    p = plain(iterations=500, tolerance=1e-5).prepare(mesh, h)
     p.solve(T)
     info = p.info
     assert info["converged"] and info["iterations"] < 500 and info["max_change"] < 1e-5
     assert len(info["energies"]) == info["iterations"]
-    q = Arap(iterations=2, tolerance=1e-14).prepare(mesh, h)
+    q = plain(iterations=2, tolerance=1e-14).prepare(mesh, h)
     q.solve(T)
     assert not q.info["converged"] and q.info["iterations"] == 2
 
@@ -283,10 +288,10 @@ def test_rigid_invariance():
     Qm, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     Qm *= np.sign(np.linalg.det(Qm))
     shift = np.array([1.0, -2.0, 0.5])
-    U = Arap(iterations=5).prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
+    U = plain(iterations=5).prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
     moved = ig.Mesh(mesh.V @ Qm.T + shift, mesh.F)
     T2 = T @ Qm.T + shift
-    U2 = Arap(iterations=5).prepare(moved, ig.Handles.from_vertices(b, T2)).solve(T2)
+    U2 = plain(iterations=5).prepare(moved, ig.Handles.from_vertices(b, T2)).solve(T2)
     assert rel(U2, U @ Qm.T + shift, mesh) < 1e-9
 
 
@@ -297,12 +302,12 @@ def test_rigid_motion_is_a_fixed_point(knight):
     R = np.array([[np.cos(th), 0, np.sin(th)], [0, 1, 0], [-np.sin(th), 0, np.cos(th)]])
     moved = mesh.V @ R.T + 0.3
     T = moved[b]
-    p = Arap(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
+    p = plain(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
     U = p.solve(T, initial=moved)
     assert rel(U, moved, mesh) < 1e-9
     scale = -np.einsum("ij,ij->", mesh.V, igl.cotmatrix(mesh.V, mesh.F) @ mesh.V)  # the rest |grad|^2
     assert abs(p.info["energies"][-1]) < 1e-12 * scale
-    cold = Arap(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
+    cold = plain(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
     cold.solve(T)
     e = cold.info["energies"]
     assert e[-1] < e[0] and e[-1] > 0
@@ -314,7 +319,7 @@ def test_soft_handles_match_reference_and_tend_to_hard(knight):
     T = tutorial_targets(mesh.V, b, g, 0.5)
     w = np.linspace(0.5, 2.0, len(b))
     h = ig.Handles.from_vertices(b, T, weights=w)
-    p = Arap(iterations=8).prepare(mesh, h)
+    p = plain(iterations=8).prepare(mesh, h)
     U = p.solve(T)
     Ur = reference_arap(mesh.V, mesh.F, "spokes-and-rims", h.constraint_matrix(mesh.n_vertices), T,
                         start(mesh.V, b, T), 8, weights=w)
@@ -322,8 +327,8 @@ def test_soft_handles_match_reference_and_tend_to_hard(knight):
     e = np.array([p.info["initial_energy"], *p.info["energies"]])
     assert np.all(np.diff(e) <= 1e-12 * np.abs(e).max())
     assert rel(U[b], T, mesh) > 1e-4  # soft: not met exactly
-    hard = Arap(iterations=8).prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
-    stiff = Arap(iterations=8).prepare(mesh, h.with_weights(np.full(len(b), 1e8))).solve(T)
+    hard = plain(iterations=8).prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
+    stiff = plain(iterations=8).prepare(mesh, h.with_weights(np.full(len(b), 1e8))).solve(T)
     assert rel(stiff, hard, mesh) < 1e-5
 
 
@@ -343,7 +348,7 @@ def test_surface_handles_are_met_and_match_reference():
     targets = ig.Handles.from_surface_points(F, fids, bary, np.zeros((len(fids), 3))).points(Vt)
     targets[len(ends):] = pts[len(ends):] + np.array([0.0, 0.4, 0.0])
     h = hs.with_targets(targets)
-    p = Arap(iterations=6).prepare(mesh, h)
+    p = plain(iterations=6).prepare(mesh, h)
     U = p.solve(targets)
     assert rel(h.points(U), targets, mesh) < 1e-9
     Ur = reference_arap(V, F, "spokes-and-rims", h.constraint_matrix(mesh.n_vertices), targets,
@@ -420,11 +425,11 @@ def test_parallel_kernels_agree_with_serial(knight, monkeypatch):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
     h = ig.Handles.from_vertices(b, T)
-    serial = Arap(iterations=4).prepare(mesh, h).solve(T)
+    serial = plain(iterations=4).prepare(mesh, h).solve(T)
     monkeypatch.setattr(rotations, "PARALLEL_THRESHOLD", 1)
     monkeypatch.setattr(rotations, "PARALLEL_MIN_THREADS", 1)
     assert rotations.use_parallel(2)
-    parallel = Arap(iterations=4).prepare(mesh, h).solve(T)
+    parallel = plain(iterations=4).prepare(mesh, h).solve(T)
     assert rel(parallel, serial, mesh) < 1e-12
     rng = np.random.default_rng(4)
     S = rng.normal(size=(50, 3, 3))

@@ -41,7 +41,7 @@ import scipy.sparse as sp
 
 from igl_face.deform.laplacian import _adjacency, _coo_to_csr, _find, cotangent_weights, vertex_adjacency
 from igl_face.deform.metrics import _check_pair
-from igl_face.deform.rotations import fit_rotations
+from igl_face.deform.rotations import fit_rotations, use_parallel
 from igl_face.errors import IglFaceError
 
 ARAP_ENERGIES = ("spokes", "spokes-and-rims", "elements")
@@ -192,6 +192,74 @@ def arap_energy(V0: np.ndarray, V: np.ndarray, F: np.ndarray, energy: str = "spo
     e = V0[s] - V0[d]
     res = (V[s] - V[d]) - np.einsum("tba,tb->ta", P[r], e)  # R e with R = P^T
     return float(np.einsum("t,ti,ti->", w, res, res))
+
+
+def arap_energy_terms(V0: np.ndarray, F: np.ndarray, C: np.ndarray, energy: str, U: np.ndarray,
+                      P: np.ndarray) -> float:
+    """``sum_t w_t |(U[s_t] - U[d_t]) - P[r_t]^T (V0[s_t] - V0[d_t])|^2`` for given rotations, compiled.
+
+    ``V0, U (n,3) float64``, ``F (m,3) int64``, ``C (m,3)`` the cotangent weights
+    (``cotangent_weights``), ``P (r,3,3)`` one rotation per vertex (``"elements"``: per face).
+    Each term's residual is formed before it is squared, so the sum is accurate to rounding
+    relative to itself, not to the rest energy: the deformer's accelerated iterations compare
+    energies this way once their differences come near the rounding of the expanded form.
+    """
+    kind = ARAP_ENERGIES.index(energy)
+    args = (np.ascontiguousarray(V0, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64),
+            np.ascontiguousarray(C, dtype=np.float64), kind, np.ascontiguousarray(U, dtype=np.float64),
+            np.ascontiguousarray(P, dtype=np.float64))
+    if use_parallel(len(F)):
+        return float(_energy_terms_parallel(*args))
+    return float(_energy_terms_serial(*args))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _term(V0: np.ndarray, U: np.ndarray, P: np.ndarray, r: int, s: int, d: int,
+          w: float) -> float:  # pragma: no cover - compiled
+    e0 = V0[s, 0] - V0[d, 0]
+    e1 = V0[s, 1] - V0[d, 1]
+    e2 = V0[s, 2] - V0[d, 2]
+    r0 = U[s, 0] - U[d, 0] - (P[r, 0, 0] * e0 + P[r, 1, 0] * e1 + P[r, 2, 0] * e2)
+    r1 = U[s, 1] - U[d, 1] - (P[r, 0, 1] * e0 + P[r, 1, 1] * e1 + P[r, 2, 1] * e2)
+    r2 = U[s, 2] - U[d, 2] - (P[r, 0, 2] * e0 + P[r, 1, 2] * e1 + P[r, 2, 2] * e2)
+    return w * (r0 * r0 + r1 * r1 + r2 * r2)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _face_terms(V0: np.ndarray, F: np.ndarray, C: np.ndarray, kind: int, U: np.ndarray, P: np.ndarray,
+                f: int) -> float:  # pragma: no cover - compiled
+    total = 0.0
+    for e in range(3):
+        s = F[f, (e + 1) % 3]
+        d = F[f, (e + 2) % 3]
+        c = C[f, e]
+        if kind == 0:
+            total += _term(V0, U, P, s, s, d, 0.5 * c) + _term(V0, U, P, d, s, d, 0.5 * c)
+        elif kind == 1:
+            w = c / 3.0
+            total += (_term(V0, U, P, F[f, 0], s, d, w) + _term(V0, U, P, F[f, 1], s, d, w)
+                      + _term(V0, U, P, F[f, 2], s, d, w))
+        else:
+            total += _term(V0, U, P, f, s, d, c)
+    return total
+
+
+@numba.njit(cache=True, nogil=True)
+def _energy_terms_serial(V0: np.ndarray, F: np.ndarray, C: np.ndarray, kind: int, U: np.ndarray,
+                         P: np.ndarray) -> float:  # pragma: no cover - compiled
+    total = 0.0
+    for f in range(F.shape[0]):
+        total += _face_terms(V0, F, C, kind, U, P, f)
+    return total
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _energy_terms_parallel(V0: np.ndarray, F: np.ndarray, C: np.ndarray, kind: int, U: np.ndarray,
+                           P: np.ndarray) -> float:  # pragma: no cover - compiled
+    total = 0.0
+    for f in numba.prange(F.shape[0]):
+        total += _face_terms(V0, F, C, kind, U, P, f)
+    return total
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

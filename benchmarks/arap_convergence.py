@@ -1,0 +1,187 @@
+"""ARAP convergence: time and iterations from a prepared solver to a converged shape, against libigl.
+
+Imported by ``benchmarks/deform.py`` (its convergence table, ``--table convergence``). Each case is
+a mesh with a large drag: the lowest 5% of the vertices (by y) fixed, the highest 5% turned by 40
+degrees about z and moved by 20% of the bounding-box diagonal along x. For libigl's
+``arap_solve`` (spokes-and-rims, its single-precision rotations) and for each setting of our
+``arap`` deformer, the table gives the time and the iterations from a prepared solver (the
+starting point is libigl's: the rest mesh with the handle targets written in) until the energy
+is within 1e-3 and within 1e-5 (relative) of the converged energy. Energies are all evaluated
+the same way (double precision, best rotations, spokes-and-rims).
+
+The converged energy of a case is the lowest energy any setting reaches, found once by long
+accelerated runs and cached in ``benchmarks/.arap-converged.json`` (git-ignored), keyed by a
+digest of the mesh and targets; a run of the table that goes lower still updates it.
+
+libigl is run one iteration per call, each call starting from the previous result (the same
+iterations as one call with ``max_iter`` iterations); only the calls are timed. Ours run in one
+``solve`` each; their reported times (``info["times"]``) include computing the energy every
+iteration, which the stopping rule needs. Runs stop at ``max_iterations`` or ``budget`` seconds.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from pathlib import Path
+
+import igl
+import numpy as np
+
+import igl_face as ig
+from igl_face.registry import registry
+
+CACHE = Path(__file__).resolve().parent / ".arap-converged.json"
+LEVELS = (1e-3, 1e-5)
+LONG_TOLERANCE = 1e-12
+"""The long runs behind the converged energy stop when an iteration gains less than this (relative)."""
+SETTINGS = {
+    "none": {"acceleration": "none"},
+    "anderson": {"acceleration": "anderson"},
+    "lbfgs": {"acceleration": "lbfgs"},
+}
+
+
+def large_drag(mesh: ig.Mesh, turn_degrees: float = 40.0, move: float = 0.2) -> tuple[ig.Handles, np.ndarray]:
+    """Bottom 5% of the vertices (by y) fixed; top 5% turned about z and moved along x."""
+    V = mesh.V
+    n = len(V)
+    order = np.argsort(V[:, 1], kind="stable")
+    k = max(1, n // 20)
+    fixed, moved = order[:k], order[-k:]
+    b = np.concatenate([fixed, moved])
+    th = np.radians(turn_degrees)
+    R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    c = V[moved].mean(axis=0)
+    T = V[b].copy()
+    T[k:] = (V[moved] - c) @ R.T + c + np.array([move, 0.0, 0.0]) * mesh.bbox_diagonal
+    return ig.Handles.from_vertices(b, T), T
+
+
+def _key(mesh: ig.Mesh, T: np.ndarray, U0: np.ndarray | None) -> str:
+    h = hashlib.sha256()
+    for a in (mesh.V, mesh.F, T) + (() if U0 is None else (U0,)):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:24]
+
+
+def _load_cache() -> dict:
+    try:
+        return json.loads(CACHE.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _store(key: str, energy: float) -> None:
+    cache = _load_cache()
+    if key not in cache or energy < cache[key]:
+        cache[key] = energy
+        CACHE.write_text(json.dumps(cache, indent=1, sort_keys=True))
+
+
+def _ours(mesh: ig.Mesh, handles: ig.Handles, setting: dict, iterations: int,
+          initial: np.ndarray | None = None, energy_tolerance: float | None = None
+          ) -> tuple[list[float], list[float], float, np.ndarray]:
+    d = registry.create("deformer", "arap", iterations=iterations, energy_tolerance=energy_tolerance,
+                        **setting)
+    p = d.prepare(mesh, handles)
+    U = p.solve(handles.targets, initial=initial)
+    info = p.info
+    return info["energies"], info["times"], info["initial_energy"], U
+
+
+def converged_energy(mesh: ig.Mesh, handles: ig.Handles, iterations: int,
+                     initial: np.ndarray | None = None) -> float:
+    """The cached converged energy, or the lowest of long accelerated runs (then cached)."""
+    key = _key(mesh, handles.targets, initial)
+    cache = _load_cache()
+    if key in cache:
+        return float(cache[key])
+    best = min(min(_ours(mesh, handles, SETTINGS[s], iterations, initial, LONG_TOLERANCE)[0], default=np.inf)
+               for s in ("anderson", "lbfgs"))
+    _store(key, best)
+    return best
+
+
+def libigl_trace(mesh: ig.Mesh, handles: ig.Handles, evaluate: object, max_iterations: int,
+                 budget: float, stop: float) -> tuple[list[float], list[float]]:
+    """libigl's energies and cumulative solve times per iteration (until ``stop`` or the budget)."""
+    b = handles.indices.astype(np.int32)
+    data = igl.ARAPData()
+    data.energy = igl.ARAP_ENERGY_TYPE_SPOKES_AND_RIMS
+    data.max_iter = 1
+    igl.arap_precomputation(mesh.V, mesh.F, 3, b, data)
+    T = handles.targets
+    U = mesh.V.copy()
+    U[handles.indices] = T
+    energies, times = [], []
+    total = 0.0
+    for _ in range(max_iterations):
+        t = time.perf_counter()
+        U = igl.arap_solve(T, data, U)
+        total += time.perf_counter() - t
+        energies.append(evaluate(U))
+        times.append(total)
+        if energies[-1] <= stop or total > budget:
+            break
+    return energies, times
+
+
+def first_reach(energies: list[float], times: list[float], target: float) -> tuple[int, float] | None:
+    """(iterations, seconds) at the first energy <= ``target``, or None."""
+    for i, e in enumerate(energies):
+        if e <= target:
+            return i + 1, times[i]
+    return None
+
+
+def convergence_rows(name: str, mesh: ig.Mesh, max_iterations: int, budget: float,
+                     long_iterations: int) -> list[dict]:
+    """One row per method for one case: time and iterations to each of ``LEVELS``."""
+    handles, T = large_drag(mesh)
+    e_star = converged_energy(mesh, handles, long_iterations)
+    rows = []
+    probe = registry.create("deformer", "arap", acceleration="none").prepare(mesh, handles)
+    P = np.empty((probe._scatter.n_rotations, 3, 3))
+
+    def evaluate(U: np.ndarray) -> float:
+        return probe._evaluate(np.ascontiguousarray(U, dtype=np.float64), P, T)
+
+    lowest = e_star
+    e_lib, t_lib = libigl_trace(mesh, handles, evaluate, max_iterations, budget,
+                                e_star * (1 + min(LEVELS)))
+    rows.append({"case": name, "n": mesh.n_vertices, "method": "libigl arap_solve",
+                 "energies": e_lib, "times": t_lib})
+    for label, setting in SETTINGS.items():
+        its = max_iterations
+        e, t, _, _ = _ours(mesh, handles, setting, its)
+        rows.append({"case": name, "n": mesh.n_vertices, "method": f"arap acceleration={label}",
+                     "energies": e, "times": t})
+        lowest = min(lowest, min(e))
+    if lowest < e_star:
+        _store(_key(mesh, T, None), lowest)
+        e_star = lowest
+    for r in rows:
+        r["e_star"] = e_star
+        r["reach"] = {lv: first_reach(r["energies"], r["times"], e_star * (1 + lv)) for lv in LEVELS}
+        r["best_gap"] = (min(r["energies"]) - e_star) / abs(e_star)
+    return rows
+
+
+def warm_drag_rows(name: str, mesh: ig.Mesh, steps: int, long_iterations: int) -> list[dict]:
+    """An editor's drag: each step turns the top 2 degrees further and moves it 1% of the diagonal,
+    starting from the converged previous shape; iterations to 1e-3 of each step's converged energy."""
+    rows = []
+    handles, _ = large_drag(mesh)
+    U_prev = _ours(mesh, handles, SETTINGS["lbfgs"], long_iterations, None, LONG_TOLERANCE)[3]
+    for s in range(1, steps + 1):
+        h, _ = large_drag(mesh, 40.0 + 2.0 * s, 0.2 + 0.01 * s)
+        e_star = converged_energy(mesh, h, long_iterations, U_prev)
+        for label in ("anderson", "lbfgs", "none"):
+            e, t, _, _ = _ours(mesh, h, SETTINGS[label], 50, initial=U_prev)
+            rows.append({"case": name, "step": s, "method": label,
+                         "reach": {lv: first_reach(e, t, e_star * (1 + lv)) for lv in LEVELS},
+                         "first_gap": (e[0] - e_star) / abs(e_star)})
+        U_prev = _ours(mesh, h, SETTINGS["lbfgs"], long_iterations, U_prev, LONG_TOLERANCE)[3]
+    return rows
