@@ -108,7 +108,7 @@ class Arap(Deformer):
         tolerance: float | None = None,
         energy_tolerance: float | None = 1e-7,
         rotation_fit: str = "horn",
-        acceleration: str = "anderson",
+        acceleration: str = "lbfgs",
         history: int = 5,
     ) -> None:
         self.energy = energy
@@ -399,7 +399,9 @@ class PreparedArap(PreparedDeformation):
             s_k = run.U - U_old
             y_k = grad_new - grad
             sy = float(np.vdot(s_k, y_k))
-            if sy > CURVATURE_MIN * float(np.linalg.norm(s_k)) * float(np.linalg.norm(y_k)):
+            # not the first step's pair: the start need not meet surface handles, its step would
+            # carry that correction into every later direction
+            if run.it > 1 and sy > CURVATURE_MIN * float(np.linalg.norm(s_k)) * float(np.linalg.norm(y_k)):
                 S.append(s_k)
                 Y.append(y_k)
                 if len(S) > m:

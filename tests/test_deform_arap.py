@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+import itertools
+
 import igl
 import numpy as np
 import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from conftest import data_path
-from igl_face_plugins.deform_arap import Arap
+from igl_face_plugins.deform_arap import MAX_HISTORY, MAX_ITERATIONS, Arap
 
 import igl_face as ig
+from igl_face.deform.arap import arap_energy
 from igl_face.deform.rotations import fit_rotations, fit_rotations_svd
 from igl_face.errors import DeformError, HandleError, PluginError
+from igl_face.mesh.samples import NAMES, sample
 
 ENERGIES = ("spokes", "spokes-and-rims", "elements")
 IGL_ENERGY = {
@@ -332,7 +336,8 @@ def test_soft_handles_match_reference_and_tend_to_hard(knight):
     assert rel(stiff, hard, mesh) < 1e-5
 
 
-def test_surface_handles_are_met_and_match_reference():
+def surface_handles_case():
+    """The bent bar held by surface points: end faces following the ends, three middle points lifted."""
     mesh, b, T = bent_bar()
     rng = np.random.default_rng(0)
     V, F = mesh.V, mesh.F
@@ -347,7 +352,12 @@ def test_surface_handles_are_met_and_match_reference():
     Vt[b] = T
     targets = ig.Handles.from_surface_points(F, fids, bary, np.zeros((len(fids), 3))).points(Vt)
     targets[len(ends):] = pts[len(ends):] + np.array([0.0, 0.4, 0.0])
-    h = hs.with_targets(targets)
+    return mesh, hs.with_targets(targets), targets
+
+
+def test_surface_handles_are_met_and_match_reference():
+    mesh, h, targets = surface_handles_case()
+    V, F = mesh.V, mesh.F
     p = plain(iterations=6).prepare(mesh, h)
     U = p.solve(targets)
     assert rel(h.points(U), targets, mesh) < 1e-9
@@ -450,7 +460,12 @@ def test_bad_parameters_and_inputs(knight):
     mesh, b, _ = knight
     h = ig.Handles.at_rest(mesh.V, b)
     for bad in ({"energy": "rims"}, {"iterations": 0}, {"iterations": 2.5}, {"tolerance": -1.0},
-                {"rotation_fit": "qr"}):
+                {"rotation_fit": "qr"}, {"iterations": MAX_ITERATIONS + 1}, {"iterations": True},
+                {"tolerance": float("nan")}, {"tolerance": float("inf")}, {"tolerance": True},
+                {"energy_tolerance": -1e-6}, {"energy_tolerance": float("nan")},
+                {"energy_tolerance": float("inf")}, {"energy_tolerance": 0.0}, {"energy_tolerance": "1e-6"},
+                {"acceleration": "newton"}, {"history": 0}, {"history": MAX_HISTORY + 1},
+                {"history": float("nan")}):
         with pytest.raises(PluginError):
             Arap(**bad).prepare(mesh, h)
     p = Arap().prepare(mesh, h)
@@ -478,5 +493,176 @@ def test_registered_with_capabilities():
     assert cls is Arap
     assert {"soft_handles", "surface_handles", "rigid_invariant", "iterative"} <= cls.capabilities
     d = ig.registry.describe("deformer", "arap")
-    assert d["params"] == {"energy": "spokes-and-rims", "iterations": 10, "tolerance": None,
-                           "rotation_fit": "horn"}
+    assert d["params"] == {"energy": "spokes-and-rims", "iterations": 100, "tolerance": None,
+                           "energy_tolerance": 1e-7, "rotation_fit": "horn", "acceleration": "lbfgs",
+                           "history": 5}
+
+
+# ---- accelerated iterations (Anderson, L-BFGS) ------------------------------------------------------
+ACCELERATED = ("anderson", "lbfgs")
+SETTINGS = [{"acceleration": "none"}, {"acceleration": "anderson"}, {"acceleration": "lbfgs"},
+            {"acceleration": "anderson", "history": 1}, {"acceleration": "lbfgs", "energy": "elements"},
+            {"acceleration": "anderson", "energy": "spokes", "rotation_fit": "svd"}]
+
+
+@pytest.fixture(scope="module")
+def converged_plain():
+    """Each sample's converged shape by a long plain run (displacement per iteration < 1e-11)."""
+    out = {}
+    for name in NAMES:
+        mesh, h = sample(name)
+        p = plain(iterations=20000, tolerance=1e-11).prepare(mesh, h)
+        U = p.solve(h.targets)
+        assert p.info["converged"]
+        out[name] = (mesh, h, U)
+    return out
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+@pytest.mark.parametrize("name", NAMES)
+def test_accelerated_converges_to_the_plain_shape(converged_plain, name, acceleration):
+    mesh, h, Ur = converged_plain[name]
+    p = Arap(acceleration=acceleration, iterations=3000, energy_tolerance=None, tolerance=1e-10)
+    p = p.prepare(mesh, h)
+    U = p.solve(h.targets)
+    assert p.info["converged"] and p.info["criterion"] in ("tolerance", "stationary")
+    assert rel(U, Ur, mesh) < 1e-6
+    assert p.info["iterations"] < 300  # the plain run needs 200 to 3500
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+@pytest.mark.parametrize("energy", ENERGIES)
+def test_accelerated_energy_never_increases(knight, energy, acceleration):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    p = Arap(energy=energy, acceleration=acceleration, iterations=400, energy_tolerance=None).prepare(
+        mesh, ig.Handles.from_vertices(b, T))
+    p.solve(T)
+    e = np.array([p.info["initial_energy"], *p.info["energies"]])
+    assert len(e) == p.info["iterations"] + 1
+    assert np.all(np.diff(e) <= 0.0)  # no allowance: accepted steps lower the energy, exactly
+    q = plain(energy=energy, iterations=len(e) - 1).prepare(mesh, ig.Handles.from_vertices(b, T))
+    q.solve(T)
+    assert e[-1] <= q.info["energies"][-1]
+    assert e[-1] == pytest.approx(arap_energy(mesh.V, p.solve(T), mesh.F, energy), rel=1e-12)
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+def test_accelerated_is_faster_than_plain(knight, acceleration):
+    """Fewer iterations to the same energy than the plain iteration (the point of it)."""
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    h = ig.Handles.from_vertices(b, T)
+    q = plain(iterations=400).prepare(mesh, h)
+    q.solve(T)
+    target = q.info["energies"][-1]
+    p = Arap(acceleration=acceleration, iterations=400, energy_tolerance=None).prepare(mesh, h)
+    p.solve(T)
+    e = np.array(p.info["energies"])
+    assert (e <= target).any() and np.argmax(e <= target) < 400 // 3
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+def test_accelerated_meets_hard_handles_exactly(acceleration):
+    mesh, h = sample("bar")
+    U = Arap(acceleration=acceleration, iterations=50).prepare(mesh, h).solve(h.targets)
+    assert np.array_equal(U[h.indices], h.targets)  # not only to rounding
+    mesh, hs, targets = surface_handles_case()
+    p = Arap(acceleration=acceleration, iterations=30).prepare(mesh, hs)
+    Us = p.solve(targets)
+    assert float(np.abs(hs.points(Us) - targets).max()) < 1e-12 * mesh.bbox_diagonal
+    e = np.array(p.info["energies"])
+    assert np.all(np.diff(e) <= 0.0) and p.info["iterations"] >= 2
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+def test_accelerated_soft_handles_lower_the_energy_with_soft_terms(knight, acceleration):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 0.5)
+    h = ig.Handles.from_vertices(b, T, weights=np.linspace(0.5, 2.0, len(b)))
+    p = Arap(acceleration=acceleration, iterations=200, energy_tolerance=None).prepare(mesh, h)
+    p.solve(T)
+    e = np.array([p.info["initial_energy"], *p.info["energies"]])
+    assert np.all(np.diff(e) <= 0.0)
+    q = plain(iterations=2000, tolerance=1e-11).prepare(mesh, h)
+    assert rel(p.solve(T), q.solve(T), mesh) < 1e-6
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+def test_accelerated_is_deterministic(knight, acceleration):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    h = ig.Handles.from_vertices(b, T)
+    p = Arap(acceleration=acceleration).prepare(mesh, h)
+    a = p.solve(T)
+    info = p.info
+    p.solve(0.5 * (T + mesh.V[b]))
+    assert np.array_equal(p.solve(T), a)
+    assert p.info["energies"] == info["energies"]
+    assert np.array_equal(Arap(acceleration=acceleration).prepare(mesh, h).solve(T), a)
+
+
+def test_stopping_rules_and_info(knight):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    h = ig.Handles.from_vertices(b, T)
+    for acc in ("none", *ACCELERATED):
+        p = Arap(acceleration=acc, iterations=2000, energy_tolerance=1e-4).prepare(mesh, h)
+        p.solve(T)
+        i = p.info
+        assert i["criterion"] == "energy_tolerance" and i["converged"] and i["iterations"] < 2000
+        e = [i["initial_energy"], *i["energies"]]
+        assert e[-2] - e[-1] <= 1e-4 * abs(e[-2])
+        if acc == "none":  # the plain iteration stops at the first small decrease
+            assert all(a - b_ > 1e-4 * abs(a) for a, b_ in itertools.pairwise(e[:-1]))
+        assert len(i["times"]) == i["iterations"] and np.all(np.diff(i["times"]) >= 0)
+        assert 0 < i["times"][-1] <= i["seconds"]
+        assert i["acceleration"] == acc
+        q = Arap(acceleration=acc, iterations=3, energy_tolerance=None).prepare(mesh, h)
+        q.solve(T)
+        assert q.info["criterion"] == "iterations" and not q.info["converged"] and q.info["iterations"] == 3
+        r = Arap(acceleration=acc, iterations=2000, energy_tolerance=None, tolerance=1e-4).prepare(mesh, h)
+        r.solve(T)
+        assert r.info["criterion"] == "tolerance" and r.info["max_change"] < 1e-4
+
+
+def test_plain_setting_is_libigls_iteration(knight):
+    """acceleration="none" with 10 iterations is the plain iteration (the double reference)."""
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    h = ig.Handles.from_vertices(b, T)
+    U = Arap(acceleration="none", iterations=10, energy_tolerance=None).prepare(mesh, h).solve(T)
+    Ur = reference_arap(mesh.V, mesh.F, "spokes-and-rims", h.constraint_matrix(mesh.n_vertices), T,
+                        start(mesh.V, b, T), 10)
+    assert rel(U, Ur, mesh) < 1e-9
+
+
+def test_warm_started_drag_converges_in_few_iterations(knight):
+    """An editor's drag: from the converged last shape, a small step is within 1e-3 in <= 3 iterations."""
+    mesh, b, g = knight
+    T0 = tutorial_targets(mesh.V, b, g, 0.5)
+    h = ig.Handles.from_vertices(b, T0)
+    long = {"iterations": 3000, "energy_tolerance": None, "tolerance": 1e-10}
+    U = Arap(**long).prepare(mesh, h).solve(T0)
+    for acc in ACCELERATED:
+        U_prev = U
+        for t in (0.51, 0.52, 0.53):
+            T = tutorial_targets(mesh.V, b, g, t)
+            ref = Arap(**long).prepare(mesh, h)
+            U_star = ref.solve(T, initial=U_prev)
+            e_star = ref.info["energies"][-1]
+            p = Arap(acceleration=acc, iterations=3, energy_tolerance=None).prepare(mesh, h)
+            p.solve(T, initial=U_prev)
+            assert p.info["energies"][-1] <= e_star * (1 + 1e-3) + 1e-12
+            U_prev = U_star
+
+
+@pytest.mark.parametrize("setting", SETTINGS, ids=lambda s: ",".join(f"{k}={v}" for k, v in s.items()))
+def test_conformance_with_every_setting(monkeypatch, setting):
+    """The deformer conformance suite passes with each setting, not only the defaults."""
+    import igl_face.testing.deformer as conformance
+    from igl_face.testing import checks_for
+
+    monkeypatch.setattr(conformance, "_deformer", lambda name: Arap(**setting))
+    for check in checks_for("deformer"):
+        check("deformer", "arap")
