@@ -9,9 +9,9 @@ starting point is libigl's: the rest mesh with the handle targets written in) un
 is within 1e-3 and within 1e-5 (relative) of the converged energy. Energies are all evaluated
 the same way (double precision, best rotations, spokes-and-rims).
 
-The converged energy of a case is the lowest energy any setting reaches, found once by long
-accelerated runs and cached in ``benchmarks/.arap-converged.json`` (git-ignored), keyed by a
-digest of the mesh and targets; a run of the table that goes lower still updates it.
+The converged energy of a case is the lowest energy any setting reaches: found once by a long
+L-BFGS run and cached in ``benchmarks/.arap-converged.json`` (git-ignored), keyed by a digest of
+the mesh and targets; a run of the table that goes lower still updates it.
 
 libigl is run one iteration per call, each call starting from the previous result (the same
 iterations as one call with ``max_iter`` iterations); only the calls are timed. Ours run in one
@@ -98,8 +98,8 @@ def converged_energy(mesh: ig.Mesh, handles: ig.Handles, iterations: int,
     cache = _load_cache()
     if key in cache:
         return float(cache[key])
-    best = min(min(_ours(mesh, handles, SETTINGS[s], iterations, initial, LONG_TOLERANCE)[0], default=np.inf)
-               for s in ("anderson", "lbfgs"))
+    energies = _ours(mesh, handles, SETTINGS["lbfgs"], iterations, initial, LONG_TOLERANCE)[0]
+    best = min(energies, default=np.inf)
     _store(key, best)
     return best
 

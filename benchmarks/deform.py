@@ -106,7 +106,9 @@ def bench_deformer(name: str, mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndar
     cls = registry.get("deformer", name)
     if "needs_model" in cls.capabilities:
         return {"skip": "needs a morphable-model instance; the bunny is not one (see the Face IK row)"}
-    params = {"iterations": iterations} if name == "arap" else {}  # the others keep their defaults
+    # ARAP: the plain iteration, a fixed count (libigl's work); the others keep their defaults
+    params = {"iterations": iterations, "acceleration": "none", "energy_tolerance": None} \
+        if name == "arap" else {}
     deformer = registry.create("deformer", name, **params)
     t = time.perf_counter()
     try:

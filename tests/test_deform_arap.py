@@ -448,6 +448,41 @@ def test_parallel_kernels_agree_with_serial(knight, monkeypatch):
     assert laplacian.laplacian_form(L, mesh.V) == pytest.approx(-np.sum(mesh.V * (L @ mesh.V)), rel=1e-12)
 
 
+@pytest.mark.parametrize("acceleration", ["none", "lbfgs"])
+def test_chunked_kernels_give_the_same_bits_shared_or_not(knight, monkeypatch, acceleration):
+    """Chunked kernels (two cores): serial or shared with a helper thread, the same result bit for bit."""
+    from igl_face.deform import rotations
+
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    h = ig.Handles.from_vertices(b, T)
+    monkeypatch.setattr(rotations, "CHUNKED_THRESHOLD", 1)
+    monkeypatch.setattr(rotations, "chunked_workers", lambda rows: 1)
+    results = []
+    for shared in (False, True):
+        monkeypatch.setattr(rotations.POLICY, "choose", lambda name, s=shared: s)
+        p = Arap(acceleration=acceleration, iterations=20, energy_tolerance=None).prepare(mesh, h)
+        results.append((p.solve(T), p.info["energies"]))
+    assert np.array_equal(results[0][0], results[1][0]) and results[0][1] == results[1][1]
+    serial = plain(iterations=20).prepare(mesh, h).solve(T) if acceleration == "none" else None
+    if serial is not None:
+        monkeypatch.undo()
+        assert rel(plain(iterations=20).prepare(mesh, h).solve(T), results[0][0], mesh) < 1e-12
+
+
+def test_chunk_policy_uses_the_faster_way_and_probes():
+    from igl_face.deform.rotations import PROBE_EVERY, ChunkPolicy
+
+    pol = ChunkPolicy()
+    first = [pol.choose("k") for _ in range(2)]
+    assert first == [True, True]  # no shared time yet
+    pol.record("k", True, 2.0)
+    assert pol.choose("k") is False
+    pol.record("k", False, 1.0)
+    picks = [pol.choose("k") for _ in range(3 * PROBE_EVERY)]
+    assert 1 <= sum(picks) <= 4  # serial is faster: shared only as a probe now and then
+
+
 def test_rotation_fit_rejects_bad_shapes():
     with pytest.raises(ig.IglFaceError):
         fit_rotations(np.zeros((3, 3)))
@@ -493,8 +528,8 @@ def test_registered_with_capabilities():
     assert cls is Arap
     assert {"soft_handles", "surface_handles", "rigid_invariant", "iterative"} <= cls.capabilities
     d = ig.registry.describe("deformer", "arap")
-    assert d["params"] == {"energy": "spokes-and-rims", "iterations": 100, "tolerance": None,
-                           "energy_tolerance": 1e-7, "rotation_fit": "horn", "acceleration": "lbfgs",
+    assert d["params"] == {"energy": "spokes-and-rims", "iterations": 500, "tolerance": None,
+                           "energy_tolerance": 1e-9, "rotation_fit": "horn", "acceleration": "lbfgs",
                            "history": 5}
 
 

@@ -30,7 +30,13 @@ right-hand side); they run in parallel threads on large inputs with enough cores
 
 from __future__ import annotations
 
+import functools
+import itertools
 import os
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
@@ -54,6 +60,116 @@ process stalls every parallel region at its barrier (100 ms and more an iteratio
 def use_parallel(rows: int) -> bool:
     """Whether a kernel over ``rows`` rows runs in parallel threads (see ``PARALLEL_THRESHOLD``)."""
     return rows >= PARALLEL_THRESHOLD and numba.get_num_threads() >= PARALLEL_MIN_THREADS
+
+
+CHUNKED_THRESHOLD = 50_000
+"""From this many rows on (and with fewer cores than ``PARALLEL_MIN_THREADS``), the ARAP kernels
+run as ``CHUNKS`` row ranges whose partial sums are added in chunk order, serially or shared with
+helper threads (``run_chunked``): the same result bit for bit either way."""
+
+CHUNKS = 16
+
+PROBE_EVERY = 16
+"""``ChunkPolicy`` runs a kernel the other way (serial or shared) once every this many calls."""
+
+
+class ChunkPolicy:
+    """Threads only where they pay: per kernel, the mean time of serial and of shared runs.
+
+    The helper threads take chunks from a shared counter; no barrier sits inside the work, so a
+    helper that a busy core holds back takes fewer chunks (or none), and the caller waits at most
+    for the chunks a helper has begun. Still, on a machine whose other core is busy the shared runs
+    gain nothing, so each kernel keeps a running mean of both ways' times, uses the faster, and
+    tries the other every ``PROBE_EVERY`` calls (the machine's load changes).
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._stats: dict[str, list[float]] = {}
+
+    def choose(self, name: str) -> bool:
+        """Whether the next run of kernel ``name`` is shared with helper threads."""
+        with self._lock:
+            st = self._stats.setdefault(name, [0.0, 0.0, 0.0, 0.0, 0.0])  # means, counts, calls
+            st[4] += 1
+            if st[3] == 0:
+                return True
+            if st[2] == 0:
+                return False
+            best = st[1] < st[0]
+            return (not best) if st[4] % PROBE_EVERY == 0 else best
+
+    def record(self, name: str, shared: bool, seconds: float) -> None:
+        with self._lock:
+            st = self._stats.setdefault(name, [0.0, 0.0, 0.0, 0.0, 0.0])
+            i = 1 if shared else 0
+            st[2 + i] += 1
+            st[i] = seconds if st[2 + i] == 1 else 0.7 * st[i] + 0.3 * seconds
+
+
+POLICY = ChunkPolicy()
+
+
+def chunked_workers(rows: int) -> int:
+    """Helper threads available to the chunked kernels over ``rows`` rows (-1: do not chunk)."""
+    if rows < CHUNKED_THRESHOLD or use_parallel(rows):
+        return -1
+    return max(0, min(numba.get_num_threads(), _cores()) - 1)
+
+
+@functools.cache
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not on Linux
+        return os.cpu_count() or 1
+
+
+@functools.cache
+def _pool(workers: int) -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=workers, thread_name_prefix="igl-face-kernel")
+
+
+def run_chunked(kernel: Callable[..., float], rows: int, args: tuple, workers: int, name: str = "") -> float:
+    """``sum_c kernel(*args, r0_c, r1_c)`` over ``CHUNKS`` row ranges, added in chunk order.
+
+    With ``workers > 0`` helper threads and ``POLICY`` choosing to share, the caller and the
+    helpers take chunks in turn from a shared counter; the caller waits only for chunks a helper
+    has begun (a helper its core has not run by then takes none). Otherwise the caller runs them.
+    """
+    bounds = np.linspace(0, rows, CHUNKS + 1).astype(np.int64)
+    parts = [0.0] * CHUNKS
+    shared = workers > 0 and POLICY.choose(name or kernel.__name__)
+    t0 = time.perf_counter()
+    if not shared:
+        for c in range(CHUNKS):
+            parts[c] = kernel(*args, bounds[c], bounds[c + 1])
+    else:
+        done = [threading.Event() for _ in range(CHUNKS)]
+        errors: list[BaseException] = []
+        counter = itertools.count()
+
+        def work() -> None:
+            while (c := next(counter)) < CHUNKS:
+                try:
+                    parts[c] = kernel(*args, bounds[c], bounds[c + 1])
+                except BaseException as exc:  # pragma: no cover - kernels do not raise
+                    errors.append(exc)
+                finally:
+                    done[c].set()
+
+        pool = _pool(workers)
+        for _ in range(workers):
+            pool.submit(work)
+        work()
+        for event in done:
+            event.wait()
+        if errors:  # pragma: no cover
+            raise errors[0]
+    if workers > 0:
+        POLICY.record(name or kernel.__name__, shared, time.perf_counter() - t0)
+    return float(sum(parts))
+
 
 METHODS = ("horn", "svd")
 
@@ -110,6 +226,8 @@ def warm_up() -> None:
     _sparse_fit_parallel(indptr, indices, S[0], S[0], out)
     _scatter_serial(indptr, indices, S[0], out, S[0], 1.0)
     _scatter_parallel(indptr, indices, S[0], out, S[0], 1.0)
+    _sparse_fit_range(indptr, indices, S[0], S[0], out, 0, 2)
+    _scatter_range(indptr, indices, S[0], out, S[0], 1.0, 0, 2)
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True)
@@ -330,8 +448,12 @@ def fit_rotations_sparse(indptr: np.ndarray, indices: np.ndarray, data: np.ndarr
     rotation of each ``S[r]`` (as ``fit_rotations``) is written to ``out (r,3,3)``. Returns
     ``sum_r tr(out[r]^T S[r])``. This is ARAP's local step without forming ``S``.
     """
-    if use_parallel(len(indptr) - 1):
+    rows = len(indptr) - 1
+    if use_parallel(rows):
         return float(_sparse_fit_parallel(indptr, indices, data, U, out))
+    workers = chunked_workers(rows)
+    if workers >= 0:
+        return run_chunked(_sparse_fit_range, rows, (indptr, indices, data, U, out), workers, "fit")
     return float(_sparse_fit_serial(indptr, indices, data, U, out))
 
 
@@ -371,6 +493,15 @@ def _sparse_fit_serial(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray
     return total
 
 
+@numba.njit(cache=True, nogil=True)
+def _sparse_fit_range(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, U: np.ndarray,
+                      out: np.ndarray, r0: int, r1: int) -> float:  # pragma: no cover - compiled
+    total = 0.0
+    for r in range(r0, r1):
+        total += _sparse_fit_row(indptr, indices, data, U, out, r)
+    return total
+
+
 @numba.njit(cache=True, nogil=True, parallel=True)
 def _sparse_fit_parallel(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, U: np.ndarray,
                          out: np.ndarray) -> float:  # pragma: no cover - compiled
@@ -387,8 +518,11 @@ def scatter_rotations(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
     With the by-vertex arrays of ``energies.ArapScatter`` this is ARAP's global right-hand side
     ``sum w R e`` for rotations ``R = P^T``. ``out (n,3)`` is written and returned.
     """
-    if use_parallel(len(indptr) - 1):
+    rows = len(indptr) - 1
+    if use_parallel(rows):
         _scatter_parallel(indptr, indices, data, P, out, scale)
+    elif (workers := chunked_workers(rows)) >= 0:
+        run_chunked(_scatter_range, rows, (indptr, indices, data, P, out, scale), workers, "scatter")
     else:
         _scatter_serial(indptr, indices, data, P, out, scale)
     return out
@@ -416,6 +550,14 @@ def _scatter_serial(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, P
                     out: np.ndarray, scale: float) -> None:  # pragma: no cover - compiled
     for v in range(len(indptr) - 1):
         _scatter_row(indptr, indices, data, P, out, scale, v)
+
+
+@numba.njit(cache=True, nogil=True)
+def _scatter_range(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, P: np.ndarray,
+                   out: np.ndarray, scale: float, r0: int, r1: int) -> float:  # pragma: no cover
+    for v in range(r0, r1):
+        _scatter_row(indptr, indices, data, P, out, scale, v)
+    return 0.0
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
