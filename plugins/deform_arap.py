@@ -10,15 +10,25 @@ iterations, ``acceleration="none"`` gives libigl's ``arap_solve`` computed in do
 throughout (libigl fits its rotations in single precision, which moves its result by 1e-5 to 1e-4
 of the bounding-box diagonal after 10 iterations).
 
-The local/global iteration is a fixed-point map ``U -> G(U)`` that lowers the energy every step but
-converges linearly, slowly on large drags. ``acceleration="anderson"`` (the default) extrapolates
-it with Anderson acceleration (Walker & Ni 2011) under an energy safeguard, as in Peng, Deng,
-Zhang and Zhang, "Anderson acceleration for geometry optimization and physics simulation",
-SIGGRAPH 2018: the next iterate is the combination of the last ``history`` images ``G(U_j)``
-whose residuals ``G(U_j) - U_j`` combine to the least norm, kept only if its energy is below the
-current one, otherwise the plain step ``G(U)`` is taken (and the history restarted). The energy
-at the candidate costs nothing extra: its local step is the next iteration's. So the energy never
-increases from one iteration to the next, and the limit is a fixed point of the same map.
+The local/global iteration is a fixed-point map ``U -> G(U)`` that lowers the energy every step
+but converges linearly, slowly on large drags. Two accelerations keep its steps as a fallback:
+
+- ``acceleration="lbfgs"`` (the default): L-BFGS on the energy with best rotations, with the
+  constrained Laplacian as initial Hessian (Liu, Bouaziz, Kavan, "Quasi-Newton methods for
+  real-time simulation of hyperelastic materials", ACM TOG 36(3), 2017): the local/global step
+  is the gradient step preconditioned by that matrix, and the two-loop recursion over the last
+  ``history`` steps turns it into a quasi-Newton step at the cost of one back-substitution.
+- ``acceleration="anderson"``: Anderson acceleration of the fixed-point map (Walker & Ni 2011)
+  as in Peng, Deng, Zhang and Zhang, "Anderson acceleration for geometry optimization and physics
+  simulation", ACM TOG 37(4), 2018: the next iterate combines the last ``history`` images
+  ``G(U_j)`` whose residuals ``G(U_j) - U_j`` combine to the least norm.
+
+Both keep a step only if it lowers the energy (Armijo's condition for L-BFGS), otherwise take the
+plain step ``G(U)`` and restart their history (Peng et al.'s energy safeguard). The energy at a
+candidate costs nothing extra (its local step is the next iteration's), and where two energies
+differ by less than the rounding of the expanded form they are compared summed term by term. So
+the energy never increases from one iteration to the next, and the limit is a fixed point of the
+plain map; a solve that can lower the energy no further stops (``criterion = "stationary"``).
 """
 
 from __future__ import annotations
@@ -74,17 +84,19 @@ class Arap(Deformer):
         times its value (``(E_prev - E) <= energy_tolerance * |E_prev|``; ``None``: no energy
         criterion). With neither criterion, exactly ``iterations`` iterations run.
     rotation_fit : ``"horn"`` (compiled closed form, default) or ``"svd"`` (numpy, the reference).
-    acceleration : ``"anderson"`` (default: Anderson acceleration with an energy safeguard, Peng
-        et al. 2018) or ``"none"`` (the plain local/global iteration, libigl's ``arap_solve``).
-    history : how many past iterates Anderson acceleration combines (1 to ``MAX_HISTORY``).
+    acceleration : ``"lbfgs"`` (default: L-BFGS with the Laplacian as initial Hessian, Liu et al.
+        2017), ``"anderson"`` (Anderson acceleration, Peng et al. 2018), both with an energy
+        safeguard, or ``"none"`` (the plain local/global iteration, libigl's ``arap_solve``).
+    history : how many past steps L-BFGS or Anderson acceleration uses (1 to ``MAX_HISTORY``).
 
-    Defaults: Anderson acceleration until the energy falls by less than 1e-7 of itself in an
-    iteration, at most 100 iterations. On every mesh and drag measured (``benchmarks/deform.py``,
-    convergence table: the shared bust, ``face.obj``, a 112k-vertex bunny, bottom fixed and top
-    turned 40 degrees and moved by 20% of the diagonal, and the samples in ``meshes/``) it reaches
-    a given energy in far fewer iterations and less time than the plain iteration, which is
-    why it is the default; ``acceleration="none", iterations=10, energy_tolerance=None`` is
-    libigl's default setting.
+    Defaults: L-BFGS until an iteration lowers the energy by less than 1e-9 of itself, at most 500
+    iterations: converged shapes for ``compare`` and ``edit``. L-BFGS is the default because on
+    every mesh and drag measured (``benchmarks/deform.py --table convergence``: the shared bust,
+    ``face.obj`` and a 112k-vertex bunny, bottom fixed and top turned 40 degrees and moved 20% of
+    the diagonal, and the samples in ``meshes/``) it reaches the converged energy in fewer
+    iterations and less time than the plain iteration, and as fast as or faster than Anderson
+    (which stalls on ``face.obj``, whose many obtuse triangles make the map rough).
+    ``acceleration="none", iterations=10, energy_tolerance=None`` is libigl's default setting.
 
     Soft handles add ``sum_i w_i |p_i(U) - t_i|^2`` to the ARAP energy. ``solve`` starts, when
     no ``initial`` is given, from the rest mesh with the handle targets written in, as libigl
@@ -92,9 +104,12 @@ class Arap(Deformer):
     ``energies`` (the energy after each iteration, best rotations, soft terms included),
     ``initial_energy``, ``times`` (seconds from the start of ``solve`` to the end of each
     iteration), ``seconds`` (the whole solve), ``iterations``, ``converged``, ``criterion``
-    (``"tolerance"``, ``"energy_tolerance"`` or ``"iterations"``: which stopping rule ended the
-    solve), ``max_change`` (of the last iteration, relative to the bounding-box diagonal),
-    ``acceleration`` and ``rejected`` (Anderson steps refused by the energy safeguard).
+    (``"tolerance"``, ``"energy_tolerance"``, ``"stationary"`` (accelerated: the plain step lowers
+    the energy no more) or ``"iterations"``: which stopping rule ended the solve), ``max_change``
+    (of the last iteration, relative to the bounding-box diagonal), ``acceleration`` and
+    ``rejected`` (accelerated steps refused by the energy safeguard). The start need not meet the
+    handles (an ``initial`` from an earlier drag does not), so ``initial_energy`` bounds nothing;
+    the energies after each iteration never increase with acceleration.
     """
 
     name = "arap"

@@ -243,6 +243,28 @@ def test_reported_energy_is_the_arap_energy(knight):
         assert p.info["energies"][-1] == pytest.approx(arap_energy(mesh.V, U, mesh.F, energy), rel=1e-9)
 
 
+@pytest.mark.parametrize("energy", ENERGIES)
+def test_energy_summed_term_by_term(knight, energy):
+    """arap_energy_terms with the best rotations is arap_energy, and stays accurate near rigid."""
+    from igl_face.deform.arap import arap_energy_terms
+    from igl_face.deform.laplacian import cotangent_weights
+
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 0.5)
+    p = plain(energy=energy, iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
+    U = p.solve(T)
+    P = np.empty((p._scatter.n_rotations, 3, 3))
+    p._local(U, P)
+    C = cotangent_weights(mesh.V, mesh.F)
+    assert arap_energy_terms(mesh.V, mesh.F, C, energy, U, P) == pytest.approx(
+        arap_energy(mesh.V, U, mesh.F, energy), rel=1e-12)
+    th = 0.3
+    R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    moved = mesh.V @ R.T + 1e3  # far from the origin: the expanded form would lose digits
+    P[:] = R.T  # the rigid motion's rotation (R e = P^T e) for every term: each residual is ~1e-13
+    assert 0 <= arap_energy_terms(mesh.V, mesh.F, C, energy, moved, P) < 1e-22
+
+
 def test_warm_start_continues_the_iteration(knight):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
