@@ -27,15 +27,15 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-import numba
 import numpy as np
-import scipy.linalg as sla
-from threadpoolctl import threadpool_limits
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.handles import Handles
 from igl_face.errors import DeformError
+from igl_face.fitting.solvers import bounded_least_squares, spd_solve
 from igl_face.mesh import Mesh
+from igl_face.plugin import Param
+from igl_face.threads import single_blas_thread
 
 
 class FaceIK(Deformer):
@@ -59,6 +59,14 @@ class FaceIK(Deformer):
     """
 
     name: ClassVar[str] = "face-ik"
+    schema: ClassVar[dict[str, Param]] = {
+        "sigma": Param(float, "handle noise in model units (mm for the SFM): smaller follows the handles "
+                       "more closely", low=0.0, low_open=True),
+        "identity": Param(bool, "solve the identity coefficients (otherwise keep the mesh's)"),
+        "expression": Param(bool, "solve the expression coefficients (otherwise keep the mesh's)"),
+        "relative": Param(bool, "centre the prior on the mesh's coefficients (untouched parts stay still) "
+                          "instead of the model mean"),
+    }
     capabilities: ClassVar[frozenset[str]] = frozenset(
         {"needs_model", "surface_handles", "soft_handles", "approximate_handles"}
     )
@@ -143,12 +151,11 @@ class PreparedFaceIK(PreparedDeformation):
         bounds = np.vstack([np.tile([-np.inf, np.inf], (p, 1)), model.expression_bounds])[self._free]
         J = np.flatnonzero(np.isfinite(bounds).any(axis=1)).astype(np.int64)
         self._J, self._lo, self._hi = J, bounds[J, 0].copy(), bounds[J, 1].copy()
-        with threadpool_limits(1):  # small dense algebra: one BLAS thread is far faster
+        with single_blas_thread():  # small dense algebra: one BLAS thread is far faster
             A = H.T @ (H * wrow[:, None]) + np.eye(d)
-            try:
-                P = sla.cho_solve(sla.cho_factor(A), np.eye(d))
-            except (np.linalg.LinAlgError, ValueError) as exc:
-                raise DeformError(f"face-ik: the normal matrix cannot be factored: {exc}") from None
+            P = spd_solve(A, np.eye(d))  # A = H^T W H + I: positive definite
+            if not np.isfinite(P).all():
+                raise DeformError("face-ik: the normal matrix cannot be inverted (non-finite entries)")
             P = 0.5 * (P + P.T)
             self._M = np.ascontiguousarray(P @ (H.T * wrow[None, :]))  # (d, 3k)
             self._c_off = P @ center
@@ -170,19 +177,14 @@ class PreparedFaceIK(PreparedDeformation):
         self._Vbase = base + B @ self._c_off if self._c_off.any() else base
         self._H = np.ascontiguousarray(H)
         self._info: dict[str, Any] = {}
-        # compile, or load from numba's cache, now rather than on the first drag
-        _solve_coefficients(self._M, self._c_off, self._H, np.zeros(3 * k), J, self._lo, self._hi,
-                            self._Q, self._PJ, self._free, self._fixed.copy(), np.empty(self._nv))
 
     def solve(self, targets: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
         t = self.handles.check_targets(targets)
         r = t.ravel() - self._h0
         full = self._fixed.copy()
         v = np.empty(self._nv)
-        n_active, err, ok = _solve_coefficients(self._M, self._c_off, self._H, r, self._J, self._lo,
-                                                self._hi, self._Q, self._PJ, self._free, full, v)
-        if not ok:
-            raise DeformError("face-ik: the bounded solve did not converge in 200 iterations")
+        n_active, err = _solve_coefficients(self._M, self._c_off, self._H, r, self._J, self._lo,
+                                            self._hi, self._Q, self._PJ, self._free, full, v)
         if self._G is not None:
             flat = self._G @ v
             flat += self._Vbase
@@ -207,141 +209,36 @@ class PreparedFaceIK(PreparedDeformation):
 def _handle_rows(B: np.ndarray, handles: Handles) -> np.ndarray:
     """``(3k, d)``: the rows ``S B`` giving each handle point's coordinates from ``B (3N, d)``."""
     d = B.shape[1]
-    Bv = B.reshape(-1, 3, d)[handles.vertices]  # (k, 3 corners, 3 coords, d)
+    Bv = B.reshape(-1, 3, d)[handles.vertex_ids]  # (k, 3 corners, 3 coords, d)
     return np.einsum("kj,kjcd->kcd", handles.bary, Bv).reshape(-1, d)
 
 
-def box_qp(Q: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int = 200) -> np.ndarray:
-    """Minimise ``(y - y0)^T Q (y - y0) / 2`` over the box ``lo <= y <= hi`` (primal active set).
+def _solve_coefficients(M: np.ndarray, c_off: np.ndarray, H: np.ndarray, r: np.ndarray, J: np.ndarray,
+                        lo: np.ndarray, hi: np.ndarray, Q: np.ndarray, PJ: np.ndarray, free: np.ndarray,
+                        full: np.ndarray, v: np.ndarray) -> tuple[int, float]:
+    """The MAP coefficients for handle residuals ``r (3k,)``, written into ``full`` at ``free``, and
+    ``v = [r, bound multipliers]`` that ``G`` maps to vertices; returns (active bounds, largest
+    handle error).
 
-    Parameters
-    ----------
-    Q : (m,m) float64, symmetric positive definite
-    y0 : (m,) float64, the unconstrained minimiser
-    lo, hi : (m,) float64, bounds (may be infinite)
-
-    Returns
-    -------
-    y : (m,) float64, the minimiser; active entries equal their bound exactly.
-
-    Nocedal and Wright, "Numerical Optimization", 2nd ed., algorithm 16.3, specialised to bounds;
-    compiled with numba, since the problem is tiny and solved once per drag.
+    The unconstrained minimiser ``c = M r + c_off``; where it leaves the bounds of the bounded
+    coefficients ``J``, their values ``y`` minimise ``(y - c_J)^T Q (y - c_J) / 2`` over the box
+    (``Q`` the inverse of the posterior covariance block: the exact bounded MAP for this quadratic),
+    and the others follow through ``PJ``.
     """
-    Q = np.ascontiguousarray(Q, dtype=np.float64)
-    y, ok = _box_qp(Q, np.asarray(y0, np.float64), np.asarray(lo, np.float64),
-                    np.asarray(hi, np.float64), int(max_iter))
-    if not ok:
-        raise DeformError(f"face-ik: bounded solve did not converge in {max_iter} iterations")
-    return y
-
-
-@numba.njit(cache=True)
-def _box_qp(Q, y0, lo, hi, max_iter):  # noqa: ANN001, ANN202
-    m = y0.size
-    y = np.minimum(np.maximum(y0, lo), hi)
-    at = np.zeros(m, np.int64)  # 0 free, -1 at the lower bound, +1 at the upper bound
-    for i in range(m):
-        if y0[i] < lo[i]:
-            at[i] = -1
-        elif y0[i] > hi[i]:
-            at[i] = 1
-    z = np.empty(m)
-    for _ in range(max_iter):
-        nf = 0
-        for i in range(m):
-            if at[i] == 0:
-                nf += 1
-        free = np.empty(nf, np.int64)
-        j = 0
-        for i in range(m):
-            if at[i] == 0:
-                free[j] = i
-                j += 1
-            z[i] = lo[i] if at[i] < 0 else (hi[i] if at[i] > 0 else 0.0)
-        if nf:
-            A = np.empty((nf, nf))
-            b = np.empty(nf)
-            for a in range(nf):
-                fa = free[a]
-                s = 0.0
-                for i in range(m):
-                    s += Q[fa, i] * y0[i]
-                    if at[i] != 0:
-                        s -= Q[fa, i] * z[i]
-                b[a] = s
-                for c in range(nf):
-                    A[a, c] = Q[fa, free[c]]
-            sol = np.linalg.solve(A, b)
-            for a in range(nf):
-                z[free[a]] = sol[a]
-        alpha = 1.0
-        block = -1
-        side = 0
-        for i in range(m):
-            if at[i] == 0 and (z[i] < lo[i] or z[i] > hi[i]):
-                bound = lo[i] if z[i] < lo[i] else hi[i]
-                step = z[i] - y[i]
-                a = (bound - y[i]) / step if step != 0.0 else 0.0
-                a = max(a, 0.0)
-                if a < alpha or block < 0:
-                    alpha, block, side = a, i, (-1 if z[i] < lo[i] else 1)
-        if block >= 0:
-            for i in range(m):
-                y[i] = min(max(y[i] + alpha * (z[i] - y[i]), lo[i]), hi[i])
-            at[block] = side
-            y[block] = lo[block] if side < 0 else hi[block]
-            continue
-        y[:] = z
-        g = Q @ (y - y0)
-        gmax = 1.0
-        for i in range(m):
-            gmax = max(gmax, abs(g[i]))
-        worst = -1
-        wval = 1e-12 * gmax
-        for i in range(m):
-            v = -g[i] if at[i] < 0 else (g[i] if at[i] > 0 else 0.0)
-            if v > wval:
-                worst, wval = i, v
-        if worst < 0:
-            return y, True
-        at[worst] = 0
-    return y, False
-
-
-@numba.njit(cache=True)
-def _solve_coefficients(M, c_off, H, r, J, lo, hi, Q, PJ, free, full, v):  # noqa: ANN001, ANN202
-    """The MAP coefficients for handle residuals ``r``: written into ``full`` at ``free``, and the
-    vector ``v = [r, bound multipliers]`` that ``G`` maps to vertices. Returns (active bounds,
-    largest handle error, converged)."""
     c = M @ r + c_off
-    nJ = J.size
-    delta = np.zeros(nJ)
+    delta = np.zeros(J.size)
     active = 0
-    ok = True
-    if nJ:
-        y0 = np.empty(nJ)
-        infeasible = False
-        for i in range(nJ):
-            y0[i] = c[J[i]]
-            if y0[i] < lo[i] or y0[i] > hi[i]:
-                infeasible = True
-        if infeasible:
-            y, ok = _box_qp(Q, y0, lo, hi, 200)
+    if J.size:
+        y0 = c[J]
+        if ((y0 < lo) | (y0 > hi)).any():
+            y = bounded_least_squares(Q, Q @ y0, lo, hi, np.clip(y0, lo, hi))
             delta = Q @ (y - y0)
-            c += PJ @ delta
-            for i in range(nJ):
-                c[J[i]] = y[i]
-                if y[i] <= lo[i] or y[i] >= hi[i]:
-                    active += 1
-    for i in range(free.size):
-        full[free[i]] = c[i]
-    m3 = r.size
+            c = c + PJ @ delta
+            c[J] = y
+            active = int(((y <= lo) | (y >= hi)).sum())
+    full[free] = c
     if v.size:
-        v[:m3] = r
-        v[m3:] = delta
-    res = H @ c - r
-    err = 0.0
-    for h in range(m3 // 3):
-        e = np.sqrt(res[3 * h] ** 2 + res[3 * h + 1] ** 2 + res[3 * h + 2] ** 2)
-        err = max(err, e)
-    return active, err, ok
+        v[: r.size] = r
+        v[r.size:] = delta
+    res = (H @ c - r).reshape(-1, 3)
+    return active, float(np.sqrt((res * res).sum(1)).max()) if res.size else 0.0

@@ -14,19 +14,17 @@ landmarks (ibug 1-8 on the face's right, 10-17 on its left) take vertices among
 
 from __future__ import annotations
 
+import os
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import ClassVar, Literal
 
 import numpy as np
 
 from igl_face.errors import ModelError
+from igl_face.fitting.landmarks import N_IBUG68
 from igl_face.plugin import Plugin
-
-N_LANDMARKS = 68
-CONTOUR_RIGHT = np.arange(0, 8)  # ibug 1..8, 0-based
-CONTOUR_LEFT = np.arange(9, 17)  # ibug 10..17, 0-based
-CHIN = 8  # ibug 9
 
 
 def _ro(a: np.ndarray, dtype: type) -> np.ndarray:
@@ -52,6 +50,8 @@ class MorphableModel:
     contour_right, contour_left : (c,) int64 candidate vertices of each side's outline
     expression_names : names of the expression components
     name, units : descriptive
+    licence : the model's terms of use in one line ("" when unknown); outputs made from the model
+        (fit.json, batch results) carry it, since most face models are non-commercial
     """
 
     mean: np.ndarray
@@ -68,6 +68,7 @@ class MorphableModel:
     name: str = "model"
     units: str = "mm"
     symmetry: np.ndarray | None = field(default=None, repr=False)
+    licence: str = ""
 
     def __post_init__(self) -> None:
         mean = _ro(self.mean, np.float64)
@@ -98,7 +99,7 @@ class MorphableModel:
         if F.ndim != 2 or F.shape[1] != 3 or F.size == 0 or F.min() < 0 or F.max() >= n:
             raise ModelError(f"model '{self.name}': faces must be (M,3) indices in [0, {n})")
         lm = _ro(self.landmark_vertices, np.int64)
-        if lm.shape != (N_LANDMARKS,) or lm.max() >= n or lm.min() < -1:
+        if lm.shape != (N_IBUG68,) or lm.max() >= n or lm.min() < -1:
             raise ModelError(
                 f"model '{self.name}': landmark_vertices must be (68,) in [-1, {n}), got "
                 f"shape {lm.shape}"
@@ -119,16 +120,24 @@ class MorphableModel:
         if self.symmetry is not None:
             object.__setattr__(self, "symmetry", _ro(self.symmetry, np.int64))
 
+    def __repr__(self) -> str:
+        return (f"MorphableModel(name={self.name!r}, {self.n_vertices} vertices, {len(self.faces)} faces, "
+                f"{self.n_identity} identity components, {self.n_expression} {self.expression_kind} "
+                f"expressions, units={self.units!r})")
+
     @property
     def n_vertices(self) -> int:
+        """Number of vertices ``N``."""
         return int(self.mean.shape[0])
 
     @property
     def n_identity(self) -> int:
+        """Number of identity components ``p``."""
         return int(self.identity_basis.shape[1])
 
     @property
     def n_expression(self) -> int:
+        """Number of expression components ``q``."""
         return int(self.expression_basis.shape[1])
 
     def coefficients(
@@ -187,7 +196,17 @@ class ModelLoader(Plugin, ABC):
     """Base class of model loader plugins (kind ``model``)."""
 
     kind: ClassVar[str] = "model"
+    suffixes: ClassVar[tuple[str, ...]] = ()
+    """File name endings this loader reads (and writes, where it has ``save``), e.g. ``(".npz",)``."""
 
     @abstractmethod
     def load(self) -> MorphableModel:
         """Read the model; raise ``ModelError`` naming the file and the problem if it cannot."""
+
+    @classmethod
+    def save(cls, model: MorphableModel, path: str | os.PathLike[str]) -> Path:
+        """Write ``model`` in this loader's format (the loader that reads a format also writes it).
+
+        Loaders of formats igl-face does not write (a vendor's files) keep this default.
+        """
+        raise ModelError(f"model plugin '{cls.name}' reads its format but cannot write it")
