@@ -82,9 +82,9 @@ class Arap(Deformer):
     iterations : the most local/global iterations to run, 1 to ``MAX_ITERATIONS`` (100000).
     tolerance : stop once an iteration moves no vertex farther than ``tolerance`` times the
         bounding-box diagonal (``None``: no displacement criterion).
-    energy_tolerance : stop once an iteration lowers the energy by less than ``energy_tolerance``
-        times its value (``(E_prev - E) <= energy_tolerance * |E_prev|``; ``None``: no energy
-        criterion). With neither criterion, exactly ``iterations`` iterations run.
+    energy_tolerance : stop once an iteration after the first lowers the energy by less than
+        ``energy_tolerance`` times its value (``(E_prev - E) <= energy_tolerance * |E_prev|``;
+        ``None``: no energy criterion). With neither criterion, exactly ``iterations`` run.
     rotation_fit : ``"horn"`` (compiled closed form, default) or ``"svd"`` (numpy, the reference).
     acceleration : ``"lbfgs"`` (default: L-BFGS with the Laplacian as initial Hessian, Liu et al.
         2017), ``"anderson"`` (Anderson acceleration, Peng et al. 2018), both with an energy
@@ -306,9 +306,9 @@ class PreparedArap(PreparedDeformation):
             else:
                 energies.append(e)
                 times.append(time.perf_counter() - t0)
-                prev = energies[-2] if it > 1 else initial_energy
-                if not criterion and etol is not None and prev - e <= etol * abs(prev):
-                    criterion = "energy_tolerance"
+                # from the second iteration on: the start need not meet the handles
+                if etol is not None and it > 1 and energies[-2] - e <= etol * abs(energies[-2]):
+                    criterion = criterion or "energy_tolerance"
             if criterion:
                 break
             if it == n_iter:
@@ -513,7 +513,7 @@ class _Run:
         self.times.append(time.perf_counter() - self.t0)
         if self.tol is not None and self.change < self.tol:
             self.criterion = "tolerance"
-        elif self.etol is not None and e_old - e_new <= self.etol * abs(e_old):
+        elif self.etol is not None and self.it > 1 and e_old - e_new <= self.etol * abs(e_old):
             self.criterion = "energy_tolerance"
         elif self.it >= self.n_iter:
             self.criterion = "iterations"

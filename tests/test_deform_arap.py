@@ -683,6 +683,19 @@ def test_stopping_rules_and_info(knight):
         assert r.info["criterion"] == "tolerance" and r.info["max_change"] < 1e-4
 
 
+def test_energy_tolerance_ignores_a_start_off_the_handles(knight):
+    """A warm start from the last drag does not meet the new targets: its (lower) energy is no
+    reason to stop after one iteration."""
+    mesh, b, g = knight
+    h = ig.Handles.from_vertices(b, tutorial_targets(mesh.V, b, g, 0.5))
+    U = Arap().prepare(mesh, h).solve(h.targets)
+    T = tutorial_targets(mesh.V, b, g, 0.6)
+    for acc in ("none", *ACCELERATED):
+        p = Arap(acceleration=acc, energy_tolerance=1e-6).prepare(mesh, h)
+        p.solve(T, initial=U)
+        assert p.info["iterations"] > 2 and p.info["criterion"] != "iterations"
+
+
 def test_plain_setting_is_libigls_iteration(knight):
     """acceleration="none" with 10 iterations is the plain iteration (the double reference)."""
     mesh, b, g = knight
