@@ -170,6 +170,19 @@ def bench_libigl(mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndarray, arbitrar
     return out
 
 
+def factorisation_floor(mesh: ig.Mesh, handles: ig.Handles, repeat: int) -> float:
+    """Seconds of the one sparse Cholesky factorisation inside the biharmonic ``prepare`` alone:
+    the reduced operator (the free rows and columns of ``L M^-1 L``) handed to ``CholeskyFactor``."""
+    from igl_face.deform.laplacian import cotangent_operators, kharmonic_operator
+    from igl_face.deform.quadratic import CholeskyFactor
+
+    L, m = cotangent_operators(mesh)
+    Q = kharmonic_operator(L, m, 2)
+    free = np.setdiff1d(np.arange(mesh.n_vertices), handles.indices)
+    reduced = sp.csc_matrix(sp.csr_matrix(Q / Q.diagonal().mean())[free][:, free])
+    return timed(lambda: CholeskyFactor(reduced), max(1, min(repeat, 3)))
+
+
 def bench_face_ik(repeat: int) -> dict:
     if "face-ik" not in registry.names("deformer"):
         return {"skip": "no face-ik deformer registered"}
@@ -334,6 +347,11 @@ def main(argv: list[str] | None = None) -> int:
         b = base["harmonic"]
         print(f"| {n} | libigl harmonic k=2 (one-shot) | — | {fmt(b['solve_rigid'])} | {fmt(b['solve_any'])} "
               f"| — | — | — | — |")
+        if "biharmonic" in names:
+            f = factorisation_floor(mesh, handles, args.repeat)
+            print(f"| {n} | biharmonic's factorisation alone (cholespy: ordering, simplicial LL^T, "
+                  f"solve set-up) | {fmt(f)} | — | — | — | — | "
+                  f"{fmt(ratio(f, base['biharmonic']['prepare']), 'x')} | — |")
         sys.stdout.flush()
     if "face-ik" in names:
         r = bench_face_ik(args.repeat)
