@@ -162,8 +162,10 @@ def convergence_rows(name: str, mesh: ig.Mesh, max_iterations: int, budget: floa
     if lowest < e_star:
         _store(_key(mesh, T, None), lowest)
         e_star = lowest
+    e_lib_best = min(e_lib)
     for r in rows:
         r["e_star"] = e_star
+        r["to_libigl_best"] = first_reach(r["energies"], r["times"], e_lib_best)
         r["reach"] = {lv: first_reach(r["energies"], r["times"], e_star * (1 + lv)) for lv in LEVELS}
         r["best_gap"] = (min(r["energies"]) - e_star) / abs(e_star)
     return rows

@@ -245,9 +245,10 @@ def convergence_table(args: argparse.Namespace, V0: np.ndarray, F0: np.ndarray) 
     print("time (iterations) from a prepared solver to an energy within 1e-3 / 1e-5 of the converged "
           f"energy; at most {args.max_iterations} iterations or {args.budget:g} s; ratio: our time "
           "over libigl's to the same energy (below 1 is faster)\n")
-    print("| case | vertices | method | to 1e-3 | to 1e-5 | best gap | 1e-3 / libigl | 1e-5 / libigl |")
-    print("|" + "---|" * 8)
-    for name, mesh in cases:
+    print("| case | vertices | method | to 1e-3 | to 1e-5 | best gap | 1e-3 / libigl | 1e-5 / libigl "
+          "| to libigl's best energy, / libigl's time |")
+    print("|" + "---|" * 9)
+    for name, mesh in [] if args.warm_only else cases:
         rows = ac.convergence_rows(name, mesh, args.max_iterations, args.budget, args.max_iterations)
         lib = rows[0]
         for r in rows:
@@ -261,8 +262,11 @@ def convergence_table(args: argparse.Namespace, V0: np.ndarray, F0: np.ndarray) 
                                   f"{fmt(lib['times'][-1])})")
                 else:
                     ratios.append(f"{ours[1] / base[1]:.3f}x")
+            lb = r["to_libigl_best"]
+            lib_t = lib["to_libigl_best"][1] if lib["to_libigl_best"] else float("nan")
+            best = "—" if r is lib or lb is None else f"{_reach(lb)}, {lb[1] / lib_t:.3f}x"
             print(f"| {name} | {r['n']} | {r['method']} | {_reach(r['reach'][1e-3])} | "
-                  f"{_reach(r['reach'][1e-5])} | {r['best_gap']:.1e} | {ratios[0]} | {ratios[1]} |")
+                  f"{_reach(r['reach'][1e-5])} | {r['best_gap']:.1e} | {ratios[0]} | {ratios[1]} | {best} |")
         sys.stdout.flush()
     if args.warm_steps > 0:
         print("\n## Warm-started drags: each step turns the top 2 degrees further and moves it 1% of "
@@ -293,6 +297,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="seconds at most per method and case in the convergence table")
     ap.add_argument("--max-iterations", type=int, default=3000, help="iterations at most, convergence table")
     ap.add_argument("--warm-steps", type=int, default=3, help="warm-started drag steps per case")
+    ap.add_argument("--warm-only", action="store_true", help="convergence table: only the warm-started drags")
     args = ap.parse_args(argv)
     global STAT
     STAT = statistics.median if args.stat == "median" else min
