@@ -157,7 +157,14 @@ def bench_libigl(mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndarray, arbitrar
         igl.min_quad_with_fixed_precompute(Q, b.astype(np.int64), sp.csc_matrix((0, len(V))), True, d)
         return d
 
-    d = mq_pre()
+    try:
+        d = mq_pre()
+    except RuntimeError as exc:  # libigl's LLT fails on some meshes (e.g. near-degenerate triangles)
+        print(f"note: libigl min_quad_with_fixed_precompute failed at {len(V)} vertices: {exc}")
+        none = {"prepare": None, "solve_rigid": None, "solve_any": None}
+        out["biharmonic"] = none
+        out["harmonic"] = none
+        return out
     zeros = np.zeros((len(V), 3))
     empty = np.zeros((0, 3))
     igl.min_quad_with_fixed_solve(d, zeros, rigid, empty)
