@@ -177,7 +177,7 @@ def bench_libigl(mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndarray, arbitrar
     return out
 
 
-def factorisation_floor(mesh: ig.Mesh, handles: ig.Handles, repeat: int) -> float:
+def factorisation_floor(mesh: ig.Mesh, handles: ig.Handles, repeat: int) -> float | None:
     """Seconds of the one sparse Cholesky factorisation inside the biharmonic ``prepare`` alone:
     the reduced operator (the free rows and columns of ``L M^-1 L``) handed to ``CholeskyFactor``."""
     from igl_face.deform.laplacian import cotangent_operators, kharmonic_operator
@@ -187,7 +187,10 @@ def factorisation_floor(mesh: ig.Mesh, handles: ig.Handles, repeat: int) -> floa
     Q = kharmonic_operator(L, m, 2)
     free = np.setdiff1d(np.arange(mesh.n_vertices), handles.indices)
     reduced = sp.csc_matrix(sp.csr_matrix(Q / Q.diagonal().mean())[free][:, free])
-    return timed(lambda: CholeskyFactor(reduced), max(1, min(repeat, 3)))
+    try:
+        return timed(lambda: CholeskyFactor(reduced), max(1, min(repeat, 3)))
+    except ig.IglFaceError:  # not positive definite on this mesh (the biharmonic row is skipped too)
+        return None
 
 
 def bench_face_ik(repeat: int) -> dict:
@@ -361,9 +364,10 @@ def main(argv: list[str] | None = None) -> int:
               f"| — | — | — | — |")
         if "biharmonic" in names:
             f = factorisation_floor(mesh, handles, args.repeat)
-            print(f"| {n} | biharmonic's factorisation alone (cholespy: ordering, simplicial LL^T, "
-                  f"solve set-up) | {fmt(f)} | — | — | — | — | "
-                  f"{fmt(ratio(f, base['biharmonic']['prepare']), 'x')} | — |")
+            if f is not None:
+                    print(f"| {n} | biharmonic's factorisation alone (cholespy: ordering, simplicial LL^T, "
+                      f"solve set-up) | {fmt(f)} | — | — | — | — | "
+                      f"{fmt(ratio(f, base['biharmonic']['prepare']), 'x')} | — |")
         sys.stdout.flush()
     if "face-ik" in names:
         r = bench_face_ik(args.repeat)
