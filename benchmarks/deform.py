@@ -365,7 +365,7 @@ def main(argv: list[str] | None = None) -> int:
         if "biharmonic" in names:
             f = factorisation_floor(mesh, handles, args.repeat)
             if f is not None:
-                    print(f"| {n} | biharmonic's factorisation alone (cholespy: ordering, simplicial LL^T, "
+                print(f"| {n} | biharmonic's factorisation alone (cholespy: ordering, simplicial LL^T, "
                       f"solve set-up) | {fmt(f)} | — | — | — | — | "
                       f"{fmt(ratio(f, base['biharmonic']['prepare']), 'x')} | — |")
         sys.stdout.flush()
