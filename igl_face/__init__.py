@@ -46,6 +46,10 @@ _LAZY = {
     "fit": "igl_face.fitting.api",
     "fit_multi": "igl_face.fitting.api",
     "FitResult": "igl_face.fitting.result",
+    "extract_texture": "igl_face.fitting.texture",
+    "merge_textures": "igl_face.fitting.texture",
+    "write_glb": "igl_face.mesh.textured_io",
+    "write_textured_obj": "igl_face.mesh.textured_io",
     "MultiFitResult": "igl_face.fitting.result",
     "FitState": "igl_face.fitting.state",
     "CameraStage": "igl_face.fitting.stages",
@@ -53,6 +57,11 @@ _LAZY = {
     "ExpressionStage": "igl_face.fitting.stages",
     "IdentityStage": "igl_face.fitting.stages",
     "RefineStage": "igl_face.fitting.stages",
+    # photos: landmark detection
+    "Detection": "igl_face.image.detection",
+    "Detector": "igl_face.image.detection",
+    "detect_faces": "igl_face.image.detection",
+    "detect_landmarks": "igl_face.image.detection",
     # photo applications
     "swap_mouth": "igl_face.apps.mouth",
     "edit_photo": "igl_face.apps.edit",

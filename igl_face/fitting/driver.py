@@ -52,6 +52,11 @@ class Fitter:
     camera, contour, expression, identity : a stage of that kind (a plugin instance)
     refine : a refine stage, or None for none
     max_iterations : int >= 1, tolerance : float > 0 on the relative change of the coefficients
+    loss : ``"squared"`` (least squares), ``"huber"`` or ``"tukey"`` (robust to outlier landmarks,
+        by iteratively reweighted least squares: after each contour stage every landmark's
+        weight is its confidence times ``robust_weights`` of its current residual)
+    loss_scale : the robust loss's threshold in units of the residual scale (None: 1.345 for
+        Huber, 4.685 for Tukey, 95% efficiency under Gaussian noise)
     """
 
     KINDS = ("camera", "contour", "expression", "identity", "refine")
@@ -66,6 +71,8 @@ class Fitter:
         refine: Plugin | None,
         max_iterations: int = 10,
         tolerance: float = 1e-2,
+        loss: str = "squared",
+        loss_scale: float | None = None,
     ) -> None:
         self.camera = camera
         self.contour = contour
@@ -74,6 +81,8 @@ class Fitter:
         self.refine = refine
         self.max_iterations = max_iterations
         self.tolerance = tolerance
+        self.loss = loss
+        self.loss_scale = loss_scale
 
     @property
     def stages(self) -> dict[str, Plugin | None]:
@@ -83,6 +92,10 @@ class Fitter:
         """Iterate the stages on ``states`` (one per view); returns states, history, converged,
         timings."""
         states = tuple(states)
+        # a landmark's weight is its confidence (initial_state) times its robust weight; contour
+        # stages reset the outline weights, so both are re-applied after every contour stage
+        confidence = tuple(s.weights.copy() for s in states)
+        unit = tuple(np.where(c > 0, 1.0, 0.0) for c in confidence)
         times = dict.fromkeys(self.KINDS, 0.0)
         history: list[dict] = []
         prev = _coefficients(states)
@@ -96,7 +109,8 @@ class Fitter:
                 states = tuple(self.camera.run(s) for s in states)
             t1 = clock()
             before = states
-            states = tuple(self.contour.run(s) for s in states)
+            states = tuple(self.contour.run(s.replace(weights=u)) for s, u in zip(states, unit, strict=True))
+            states = tuple(self._reweight(s, c) for s, c in zip(states, confidence, strict=True))
             t2 = clock()
             if it > 0 and not linear and all(_settled(a, b) for a, b in zip(before, states, strict=True)):
                 # the refine stage has converged for exactly these correspondences: a fixed point
@@ -123,6 +137,42 @@ class Fitter:
                 converged = True
                 break
         return states, history, converged, times
+
+
+    def _reweight(self, s: FitState, confidence: np.ndarray) -> FitState:
+        """``s`` with each landmark's weight times its confidence and its robust weight."""
+        factor = confidence.copy()
+        if self.loss != "squared" and s.camera is not None:
+            from igl_face.fitting.state import noise_pixels
+
+            r = _residuals(s)
+            ok = (s.correspondences >= 0) & (s.weights > 0) & np.isfinite(r)
+            # the residual scale's floor: 1% of the eye-corner distance, so that near-exact
+            # landmarks do not make every ordinary residual an outlier
+            factor[ok] *= robust_weights(r[ok], self.loss, noise_pixels(s, 0.01), self.loss_scale)
+        return s.replace(weights=s.weights * factor)
+
+
+def robust_weights(r: np.ndarray, loss: str, floor: float, k: float | None = None) -> np.ndarray:
+    """``(n,)`` iteratively-reweighted-least-squares weights of residuals ``r (n,)`` (pixels).
+
+    The residual scale is ``1.4826 * median(|r|)`` (the normalised median absolute deviation, robust
+    to half the points being outliers), at least ``floor`` pixels. With ``u = |r| / (k * scale)``:
+    Huber ``min(1, 1/u)`` (quadratic inside, linear outside; Huber 1964), Tukey's biweight
+    ``(1 - u^2)^2`` for ``u < 1``, else 0 (outliers get no weight; Beaton and Tukey 1974).
+    ``k`` defaults to 1.345 (Huber) or 4.685 (Tukey).
+    """
+    r = np.abs(np.asarray(r, np.float64))
+    if r.size == 0:
+        return np.ones(0)
+    scale = max(1.4826 * float(np.median(r)), float(floor), 1e-9)
+    if loss == "huber":
+        u = r / ((1.345 if k is None else k) * scale)
+        return np.minimum(1.0, 1.0 / np.maximum(u, 1e-12))
+    if loss == "tukey":
+        u = r / ((4.685 if k is None else k) * scale)
+        return np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
+    raise PluginError(f"fit: loss must be 'squared', 'huber' or 'tukey', not {loss!r}")
 
 
 def _settled(before: FitState, after: FitState) -> bool:
@@ -168,6 +218,9 @@ def _projected(s: FitState) -> np.ndarray:
     return out
 
 
+def _residuals(s: FitState) -> np.ndarray:
+    """``(68,)`` pixel distance of each landmark from its model point (NaN where it has none)."""
+    return np.linalg.norm(_projected(s) - s.landmarks, axis=1)
 
 
 # ---- building stages ------------------------------------------------------------------------
@@ -206,6 +259,8 @@ def make_fitter(
     tolerance: float = 1e-2,
     noise: float | None = None,
     noise_px: float | None = None,
+    loss: str = "squared",
+    loss_scale: float | None = None,
 ) -> Fitter:
     """The ``Fitter`` for these stage choices; ``expression=None`` follows the model's kind.
 
@@ -215,9 +270,14 @@ def make_fitter(
         raise PluginError(f"fit: max_iterations must be an integer >= 1, got {max_iterations!r}")
     if not (isinstance(tolerance, (int, float)) and tolerance > 0):
         raise PluginError(f"fit: tolerance must be a positive number, got {tolerance!r}")
+    if loss not in ("squared", "huber", "tukey"):
+        raise PluginError(f"fit: loss must be 'squared', 'huber' or 'tukey', not {loss!r}")
+    if loss_scale is not None and not (isinstance(loss_scale, (int, float)) and loss_scale > 0):
+        raise PluginError(f"fit: loss_scale must be a positive number, got {loss_scale!r}")
     if expression is None:
         expression = expression_stage(model)
-    key = (camera, contour, expression, identity, refine, max_iterations, tolerance, noise, noise_px)
+    key = (camera, contour, expression, identity, refine, max_iterations, tolerance, noise, noise_px,
+           loss, loss_scale)
     try:
         hash(key)
     except TypeError:  # parameters given as dicts: build afresh
@@ -225,7 +285,7 @@ def make_fitter(
     if key is not None and key in _FITTERS and all(s is None or isinstance(s, str) for s in key[:5]):
         return _FITTERS[key]
     fitter = _build_fitter(camera, contour, expression, identity, refine, max_iterations, tolerance,
-                           noise, noise_px)
+                           noise, noise_px, loss, loss_scale)
     if key is not None and all(s is None or isinstance(s, str) for s in key[:5]):
         if len(_FITTERS) > 64:
             _FITTERS.clear()
@@ -238,7 +298,7 @@ _FITTERS: dict[tuple, Fitter] = {}
 
 def _build_fitter(camera: StageSpec, contour: StageSpec, expression: StageSpec, identity: StageSpec,
                   refine: StageSpec, max_iterations: int, tolerance: float, noise: float | None,
-                  noise_px: float | None) -> Fitter:
+                  noise_px: float | None, loss: str = "squared", loss_scale: float | None = None) -> Fitter:
     ov = {"noise": noise, "noise_px": noise_px}
     return Fitter(
         camera=make_stage("camera", camera, **ov),
@@ -248,4 +308,6 @@ def _build_fitter(camera: StageSpec, contour: StageSpec, expression: StageSpec, 
         refine=make_stage("refine", refine, **ov),
         max_iterations=int(max_iterations),
         tolerance=float(tolerance),
+        loss=loss,
+        loss_scale=loss_scale,
     )
