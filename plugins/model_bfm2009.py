@@ -43,8 +43,6 @@ def read_bfm2009(path: str | os.PathLike[str], *, mapping: str | os.PathLike[str
 
     p = find_model_file(path, "bfm2009", HOW_TO_GET)
     src = os.fspath(p)
-    mapping_p = find_mapping_file(mapping, MAPPING_FILE, "BFM 2009 landmark mapping")
-    contours_p = find_mapping_file(contours, CONTOURS_FILE, "BFM 2009 model contour")
     want = [*_KEYS, *(["texMU"] if colour else [])]
     try:
         d = scipy.io.loadmat(src, variable_names=want)
@@ -63,6 +61,9 @@ def read_bfm2009(path: str | os.PathLike[str], *, mapping: str | os.PathLike[str
         raise ModelError(f"{src}: tl must hold triangle indices")
     if tl.min() < 1:
         raise ModelError(f"{src}: tl must hold 1-based (MATLAB) triangle indices, found {tl.min()}")
+    # the model file is checked first: a bad one is named whether or not the mappings are installed
+    mapping_p = find_mapping_file(mapping, MAPPING_FILE, "BFM 2009 landmark mapping")
+    contours_p = find_mapping_file(contours, CONTOURS_FILE, "BFM 2009 model contour")
     return pca_model(src=src, name="bfm2009", mean=d["shapeMU"], basis=d["shapePC"], spread=d["shapeEV"],
                      spread_is_variance=False, faces=tl - 1, mapping=mapping_p, contours=contours_p,
                      colour=d.get("texMU") if colour else None, colour_scale=255.0,

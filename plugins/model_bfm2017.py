@@ -42,8 +42,6 @@ def read_bfm2017(path: str | os.PathLike[str], *, mapping: str | os.PathLike[str
 
     p = find_model_file(path, "bfm2017", HOW_TO_GET)
     src = os.fspath(p)
-    mapping_p = find_mapping_file(mapping, MAPPING_FILE, "BFM 2017 landmark mapping")
-    contours_p = find_mapping_file(contours, CONTOURS_FILE, "BFM 2017 model contour")
     try:
         f = h5py.File(p, "r")
     except OSError as exc:
@@ -70,6 +68,9 @@ def read_bfm2017(path: str | os.PathLike[str], *, mapping: str | os.PathLike[str
             expr = (get("expression/model/mean"), get("expression/model/pcaBasis"),
                     get("expression/model/pcaVariance"))
         col = get("color/model/mean", required=False) if colour else None
+    # the model file is checked first: a bad one is named whether or not the mappings are installed
+    mapping_p = find_mapping_file(mapping, MAPPING_FILE, "BFM 2017 landmark mapping")
+    contours_p = find_mapping_file(contours, CONTOURS_FILE, "BFM 2017 model contour")
     return pca_model(src=src, name="bfm2017", mean=mean, basis=basis, spread=var, spread_is_variance=True,
                      faces=cells, mapping=mapping_p, contours=contours_p, expression=expr, colour=col,
                      colour_scale=1.0, max_components=max_components, licence=LICENCE)

@@ -104,10 +104,18 @@ def shared_case(name: str) -> tuple[Mesh, Handles]:
 SHARED_CASES = ("knight", "bust", "sfm-smile")
 
 
+PLAIN_ARAP = "arap@acceleration=none,iterations=10,energy_tolerance=none"
+"""ARAP as a fixed number of plain local/global iterations: its default (L-BFGS until the energy
+settles) stops by a decision that the last bit of a CPU's rounding can move by an iteration, and
+one iteration near convergence moves a vertex by about the reference tolerance; ten plain
+iterations make no decision. The default's convergence is tested in test_deform_arap.py."""
+
+
 def builtin_methods() -> list[str]:
     """The registered deformers that ship with igl-face (third-party ones have no references)."""
-    return [n for n in registry.names("deformer")
-            if registry.get("deformer", n).__module__.startswith("igl_face_plugins.")]
+    names = [n for n in registry.names("deformer")
+             if registry.get("deformer", n).__module__.startswith("igl_face_plugins.")]
+    return [PLAIN_ARAP if n == "arap" else n for n in names]
 
 
 @pytest.mark.parametrize("case", list(CASES))
