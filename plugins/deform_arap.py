@@ -41,11 +41,12 @@ import numpy as np
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.arap import ARAP_ENERGIES, arap_energy_terms, arap_scatter, covariances
+from igl_face.deform.deformer import check_initial
 from igl_face.deform.handles import Handles
 from igl_face.deform.laplacian import cotangent_weights, cotmatrix, laplacian_form
 from igl_face.deform.quadratic import ConstrainedQuadratic
 from igl_face.deform.rotations import METHODS, fit_rotations_sparse, fit_rotations_svd, scatter_rotations
-from igl_face.errors import DeformError, PluginError
+from igl_face.errors import PluginError
 from igl_face.mesh import Mesh
 from igl_face.plugin import Param
 from igl_face.threads import single_blas_thread
@@ -269,7 +270,7 @@ class PreparedArap(PreparedDeformation):
     def solve(self, targets: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
         """Deformed vertices ``(n,3) float64``; ``initial (n,3)`` starts from a previous result."""
         T = self.handles.check_targets(targets)
-        U = self._start(T) if initial is None else _check_initial(initial, self._V0.shape)
+        U = self._start(T) if initial is None else check_initial(initial, self._V0.shape)
         # The back-substitutions gain nothing from BLAS threads, whose spinning would stall the
         # compiled kernels' threads on a machine with few cores.
         with single_blas_thread():
@@ -542,14 +543,3 @@ def _info(p: PreparedArap, energies: list[float], times: list[float], initial_en
         "rejected": rejected,
     }
 
-
-def _check_initial(initial: object, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        U = np.array(initial, dtype=np.float64, order="C")
-    except (TypeError, ValueError):
-        raise DeformError("initial must be a numeric (n,3) array") from None
-    if U.shape != shape:
-        raise DeformError(f"initial must have shape {shape}, got {U.shape}")
-    if not np.isfinite(U).all():
-        raise DeformError("initial contains NaN or infinite values")
-    return U

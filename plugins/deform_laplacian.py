@@ -60,6 +60,7 @@ import scipy.sparse as sp
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.arap import arap_terms, covariance_scatter, covariances
+from igl_face.deform.deformer import check_initial
 from igl_face.deform.handles import Handles
 from igl_face.deform.laplacian import cotangent_operators, cotangent_weights
 from igl_face.deform.quadratic import ConstrainedQuadratic, check_constrained
@@ -284,7 +285,7 @@ class PreparedLaplacian(PreparedDeformation):
             X, rdelta, path = self._first_solve(T)
             energies = [] if rdelta is None else [self._energy(X, rdelta)]
         else:
-            X = _check_initial(initial, self.mesh.V.shape)
+            X = check_initial(initial, self.mesh.V.shape)
             path = "initial"
             energies = []
         rounds = self.iterations if initial is None else max(self.iterations, 1)
@@ -310,14 +311,3 @@ def uniform_laplacian(F: np.ndarray, n: int) -> sp.csr_matrix:
         raise DeformError(f"vertex {int(np.flatnonzero(deg == 0)[0])} is in no face; clean the mesh first")
     return sp.csr_matrix(sp.eye(n) - sp.diags(1.0 / deg) @ A)
 
-
-def _check_initial(initial: object, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        X = np.array(initial, dtype=np.float64, order="C")
-    except (TypeError, ValueError):
-        raise DeformError("initial must be a numeric (n,3) array") from None
-    if X.shape != shape:
-        raise DeformError(f"initial must have shape {shape}, got {X.shape}")
-    if not np.isfinite(X).all():
-        raise DeformError("initial contains NaN or infinite values")
-    return X

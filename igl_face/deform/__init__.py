@@ -15,7 +15,7 @@
 ``igl_face.deform`` keeps the names plugins imported from the former ``igl_face/deform.py``.
 """
 
-from igl_face.deform.deformer import CAPABILITIES, Deformer, PreparedDeformation, check_inputs
+from igl_face.deform.deformer import CAPABILITIES, Deformer, PreparedDeformation, check_initial, check_inputs
 from igl_face.deform.handles import Handles
 
-__all__ = ["CAPABILITIES", "Deformer", "Handles", "PreparedDeformation", "check_inputs"]
+__all__ = ["CAPABILITIES", "Deformer", "Handles", "PreparedDeformation", "check_initial", "check_inputs"]

@@ -90,3 +90,17 @@ def check_inputs(name: str, mesh: object, handles: object) -> None:
     if not isinstance(handles, Handles):
         raise HandleError(f"{name}: handles must be igl_face.Handles, got {type(handles).__name__}")
     handles.check(mesh.n_vertices)
+
+
+def check_initial(initial: object, shape: tuple[int, ...]) -> np.ndarray:
+    """A solve's warm start ``initial`` as a fresh ``(n,3) float64`` array; ``DeformError`` unless it is
+    numeric, of ``shape`` and finite."""
+    try:
+        U = np.array(initial, dtype=np.float64, order="C")
+    except (TypeError, ValueError):
+        raise DeformError("initial must be a numeric (n,3) array") from None
+    if U.shape != shape:
+        raise DeformError(f"initial must have shape {shape}, got {U.shape}")
+    if not np.isfinite(U).all():
+        raise DeformError("initial contains NaN or infinite values")
+    return U
