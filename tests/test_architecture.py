@@ -260,3 +260,14 @@ def test_no_machine_paths():
             if machine.search(line):
                 bad.append(f"{rel}:{no}: {line.strip()}")
     assert not bad, "\n".join(bad)
+
+
+def test_importing_the_kernels_leaves_numba_configured_as_it_was():
+    import subprocess
+    import sys
+
+    code = ("import numba; before = list(numba.config.THREADING_LAYER_PRIORITY); "
+            "import igl_face.deform.rotations, igl_face.deform.arap, igl_face.deform.laplacian; "
+            "now = list(numba.config.THREADING_LAYER_PRIORITY); assert now == before, now")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]

@@ -43,11 +43,6 @@ import numpy as np
 
 from igl_face.errors import IglFaceError
 
-if not {"NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"} & set(os.environ):
-    # numba tries TBB first and warns on every run where the installed TBB is too old; OpenMP is
-    # thread-safe too. The user's own choice (the environment variables) is kept.
-    numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
-
 PARALLEL_THRESHOLD = 20_000
 """Run the kernels in parallel threads from this many rows on (below, thread start-up costs more)."""
 
@@ -58,8 +53,37 @@ process stalls every parallel region at its barrier (100 ms and more an iteratio
 
 
 def use_parallel(rows: int) -> bool:
-    """Whether a kernel over ``rows`` rows runs in parallel threads (see ``PARALLEL_THRESHOLD``)."""
-    return rows >= PARALLEL_THRESHOLD and numba.get_num_threads() >= PARALLEL_MIN_THREADS
+    """Whether a kernel over ``rows`` rows runs in parallel threads (see ``PARALLEL_THRESHOLD``).
+
+    The first time it says yes, numba's threading layer is about to start: unless the user chose
+    one (``NUMBA_THREADING_LAYER``, ``NUMBA_THREADING_LAYER_PRIORITY``) or it already runs, OpenMP
+    is preferred to TBB, which warns on every run where the installed TBB is too old. Importing
+    this module changes nothing in numba.
+    """
+    if rows < PARALLEL_THRESHOLD or numba.config.NUMBA_NUM_THREADS < PARALLEL_MIN_THREADS:
+        return False
+    _prefer_openmp()
+    return numba.get_num_threads() >= PARALLEL_MIN_THREADS
+
+
+_LAYER_CHOSEN = False
+
+
+def _prefer_openmp() -> None:
+    global _LAYER_CHOSEN
+    if _LAYER_CHOSEN:
+        return
+    _LAYER_CHOSEN = True
+    if {"NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"} & set(os.environ):
+        return
+    try:
+        from numba.np.ufunc import parallel as _parallel
+
+        started = bool(getattr(_parallel, "_is_initialized", False))
+    except ImportError:  # pragma: no cover - another numba layout: leave its defaults
+        return
+    if not started:
+        numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
 
 
 CHUNKED_THRESHOLD = 50_000
