@@ -1,6 +1,7 @@
 """Deformation benchmark: every registered deformer against raw libigl, in the same run.
 
     python benchmarks/deform.py [--sizes 3500,28000,112000] [--repeat 5] [--iterations 10]
+    python benchmarks/deform.py --table convergence [--cases bust,face,bunny] [--budget 60]
 
 Meshes: pymeshlab's sample bunny (28k vertices), decimated with fast-simplification and
 upsampled with igl.upsample to the requested sizes. Handles: about 10% of the vertices, in two
@@ -21,6 +22,11 @@ against libigl's biharmonic solve); the rotated Laplacian has no libigl counterp
 Both sides of a ratio are timed the same number of times with the same statistic, and a
 per-iteration time divides a solve by the iterations that solve ran (as the method reports them;
 libigl's ``arap_solve`` always runs ``max_iter``).
+The convergence table (``--table convergence``, ``benchmarks/arap_convergence.py``) gives, for
+libigl's ``arap_solve`` and each ARAP setting, the time and iterations from a prepared solver to
+within 1e-3 and 1e-5 of the converged energy on the shared bust (``decimated-max.obj``),
+``face.obj`` (``IGL_FACE_DATA``) and the bunny subdivided to 112k vertices, each with a large drag;
+then warm-started drags (small steps from the last converged shape).
 Face IK runs on the Surrey Face Model (3448 vertices, 10 landmark handles) when the model is
 available (``IGL_FACE_DATA``).
 """
@@ -108,7 +114,9 @@ def bench_deformer(name: str, mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndar
     cls = registry.get("deformer", name)
     if "needs_model" in cls.capabilities:
         return {"skip": "needs a morphable-model instance; the bunny is not one (see the Face IK row)"}
-    params = {"iterations": iterations} if name == "arap" else {}  # the others keep their defaults
+    # ARAP: the plain iteration, a fixed count (libigl's work); the others keep their defaults
+    params = {"iterations": iterations, "acceleration": "none", "energy_tolerance": None} \
+        if name == "arap" else {}
     deformer = registry.create("deformer", name, **params)
     t = time.perf_counter()
     try:
@@ -157,7 +165,14 @@ def bench_libigl(mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndarray, arbitrar
         igl.min_quad_with_fixed_precompute(Q, b.astype(np.int64), sp.csc_matrix((0, len(V))), True, d)
         return d
 
-    d = mq_pre()
+    try:
+        d = mq_pre()
+    except RuntimeError as exc:  # libigl's LLT fails on some meshes (e.g. near-degenerate triangles)
+        print(f"note: libigl min_quad_with_fixed_precompute failed at {len(V)} vertices: {exc}")
+        none = {"prepare": None, "solve_rigid": None, "solve_any": None}
+        out["biharmonic"] = none
+        out["harmonic"] = none
+        return out
     zeros = np.zeros((len(V), 3))
     empty = np.zeros((0, 3))
     igl.min_quad_with_fixed_solve(d, zeros, rigid, empty)
@@ -168,6 +183,22 @@ def bench_libigl(mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndarray, arbitrar
     h = timed(lambda: igl.harmonic(V, F, b.astype(np.int64), arbitrary, 2), max(1, min(repeat, 2)))
     out["harmonic"] = {"prepare": None, "solve_rigid": h, "solve_any": h}
     return out
+
+
+def factorisation_floor(mesh: ig.Mesh, handles: ig.Handles, repeat: int) -> float | None:
+    """Seconds of the one sparse Cholesky factorisation inside the biharmonic ``prepare`` alone:
+    the reduced operator (the free rows and columns of ``L M^-1 L``) handed to ``CholeskyFactor``."""
+    from igl_face.deform.laplacian import cotangent_operators, kharmonic_operator
+    from igl_face.deform.quadratic import CholeskyFactor
+
+    L, m = cotangent_operators(mesh)
+    Q = kharmonic_operator(L, m, 2)
+    free = np.setdiff1d(np.arange(mesh.n_vertices), handles.indices)
+    reduced = sp.csc_matrix(sp.csr_matrix(Q / Q.diagonal().mean())[free][:, free])
+    try:
+        return timed(lambda: CholeskyFactor(reduced), max(1, min(repeat, 3)))
+    except ig.IglFaceError:  # not positive definite on this mesh (the biharmonic row is skipped too)
+        return None
 
 
 def bench_face_ik(repeat: int) -> dict:
@@ -207,6 +238,67 @@ def ratio(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None or b == 0 else a / b
 
 
+def _reach(r: tuple[int, float] | None) -> str:
+    return "not reached" if r is None else f"{fmt(r[1])} ({r[0]} it)"
+
+
+def convergence_table(args: argparse.Namespace, V0: np.ndarray, F0: np.ndarray) -> None:
+    """Print the ARAP convergence table and the warm-started drags (see arap_convergence.py)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import arap_convergence as ac
+
+    cases: list[tuple[str, ig.Mesh]] = []
+    names = [c for c in args.cases.split(",") if c]
+    data = os.environ.get("IGL_FACE_DATA")
+    for c in names:
+        if c in ("bust", "face"):
+            if not data:
+                print(f"skipped: {c} (IGL_FACE_DATA is not set)")
+                continue
+            f = {"bust": "decimated-max.obj", "face": "face.obj"}[c]
+            cases.append((c, ig.load_mesh(Path(data) / "meshes" / f)))
+        elif c == "bunny":
+            cases.append((c, mesh_of_size(V0, F0, args.bunny_size)))
+    print("## ARAP convergence: bottom 5% fixed, top 5% turned 40 degrees and moved 20% of the diagonal\n")
+    print("time (iterations) from a prepared solver to an energy within 1e-3 / 1e-5 of the converged "
+          f"energy; at most {args.max_iterations} iterations or {args.budget:g} s; ratio: our time "
+          "over libigl's to the same energy (below 1 is faster)\n")
+    print("| case | vertices | method | to 1e-3 | to 1e-5 | best gap | 1e-3 / libigl | 1e-5 / libigl "
+          "| to libigl's best energy, / libigl's time |")
+    print("|" + "---|" * 9)
+    for name, mesh in [] if args.warm_only else cases:
+        rows = ac.convergence_rows(name, mesh, args.max_iterations, args.budget, args.max_iterations)
+        lib = rows[0]
+        for r in rows:
+            ratios = []
+            for lv in ac.LEVELS:
+                ours, base = r["reach"][lv], lib["reach"][lv]
+                if r is lib or ours is None:
+                    ratios.append("—")
+                elif base is None:
+                    ratios.append(f"< {ours[1] / lib['times'][-1]:.3f}x (libigl not there in "
+                                  f"{fmt(lib['times'][-1])})")
+                else:
+                    ratios.append(f"{ours[1] / base[1]:.3f}x")
+            lb = r["to_libigl_best"]
+            lib_t = lib["to_libigl_best"][1] if lib["to_libigl_best"] else float("nan")
+            best = "—" if r is lib or lb is None else f"{_reach(lb)}, {lb[1] / lib_t:.3f}x"
+            print(f"| {name} | {r['n']} | {r['method']} | {_reach(r['reach'][1e-3])} | "
+                  f"{_reach(r['reach'][1e-5])} | {r['best_gap']:.1e} | {ratios[0]} | {ratios[1]} | {best} |")
+        sys.stdout.flush()
+    if args.warm_steps > 0:
+        print("\n## Warm-started drags: each step turns the top 2 degrees further and moves it 1% of "
+              "the diagonal, from the previous converged shape\n")
+        print("| case | step | method | gap after 1 iteration | to 1e-3 | to 1e-5 |")
+        print("|" + "---|" * 6)
+        for name, mesh in cases:
+            for r in ac.warm_drag_rows(name, mesh, args.warm_steps, args.max_iterations):
+                print(f"| {name} | {r['step']} | {r['method']} | {r['first_gap']:.1e} "
+                      f"| {_reach(r['reach'][1e-3])} | {_reach(r['reach'][1e-5])} |")
+            sys.stdout.flush()
+    print()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="3500,28000,112000", help="vertex counts, comma-separated")
@@ -215,6 +307,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--deformers", default="", help="only these deformers (comma-separated)")
     ap.add_argument("--stat", choices=("median", "min"), default="median",
                     help="summary of the timed runs (min is steadier on a busy machine)")
+    ap.add_argument("--table", choices=("speed", "convergence", "all"), default="all",
+                    help="the speed table, the ARAP convergence table, or both")
+    ap.add_argument("--cases", default="bust,face,bunny", help="convergence cases (comma-separated)")
+    ap.add_argument("--bunny-size", type=int, default=112000, help="vertices of the convergence bunny")
+    ap.add_argument("--budget", type=float, default=60.0,
+                    help="seconds at most per method and case in the convergence table")
+    ap.add_argument("--max-iterations", type=int, default=3000, help="iterations at most, convergence table")
+    ap.add_argument("--warm-steps", type=int, default=3, help="warm-started drag steps per case")
+    ap.add_argument("--warm-only", action="store_true", help="convergence table: only the warm-started drags")
     args = ap.parse_args(argv)
     global STAT
     STAT = statistics.median if args.stat == "median" else min
@@ -230,6 +331,10 @@ def main(argv: list[str] | None = None) -> int:
           f"libigl {getattr(igl, '__version__', '2.6')}, {args.stat} of {args.repeat}, "
           f"ARAP iterations {args.iterations})\n")
     V0, F0 = bunny()
+    if args.table in ("convergence", "all"):
+        convergence_table(args, V0, F0)
+    if args.table == "convergence":
+        return 0
     header = ("| vertices | method | prepare | solve, rigid groups | solve, arbitrary targets | "
               "per iteration | first call | prepare / libigl | solve speed-up vs libigl |")
     print(header)
@@ -267,6 +372,12 @@ def main(argv: list[str] | None = None) -> int:
         b = base["harmonic"]
         print(f"| {n} | libigl harmonic k=2 (one-shot) | — | {fmt(b['solve_rigid'])} | {fmt(b['solve_any'])} "
               f"| — | — | — | — |")
+        if "biharmonic" in names:
+            f = factorisation_floor(mesh, handles, args.repeat)
+            if f is not None:
+                print(f"| {n} | biharmonic's factorisation alone (cholespy: ordering, simplicial LL^T, "
+                      f"solve set-up) | {fmt(f)} | — | — | — | — | "
+                      f"{fmt(ratio(f, base['biharmonic']['prepare']), 'x')} | — |")
         sys.stdout.flush()
     if "face-ik" in names:
         r = bench_face_ik(args.repeat)

@@ -6,30 +6,72 @@ positions for those rotations: one back-substitution with the constrained cotang
 factorised once in ``prepare``, ``igl_face.deform.quadratic``). The energies are those of libigl
 (``igl_face.deform.arap``): ``"spokes"`` (Sorkine & Alexa 2007), ``"spokes-and-rims"`` (Chao et al.
 2010) and ``"elements"`` (one rotation per triangle). With the same energy, handles and number of
-iterations the result is that of libigl's ``arap_solve`` computed in double precision throughout
-(libigl fits its rotations in single precision, which moves its result by 1e-5 to 1e-4 of the
-bounding-box diagonal after 10 iterations).
+iterations, ``acceleration="none"`` gives libigl's ``arap_solve`` computed in double precision
+throughout (libigl fits its rotations in single precision, which moves its result by 1e-5 to 1e-4
+of the bounding-box diagonal after 10 iterations).
+
+The local/global iteration is a fixed-point map ``U -> G(U)`` that lowers the energy every step
+but converges linearly, slowly on large drags. Two accelerations keep its steps as a fallback:
+
+- ``acceleration="lbfgs"`` (the default): L-BFGS on the energy with best rotations, with the
+  constrained Laplacian as initial Hessian (Liu, Bouaziz, Kavan, "Quasi-Newton methods for
+  real-time simulation of hyperelastic materials", ACM TOG 36(3), 2017): the local/global step
+  is the gradient step preconditioned by that matrix, and the two-loop recursion over the last
+  ``history`` steps turns it into a quasi-Newton step at the cost of one back-substitution.
+- ``acceleration="anderson"``: Anderson acceleration of the fixed-point map (Walker & Ni 2011)
+  as in Peng, Deng, Zhang and Zhang, "Anderson acceleration for geometry optimization and physics
+  simulation", ACM TOG 37(4), 2018: the next iterate combines the last ``history`` images
+  ``G(U_j)`` whose residuals ``G(U_j) - U_j`` combine to the least norm.
+
+Both keep a step only if it lowers the energy (Armijo's condition for L-BFGS), otherwise take the
+plain step ``G(U)`` and restart their history (Peng et al.'s energy safeguard). The energy at a
+candidate costs nothing extra (its local step is the next iteration's), and where two energies
+differ by less than the rounding of the expanded form they are compared summed term by term. So
+the energy never increases from one iteration to the next, and the limit is a fixed point of the
+plain map; a solve that can lower the energy no further stops (``criterion = "stationary"``).
 """
 
 from __future__ import annotations
 
+import math
+import time
 from typing import Any, ClassVar
 
 import numpy as np
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
-from igl_face.deform.arap import ARAP_ENERGIES, arap_scatter, covariances
+from igl_face.deform.arap import ARAP_ENERGIES, arap_energy_terms, arap_scatter, covariances
+from igl_face.deform.deformer import check_initial
 from igl_face.deform.handles import Handles
 from igl_face.deform.laplacian import cotangent_weights, cotmatrix, laplacian_form
 from igl_face.deform.quadratic import ConstrainedQuadratic
 from igl_face.deform.rotations import METHODS, fit_rotations_sparse, fit_rotations_svd, scatter_rotations
-from igl_face.errors import DeformError, PluginError
+from igl_face.errors import PluginError
 from igl_face.mesh import Mesh
 from igl_face.plugin import Param
 from igl_face.threads import single_blas_thread
 
+ACCELERATIONS = ("anderson", "lbfgs", "none")
+
 MAX_ITERATIONS = 100_000
-"""The most local/global iterations one solve may be asked for."""
+"""The largest ``iterations`` accepted (a bound on the work one ``solve`` may do)."""
+
+MAX_HISTORY = 50
+"""The largest Anderson ``history`` accepted (the least-squares problem is ``history`` wide)."""
+
+ROUNDING = 1e-12
+"""Relative rounding of the expanded energy ``tr(U^T (-L) U) + rest - 2 fit`` (to its terms' size):
+comparisons closer than this are redone on the energy summed term by term."""
+
+ARMIJO = 1e-4
+"""L-BFGS accepts its full step when the energy falls by at least this fraction of the predicted decrease."""
+
+CURVATURE_MIN = 1e-10
+"""L-BFGS keeps a pair ``(s, y)`` only when ``s.y > CURVATURE_MIN |s| |y|`` (positive curvature)."""
+
+ANDERSON_REGULARISATION = 1e-10
+"""Tikhonov term of Anderson's small least-squares problem, relative to its largest diagonal
+entry: keeps the combination bounded when the stored residual differences are nearly dependent."""
 
 
 class Arap(Deformer):
@@ -38,29 +80,56 @@ class Arap(Deformer):
     Parameters
     ----------
     energy : ``"spokes"``, ``"spokes-and-rims"`` (Chao et al. 2010) or ``"elements"``.
-    iterations : number of local/global iterations; with ``tolerance``, the most to run.
+    iterations : the most local/global iterations to run, 1 to ``MAX_ITERATIONS`` (100000).
     tolerance : stop once an iteration moves no vertex farther than ``tolerance`` times the
-        bounding-box diagonal (``None``: always run ``iterations``).
+        bounding-box diagonal (``None``: no displacement criterion).
+    energy_tolerance : stop once an iteration after the first lowers the energy by less than
+        ``energy_tolerance`` times its value (``(E_prev - E) <= energy_tolerance * |E_prev|``;
+        ``None``: no energy criterion). With neither criterion, exactly ``iterations`` run.
     rotation_fit : ``"horn"`` (compiled closed form, default) or ``"svd"`` (numpy, the reference).
+    acceleration : ``"lbfgs"`` (default: L-BFGS with the Laplacian as initial Hessian, Liu et al.
+        2017), ``"anderson"`` (Anderson acceleration, Peng et al. 2018), both with an energy
+        safeguard, or ``"none"`` (the plain local/global iteration, libigl's ``arap_solve``).
+    history : how many past steps L-BFGS or Anderson acceleration uses (1 to ``MAX_HISTORY``).
+
+    Defaults: L-BFGS until an iteration lowers the energy by less than 1e-9 of itself, at most 500
+    iterations: converged shapes for ``compare`` and ``edit``. L-BFGS is the default because on
+    every mesh and drag measured (``benchmarks/deform.py --table convergence``: the shared bust,
+    ``face.obj`` and a 112k-vertex bunny, bottom fixed and top turned 40 degrees and moved 20% of
+    the diagonal, and the samples in ``meshes/``) it reaches the converged energy in fewer
+    iterations and less time than the plain iteration, and as fast as or faster than Anderson
+    (which stalls on ``face.obj``, whose many obtuse triangles make the map rough).
+    ``acceleration="none", iterations=10, energy_tolerance=None`` is libigl's default setting.
 
     Soft handles add ``sum_i w_i |p_i(U) - t_i|^2`` to the ARAP energy. ``solve`` starts, when
     no ``initial`` is given, from the rest mesh with the handle targets written in, as libigl
     2.6.3 does (a surface handle moves its three vertices by its displacement). ``info`` holds
     ``energies`` (the energy after each iteration, best rotations, soft terms included),
-    ``initial_energy``, ``iterations``, ``converged`` and ``max_change`` (of the last iteration,
-    relative to the bounding-box diagonal).
+    ``initial_energy``, ``times`` (seconds from the start of ``solve`` to the end of each
+    iteration), ``seconds`` (the whole solve), ``iterations``, ``converged``, ``criterion``
+    (``"tolerance"``, ``"energy_tolerance"``, ``"stationary"`` (accelerated: the plain step lowers
+    the energy no more) or ``"iterations"``: which stopping rule ended the solve), ``max_change``
+    (of the last iteration, relative to the bounding-box diagonal), ``acceleration`` and
+    ``rejected`` (accelerated steps refused by the energy safeguard). The start need not meet the
+    handles (an ``initial`` from an earlier drag does not), so ``initial_energy`` bounds nothing;
+    the energies after each iteration never increase with acceleration.
     """
 
     name = "arap"
     schema: ClassVar[dict[str, Param]] = {
         "energy": Param(str, "ARAP energy: one-ring spokes, spokes and rims, or per-triangle elements",
                         choices=ARAP_ENERGIES),
-        "iterations": Param(int, "local/global iterations (with tolerance: the most to run)",
-                            low=1, high=MAX_ITERATIONS),
+        "iterations": Param(int, "the most local/global iterations to run", low=1, high=MAX_ITERATIONS),
         "tolerance": Param(float, "stop once no vertex moves farther than this times the diagonal (none: "
-                           "always run iterations)", low=0.0, low_open=True, optional=True),
+                           "no displacement criterion)", low=0.0, low_open=True, optional=True),
+        "energy_tolerance": Param(float, "stop once an iteration lowers the energy by less than this "
+                                  "fraction of it (none: no energy criterion)", low=0.0, low_open=True,
+                                  optional=True),
         "rotation_fit": Param(str, "rotation fit: compiled closed form (horn) or numpy SVD (the reference)",
                               choices=METHODS),
+        "acceleration": Param(str, "L-BFGS with the Laplacian as initial Hessian, Anderson acceleration, "
+                              "or the plain local/global iteration (libigl's)", choices=ACCELERATIONS),
+        "history": Param(int, "past steps L-BFGS or Anderson acceleration uses", low=1, high=MAX_HISTORY),
     }
     capabilities = frozenset({"soft_handles", "surface_handles", "rigid_invariant", "iterative"})
 
@@ -68,28 +137,40 @@ class Arap(Deformer):
         self,
         *,
         energy: str = "spokes-and-rims",
-        iterations: int = 10,
+        iterations: int = 500,
         tolerance: float | None = None,
+        energy_tolerance: float | None = 1e-9,
         rotation_fit: str = "horn",
+        acceleration: str = "lbfgs",
+        history: int = 5,
     ) -> None:
         self.energy = energy
         self.iterations = iterations
         self.tolerance = tolerance
+        self.energy_tolerance = energy_tolerance
         self.rotation_fit = rotation_fit
+        self.acceleration = acceleration
+        self.history = history
 
     def _check_params(self) -> None:
         if self.energy not in ARAP_ENERGIES:
             raise PluginError(f"arap: energy must be one of {', '.join(ARAP_ENERGIES)}, got {self.energy!r}")
-        if isinstance(self.iterations, bool) or not isinstance(self.iterations, (int, np.integer)) \
-                or self.iterations < 1:
-            raise PluginError(f"arap: iterations must be an integer >= 1, got {self.iterations!r}")
-        if self.tolerance is not None and not (
-            isinstance(self.tolerance, (int, float)) and np.isfinite(self.tolerance) and self.tolerance > 0
-        ):
-            raise PluginError(f"arap: tolerance must be a positive number or None, got {self.tolerance!r}")
+        _check_int("iterations", self.iterations, MAX_ITERATIONS)
+        _check_int("history", self.history, MAX_HISTORY)
+        for name in ("tolerance", "energy_tolerance"):
+            value = getattr(self, name)
+            if value is not None and not (
+                isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+                and math.isfinite(value) and value > 0
+            ):
+                raise PluginError(f"arap: {name} must be a positive finite number or None, got {value!r}")
         if self.rotation_fit not in METHODS:
             raise PluginError(
                 f"arap: rotation_fit must be one of {', '.join(METHODS)}, got {self.rotation_fit!r}"
+            )
+        if self.acceleration not in ACCELERATIONS:
+            raise PluginError(
+                f"arap: acceleration must be one of {', '.join(ACCELERATIONS)}, got {self.acceleration!r}"
             )
 
     def prepare(self, mesh: Mesh, handles: Handles) -> PreparedArap:
@@ -97,6 +178,11 @@ class Arap(Deformer):
         self._check_params()
         check_inputs(self.name, mesh, handles)
         return PreparedArap(self, mesh, handles)
+
+
+def _check_int(name: str, value: object, most: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= most:
+        raise PluginError(f"arap: {name} must be an integer from 1 to {most}, got {value!r}")
 
 
 class PreparedArap(PreparedDeformation):
@@ -109,13 +195,15 @@ class PreparedArap(PreparedDeformation):
         V0 = mesh.V
         self._V0 = V0
         C = cotangent_weights(V0, mesh.F)
+        self._cot = C
         self._L = cotmatrix(V0, mesh.F, C)
         self._scatter = arap_scatter(V0, mesh.F, params.energy, C, (self._L.indptr, self._L.indices))
         self._A = self._scatter.matrix() if params.rotation_fit == "svd" else None
         self._rest = laplacian_form(self._L, V0)
         self._diag = max(mesh.bbox_diagonal, np.finfo(float).tiny)
         # E = tr(U^T (-L) U) - 2 tr(U^T rhs) + const  <=>  1/2 tr(U^T Q U) - tr(U^T B), Q = -2L, B = 2 rhs
-        self._quad = ConstrainedQuadratic(-2.0 * self._L, handles, mesh.n_vertices)
+        self._Q = -2.0 * self._L
+        self._quad = ConstrainedQuadratic(self._Q, handles, mesh.n_vertices)
         self._C = handles.constraint_matrix(mesh.n_vertices) if not handles.hard else None
         self._vertex = handles.is_vertex
         self._info: dict[str, Any] = {}
@@ -148,67 +236,310 @@ class PreparedArap(PreparedDeformation):
         P[:] = fit_rotations_svd(S)
         return float(np.einsum("rij,rij->", P, S))
 
+    def _soft(self, U: np.ndarray, targets: np.ndarray) -> float:
+        if self._C is None:
+            return 0.0
+        res = self._C @ U - targets
+        return float(np.einsum("k,ki,ki->", self.handles.weights, res, res))
+
     def _energy(self, U: np.ndarray, fit: float, targets: np.ndarray) -> float:
-        e = laplacian_form(self._L, U) + self._rest - 2.0 * fit
-        if self._C is not None:
-            res = self._C @ U - targets
-            e += float(np.einsum("k,ki,ki->", self.handles.weights, res, res))
-        return e
+        return laplacian_form(self._L, U) + self._rest - 2.0 * fit + self._soft(U, targets)
+
+    def _evaluate(self, U: np.ndarray, P: np.ndarray, T: np.ndarray) -> float:
+        """The local step at ``U`` (rotations into ``P``) and the energy there (expanded form)."""
+        return self._energy(U, self._local(U, P), T)
+
+    def _evaluate_scaled(self, U: np.ndarray, P: np.ndarray, T: np.ndarray) -> tuple[float, float]:
+        """``_evaluate`` and the size of its terms, which bounds its rounding."""
+        fit = self._local(U, P)
+        lap = laplacian_form(self._L, U)
+        soft = self._soft(U, T)
+        return lap + self._rest - 2.0 * fit + soft, abs(lap) + abs(self._rest) + 2.0 * abs(fit) + soft
+
+    def _accurate(self, U: np.ndarray, P: np.ndarray, T: np.ndarray) -> float:
+        """The energy at ``U`` for its best rotations ``P``, summed term by term (no cancellation)."""
+        terms = arap_energy_terms(self._V0, self.mesh.F, self._cot, self.params["energy"], U, P)
+        return terms + self._soft(U, T)
+
+    def _global(self, P: np.ndarray, T: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """The global step: the best positions for rotations ``P`` (``B`` is scratch)."""
+        sc = self._scatter
+        scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0)
+        return self._quad.solve(T, B)
 
     def solve(self, targets: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
         """Deformed vertices ``(n,3) float64``; ``initial (n,3)`` starts from a previous result."""
         T = self.handles.check_targets(targets)
-        U = self._start(T) if initial is None else _check_initial(initial, self._V0.shape)
+        U = self._start(T) if initial is None else check_initial(initial, self._V0.shape)
         # The back-substitutions gain nothing from BLAS threads, whose spinning would stall the
         # compiled kernels' threads on a machine with few cores.
         with single_blas_thread():
+            if self.params["acceleration"] == "anderson":
+                return self._iterate_anderson(T, U)
+            if self.params["acceleration"] == "lbfgs":
+                return self._iterate_lbfgs(T, U)
             return self._iterate(T, U)
 
+    def _stopping(self) -> tuple[float | None, float | None, int]:
+        p = self.params
+        return p["tolerance"], p["energy_tolerance"], int(p["iterations"])
+
+    def _change(self, U_new: np.ndarray, U: np.ndarray) -> float:
+        D = U_new - U
+        return float(np.sqrt(np.max(np.einsum("ij,ij->i", D, D)))) / self._diag
+
     def _iterate(self, T: np.ndarray, U: np.ndarray) -> np.ndarray:
-        tol = self.params["tolerance"]
-        n_iter = int(self.params["iterations"])
-        sc = self._scatter
-        P = np.empty((sc.n_rotations, 3, 3))
+        """The plain local/global iteration (libigl's ``arap_solve``)."""
+        t0 = time.perf_counter()
+        tol, etol, n_iter = self._stopping()
+        P = np.empty((self._scatter.n_rotations, 3, 3))
         B = np.empty_like(U)
         energies: list[float] = []
+        times: list[float] = []
         initial_energy = float("nan")
-        converged = False
+        criterion = ""
         change = float("nan")
         it = 0
         while True:
-            e = self._energy(U, self._local(U, P), T)
+            e = self._evaluate(U, P, T)
             if it == 0:
                 initial_energy = e
             else:
                 energies.append(e)
-            if it == n_iter or converged:
+                times.append(time.perf_counter() - t0)
+                # from the second iteration on: the start need not meet the handles
+                if etol is not None and it > 1 and energies[-2] - e <= etol * abs(energies[-2]):
+                    criterion = criterion or "energy_tolerance"
+            if criterion:
                 break
-            scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0)
-            U_new = self._quad.solve(T, B)
+            if it == n_iter:
+                criterion = "iterations"
+                break
+            U_new = self._global(P, T, B)
             it += 1
             if tol is not None or it == n_iter:
-                D = U_new - U
-                change = float(np.sqrt(np.max(np.einsum("ij,ij->i", D, D)))) / self._diag
-                converged = tol is not None and change < tol
+                change = self._change(U_new, U)
+                if tol is not None and change < tol:
+                    criterion = "tolerance"
             U = U_new
-        self._info = {
-            "energies": energies,
-            "initial_energy": initial_energy,
-            "iterations": it,
-            "converged": converged,
-            "max_change": change,
-            "energy": self.params["energy"],
-        }
+        self._info = _info(self, energies, times, initial_energy, it, criterion, change, 0, t0)
         return U
 
+    def _iterate_anderson(self, T: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Anderson-accelerated local/global iteration with the energy safeguard (Peng et al. 2018).
 
-def _check_initial(initial: object, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        U = np.array(initial, dtype=np.float64, order="C")
-    except (TypeError, ValueError):
-        raise DeformError("initial must be a numeric (n,3) array") from None
-    if U.shape != shape:
-        raise DeformError(f"initial must have shape {shape}, got {U.shape}")
-    if not np.isfinite(U).all():
-        raise DeformError("initial contains NaN or infinite values")
-    return U
+        With ``G`` the local/global map and ``F(U) = G(U) - U`` its residual, the candidate after
+        ``U_k`` is ``G(U_k) - dG theta``, where the rows of ``dG`` and ``dF`` are the differences of
+        the last ``history`` images and residuals and ``theta`` minimises ``|F(U_k) - dF theta|``
+        (type-II Anderson, Walker & Ni 2011). It is accepted if its energy is below ``E(U_k)``;
+        otherwise the plain ``G(U_k)`` (whose energy is never above ``E(U_k)``) is taken and the
+        history starts again from it. Every candidate is a combination of global-step results,
+        so it meets hard handles exactly (their rows of ``dG`` are zero).
+        """
+        run = _Run(self, T, U)
+        m = int(self.params["history"])
+        n = U.size
+        dG = np.zeros((m, n))  # ring buffers of image and residual differences, one row each
+        dF = np.zeros((m, n))
+        gram = np.zeros((m, m))  # dF dF^T
+        count = 0
+        slot = 0
+        g_prev = np.empty(n)
+        f_prev = np.empty(n)
+        have_prev = False
+        while not run.done:
+            G = self._global(run.P, T, run.B)
+            g = G.ravel()
+            f = g - run.U.ravel()
+            if have_prev:
+                dG[slot] = g - g_prev
+                dF[slot] = f - f_prev
+                gram[slot, :] = dF @ dF[slot]
+                gram[:, slot] = gram[slot, :]
+                slot = (slot + 1) % m
+                count = min(count + 1, m)
+            g_prev[:] = g
+            f_prev[:] = f
+            have_prev = True
+            if count:
+                rows = np.arange(count)
+                H = gram[np.ix_(rows, rows)]
+                reg = ANDERSON_REGULARISATION * max(float(np.max(np.diag(H))), np.finfo(float).tiny)
+                try:
+                    theta = np.linalg.solve(H + reg * np.eye(count), dF[rows] @ f)
+                except np.linalg.LinAlgError:  # pragma: no cover - regularised, so not singular
+                    theta = np.full(count, np.nan)
+                if np.isfinite(theta).all() and run.try_step((g - theta @ dG[rows]).reshape(U.shape)):
+                    continue
+                count = 0
+                slot = 0
+            run.plain_step(G)
+        return run.finish()
+
+    def _gradient(self, U: np.ndarray, P: np.ndarray, T: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """``dE/dU (n,3)`` at ``U`` whose best rotations are ``P`` (envelope theorem: ``Q U - B(P)``)."""
+        sc = self._scatter
+        scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0)
+        g = self._Q @ U
+        g -= B
+        if self._C is not None:
+            res = self._C @ U - T
+            g += 2.0 * (self._C.T @ (self.handles.weights[:, None] * res))
+        return g
+
+    def _iterate_lbfgs(self, T: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """L-BFGS on the ARAP energy with the constrained Laplacian as initial Hessian (Liu et al. 2017).
+
+        The energy with best rotations, ``E(U) = min_R E(U, R)``, has gradient ``Q U - B(R(U))``;
+        the local/global step is the gradient step preconditioned by the system matrix ``Q``,
+        ``G(U) - U = -Q^{-1} grad E(U)`` (on the unknowns the hard handles leave free). L-BFGS's
+        two-loop recursion with ``H0 = Q^{-1}`` (one back-substitution, as the global step) turns
+        it into a quasi-Newton step from the last ``history`` pairs ``(s, y)``. The full step is
+        taken when it meets Armijo's condition; otherwise the plain local/global step (a sure
+        decrease) and the history starts again. Steps are zero on hard-handle vertices.
+        """
+        run = _Run(self, T, U)
+        m = int(self.params["history"])
+        zero_targets = np.zeros_like(T)
+        S: list[np.ndarray] = []
+        Y: list[np.ndarray] = []
+        grad = self._gradient(run.U, run.P, T, run.B)
+        while not run.done:
+            stepped = False
+            if S:
+                q = grad.copy()
+                coef = []
+                for s_i, y_i in zip(reversed(S), reversed(Y), strict=True):
+                    rho = 1.0 / float(np.vdot(y_i, s_i))
+                    a = rho * float(np.vdot(s_i, q))
+                    q -= a * y_i
+                    coef.append((a, rho))
+                r = self._quad.solve(zero_targets, q)
+                for (a, rho), s_i, y_i in zip(reversed(coef), S, Y, strict=True):
+                    r += (a - rho * float(np.vdot(y_i, r))) * s_i
+                slope = -float(np.vdot(grad, r))
+                U_old = run.U
+                if slope < 0 and run.try_step(U_old - r, ARMIJO * slope):
+                    stepped = True
+                else:
+                    S.clear()
+                    Y.clear()
+            if not stepped:
+                U_old = run.U
+                if not run.plain_step(self._global(run.P, T, run.B)):
+                    break
+            grad_new = self._gradient(run.U, run.P, T, run.B)
+            s_k = run.U - U_old
+            y_k = grad_new - grad
+            sy = float(np.vdot(s_k, y_k))
+            # not the first step's pair: the start need not meet surface handles, its step would
+            # carry that correction into every later direction
+            if run.it > 1 and sy > CURVATURE_MIN * float(np.linalg.norm(s_k)) * float(np.linalg.norm(y_k)):
+                S.append(s_k)
+                Y.append(y_k)
+                if len(S) > m:
+                    S.pop(0)
+                    Y.pop(0)
+            grad = grad_new
+        return run.finish()
+
+class _Run:
+    """The state of one accelerated solve: iterate, energy, rotations, history of energies, stopping."""
+
+    def __init__(self, prepared: PreparedArap, T: np.ndarray, U: np.ndarray) -> None:
+        self.t0 = time.perf_counter()
+        self.prepared = prepared
+        self.T = T
+        self.tol, self.etol, self.n_iter = prepared._stopping()
+        self.U = U
+        self.P = np.empty((prepared._scatter.n_rotations, 3, 3))
+        self._P_try = np.empty_like(self.P)
+        self.B = np.empty_like(U)
+        self.e, self.scale = prepared._evaluate_scaled(U, self.P, T)
+        self.accurate = False  # energies summed term by term, once differences near the rounding
+        self.initial_energy = self.e
+        self.energies: list[float] = []
+        self.times: list[float] = []
+        self.it = 0
+        self.rejected = 0
+        self.criterion = ""
+        self.change = float("nan")
+        self.done = self.n_iter == 0
+
+    def _energy_of(self, U: np.ndarray, bound: float) -> float:
+        """The energy at ``U`` (its rotations into the spare buffer), compared against ``bound``:
+        summed term by term once the expanded form's rounding could decide the comparison."""
+        p = self.prepared
+        e, scale = p._evaluate_scaled(U, self._P_try, self.T)
+        if not self.accurate and abs(e - bound) <= ROUNDING * max(scale, self.scale):
+            self.accurate = True
+            shift = p._accurate(self.U, self.P, self.T) - self.e
+            self.e += shift
+            bound += shift
+            if self.energies:
+                self.energies[-1] = self.e
+        if self.accurate:
+            e = p._accurate(U, self._P_try, self.T)
+        self.scale = scale
+        return e
+
+    def try_step(self, cand: np.ndarray, margin: float = 0.0) -> bool:
+        """Move to ``cand`` if its energy is below the current one plus ``margin`` (<= 0)."""
+        e_try = self._energy_of(cand, self.e + margin)
+        if e_try < self.e + margin:
+            self._accept(cand, e_try)
+            return True
+        self.rejected += 1
+        return False
+
+    def plain_step(self, G: np.ndarray) -> bool:
+        """Move to the global step's result ``G``; at a fixed point (no decrease left but rounding)
+        stay and stop (``criterion = "stationary"``). The first step is always taken: a caller's
+        ``initial`` need not meet the handles, so its energy is no bound."""
+        e_new = self._energy_of(G, self.e)
+        if e_new > self.e and self.it > 0:
+            self.criterion = "stationary"
+            self.done = True
+            return False
+        self._accept(G, e_new)
+        return True
+
+    def _accept(self, U_new: np.ndarray, e_new: float) -> None:
+        self.P, self._P_try = self._P_try, self.P
+        self.change = self.prepared._change(U_new, self.U)
+        e_old = self.e
+        self.U, self.e = U_new, e_new
+        self.it += 1
+        self.energies.append(e_new)
+        self.times.append(time.perf_counter() - self.t0)
+        if self.tol is not None and self.change < self.tol:
+            self.criterion = "tolerance"
+        elif self.etol is not None and self.it > 1 and e_old - e_new <= self.etol * abs(e_old):
+            self.criterion = "energy_tolerance"
+        elif self.it >= self.n_iter:
+            self.criterion = "iterations"
+        self.done = bool(self.criterion)
+
+    def finish(self) -> np.ndarray:
+        p = self.prepared
+        p._info = _info(p, self.energies, self.times, self.initial_energy, self.it, self.criterion,
+                        self.change, self.rejected, self.t0)
+        return self.U
+
+
+def _info(p: PreparedArap, energies: list[float], times: list[float], initial_energy: float, it: int,
+          criterion: str, change: float, rejected: int, t0: float) -> dict[str, Any]:
+    return {
+        "energies": energies,
+        "initial_energy": initial_energy,
+        "times": times,
+        "seconds": time.perf_counter() - t0,
+        "iterations": it,
+        "converged": criterion in ("tolerance", "energy_tolerance", "stationary"),
+        "criterion": criterion,
+        "max_change": change,
+        "energy": p.params["energy"],
+        "acceleration": p.params["acceleration"],
+        "rejected": rejected,
+    }
+

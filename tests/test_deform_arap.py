@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+import itertools
+
 import igl
 import numpy as np
 import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from conftest import data_path
-from igl_face_plugins.deform_arap import Arap
+from igl_face_plugins.deform_arap import MAX_HISTORY, MAX_ITERATIONS, Arap
 
 import igl_face as ig
+from igl_face.deform.arap import arap_energy
 from igl_face.deform.rotations import fit_rotations, fit_rotations_svd
 from igl_face.errors import DeformError, HandleError, PluginError
+from igl_face.mesh.samples import NAMES, sample
 
 ENERGIES = ("spokes", "spokes-and-rims", "elements")
 IGL_ENERGY = {
@@ -130,6 +134,11 @@ def reference_arap(V, F, energy, C, T, U0, iterations, weights=None, fit="svd"):
     return U
 
 
+def plain(**params):
+    """The plain local/global iteration, a fixed number of iterations (libigl's arap_solve)."""
+    return Arap(acceleration="none", energy_tolerance=None, **params)
+
+
 def start(V, b, T):
     U = V.copy()
     U[b] = T
@@ -155,7 +164,7 @@ def test_knight_matches_double_reference(knight, energy, t):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, t)
     h = ig.Handles.from_vertices(b, T, groups=g)
-    U = Arap(energy=energy, iterations=10).prepare(mesh, h).solve(T)
+    U = plain(energy=energy, iterations=10).prepare(mesh, h).solve(T)
     Ur = reference_arap(mesh.V, mesh.F, energy, h.constraint_matrix(mesh.n_vertices), T,
                         start(mesh.V, b, T), 10)
     assert rel(U, Ur, mesh) < 1e-9
@@ -166,7 +175,7 @@ def test_knight_matches_double_reference(knight, energy, t):
 def test_bar_matches_double_reference_and_libigl(energy):
     mesh, b, T = bent_bar()
     h = ig.Handles.from_vertices(b, T)
-    U = Arap(energy=energy, iterations=10).prepare(mesh, h).solve(T)
+    U = plain(energy=energy, iterations=10).prepare(mesh, h).solve(T)
     Ur = reference_arap(mesh.V, mesh.F, energy, h.constraint_matrix(mesh.n_vertices), T,
                         start(mesh.V, b, T), 10)
     assert rel(U, Ur, mesh) < 1e-9
@@ -177,7 +186,7 @@ def test_bar_matches_double_reference_and_libigl(energy):
 def test_knight_matches_libigl_default_energy(knight, t):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, t)
-    U = Arap(iterations=10).prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
+    U = plain(iterations=10).prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
     assert rel(U, libigl_arap(mesh.V, mesh.F, b, T, "spokes-and-rims", 10), mesh) < 2e-5
 
 
@@ -192,7 +201,7 @@ def test_libigl_differs_only_by_its_single_precision_rotations(knight, energy):
     V, F = mesh.V, mesh.F
     T = tutorial_targets(V, b, g, 1.0)
     h = ig.Handles.from_vertices(b, T)
-    U = Arap(energy=energy, iterations=10).prepare(mesh, h).solve(T)
+    U = plain(energy=energy, iterations=10).prepare(mesh, h).solve(T)
     C = h.constraint_matrix(mesh.n_vertices)
     U0 = start(V, b, T)
     assert rel(U, reference_arap(V, F, energy, C, T, U0, 10, fit="igl-double"), mesh) < 1e-9
@@ -205,8 +214,8 @@ def test_svd_rotation_fit_path_agrees(knight):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
     h = ig.Handles.from_vertices(b, T)
-    U1 = Arap(rotation_fit="horn").prepare(mesh, h).solve(T)
-    U2 = Arap(rotation_fit="svd").prepare(mesh, h).solve(T)
+    U1 = plain(rotation_fit="horn").prepare(mesh, h).solve(T)
+    U2 = plain(rotation_fit="svd").prepare(mesh, h).solve(T)
     assert rel(U1, U2, mesh) < 1e-11
 
 
@@ -215,7 +224,7 @@ def test_svd_rotation_fit_path_agrees(knight):
 def test_energy_never_increases(knight, energy):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
-    p = Arap(energy=energy, iterations=30).prepare(mesh, ig.Handles.from_vertices(b, T))
+    p = plain(energy=energy, iterations=30).prepare(mesh, ig.Handles.from_vertices(b, T))
     p.solve(T)
     e = np.array([p.info["initial_energy"], *p.info["energies"]])
     assert len(e) == 31 and p.info["iterations"] == 30
@@ -229,36 +238,58 @@ def test_reported_energy_is_the_arap_energy(knight):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
     for energy in ENERGIES:
-        p = Arap(energy=energy, iterations=4).prepare(mesh, ig.Handles.from_vertices(b, T))
+        p = plain(energy=energy, iterations=4).prepare(mesh, ig.Handles.from_vertices(b, T))
         U = p.solve(T)
         assert p.info["energies"][-1] == pytest.approx(arap_energy(mesh.V, U, mesh.F, energy), rel=1e-9)
+
+
+@pytest.mark.parametrize("energy", ENERGIES)
+def test_energy_summed_term_by_term(knight, energy):
+    """arap_energy_terms with the best rotations is arap_energy, and stays accurate near rigid."""
+    from igl_face.deform.arap import arap_energy_terms
+    from igl_face.deform.laplacian import cotangent_weights
+
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 0.5)
+    p = plain(energy=energy, iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
+    U = p.solve(T)
+    P = np.empty((p._scatter.n_rotations, 3, 3))
+    p._local(U, P)
+    C = cotangent_weights(mesh.V, mesh.F)
+    assert arap_energy_terms(mesh.V, mesh.F, C, energy, U, P) == pytest.approx(
+        arap_energy(mesh.V, U, mesh.F, energy), rel=1e-12)
+    th = 0.3
+    R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    moved = mesh.V @ R.T + 1e3  # far from the origin: the expanded form would lose digits
+    P[:] = R.T  # the rigid motion's rotation (R e = P^T e) for every term: each residual is ~1e-13
+    assert 0 <= arap_energy_terms(mesh.V, mesh.F, C, energy, moved, P) < 1e-22
 
 
 def test_warm_start_continues_the_iteration(knight):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
     h = ig.Handles.from_vertices(b, T)
-    p5 = Arap(iterations=5).prepare(mesh, h)
+    p5 = plain(iterations=5).prepare(mesh, h)
     U5 = p5.solve(T)
     e5 = p5.info["energies"][-1]
     U55 = p5.solve(T, initial=U5)
     assert p5.info["initial_energy"] == pytest.approx(e5, rel=1e-12)
     assert p5.info["energies"][-1] <= e5
-    p10 = Arap(iterations=10).prepare(mesh, h)
+    p10 = plain(iterations=10).prepare(mesh, h)
     assert rel(U55, p10.solve(T), mesh) < 1e-10
 
 
 def test_drag_loop_from_previous_result(knight):
     """Dragging: each frame starts from the last one and stays on its handles."""
     mesh, b, g = knight
-    p = Arap(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, mesh.V[b]))
+    p = plain(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, mesh.V[b]))
     U = mesh.V
     for t in np.linspace(0.0, 1.0, 6)[1:]:
         T = tutorial_targets(mesh.V, b, g, t)
         U_prev = U
         U = p.solve(T, initial=U_prev)
         assert rel(U[b], T, mesh) < 1e-9
-        cold = Arap(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
+        cold = plain(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
         cold.solve(T)
         assert p.info["energies"][-1] <= cold.info["energies"][-1] * (1 + 1e-9)
 
@@ -267,12 +298,12 @@ def test_tolerance_stops_early_and_reports(knight):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 0.5)
     h = ig.Handles.from_vertices(b, T)
-    p = Arap(iterations=500, tolerance=1e-5).prepare(mesh, h)
+    p = plain(iterations=500, tolerance=1e-5).prepare(mesh, h)
     p.solve(T)
     info = p.info
     assert info["converged"] and info["iterations"] < 500 and info["max_change"] < 1e-5
     assert len(info["energies"]) == info["iterations"]
-    q = Arap(iterations=2, tolerance=1e-14).prepare(mesh, h)
+    q = plain(iterations=2, tolerance=1e-14).prepare(mesh, h)
     q.solve(T)
     assert not q.info["converged"] and q.info["iterations"] == 2
 
@@ -283,10 +314,10 @@ def test_rigid_invariance():
     Qm, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     Qm *= np.sign(np.linalg.det(Qm))
     shift = np.array([1.0, -2.0, 0.5])
-    U = Arap(iterations=5).prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
+    U = plain(iterations=5).prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
     moved = ig.Mesh(mesh.V @ Qm.T + shift, mesh.F)
     T2 = T @ Qm.T + shift
-    U2 = Arap(iterations=5).prepare(moved, ig.Handles.from_vertices(b, T2)).solve(T2)
+    U2 = plain(iterations=5).prepare(moved, ig.Handles.from_vertices(b, T2)).solve(T2)
     assert rel(U2, U @ Qm.T + shift, mesh) < 1e-9
 
 
@@ -297,12 +328,12 @@ def test_rigid_motion_is_a_fixed_point(knight):
     R = np.array([[np.cos(th), 0, np.sin(th)], [0, 1, 0], [-np.sin(th), 0, np.cos(th)]])
     moved = mesh.V @ R.T + 0.3
     T = moved[b]
-    p = Arap(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
+    p = plain(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
     U = p.solve(T, initial=moved)
     assert rel(U, moved, mesh) < 1e-9
     scale = -np.einsum("ij,ij->", mesh.V, igl.cotmatrix(mesh.V, mesh.F) @ mesh.V)  # the rest |grad|^2
     assert abs(p.info["energies"][-1]) < 1e-12 * scale
-    cold = Arap(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
+    cold = plain(iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
     cold.solve(T)
     e = cold.info["energies"]
     assert e[-1] < e[0] and e[-1] > 0
@@ -314,7 +345,7 @@ def test_soft_handles_match_reference_and_tend_to_hard(knight):
     T = tutorial_targets(mesh.V, b, g, 0.5)
     w = np.linspace(0.5, 2.0, len(b))
     h = ig.Handles.from_vertices(b, T, weights=w)
-    p = Arap(iterations=8).prepare(mesh, h)
+    p = plain(iterations=8).prepare(mesh, h)
     U = p.solve(T)
     Ur = reference_arap(mesh.V, mesh.F, "spokes-and-rims", h.constraint_matrix(mesh.n_vertices), T,
                         start(mesh.V, b, T), 8, weights=w)
@@ -322,12 +353,13 @@ def test_soft_handles_match_reference_and_tend_to_hard(knight):
     e = np.array([p.info["initial_energy"], *p.info["energies"]])
     assert np.all(np.diff(e) <= 1e-12 * np.abs(e).max())
     assert rel(U[b], T, mesh) > 1e-4  # soft: not met exactly
-    hard = Arap(iterations=8).prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
-    stiff = Arap(iterations=8).prepare(mesh, h.with_weights(np.full(len(b), 1e8))).solve(T)
+    hard = plain(iterations=8).prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
+    stiff = plain(iterations=8).prepare(mesh, h.with_weights(np.full(len(b), 1e8))).solve(T)
     assert rel(stiff, hard, mesh) < 1e-5
 
 
-def test_surface_handles_are_met_and_match_reference():
+def surface_handles_case():
+    """The bent bar held by surface points: end faces following the ends, three middle points lifted."""
     mesh, b, T = bent_bar()
     rng = np.random.default_rng(0)
     V, F = mesh.V, mesh.F
@@ -342,8 +374,13 @@ def test_surface_handles_are_met_and_match_reference():
     Vt[b] = T
     targets = ig.Handles.from_surface_points(F, fids, bary, np.zeros((len(fids), 3))).points(Vt)
     targets[len(ends):] = pts[len(ends):] + np.array([0.0, 0.4, 0.0])
-    h = hs.with_targets(targets)
-    p = Arap(iterations=6).prepare(mesh, h)
+    return mesh, hs.with_targets(targets), targets
+
+
+def test_surface_handles_are_met_and_match_reference():
+    mesh, h, targets = surface_handles_case()
+    V, F = mesh.V, mesh.F
+    p = plain(iterations=6).prepare(mesh, h)
     U = p.solve(targets)
     assert rel(h.points(U), targets, mesh) < 1e-9
     Ur = reference_arap(V, F, "spokes-and-rims", h.constraint_matrix(mesh.n_vertices), targets,
@@ -420,17 +457,52 @@ def test_parallel_kernels_agree_with_serial(knight, monkeypatch):
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
     h = ig.Handles.from_vertices(b, T)
-    serial = Arap(iterations=4).prepare(mesh, h).solve(T)
+    serial = plain(iterations=4).prepare(mesh, h).solve(T)
     monkeypatch.setattr(rotations, "PARALLEL_THRESHOLD", 1)
     monkeypatch.setattr(rotations, "PARALLEL_MIN_THREADS", 1)
     assert rotations.use_parallel(2)
-    parallel = Arap(iterations=4).prepare(mesh, h).solve(T)
+    parallel = plain(iterations=4).prepare(mesh, h).solve(T)
     assert rel(parallel, serial, mesh) < 1e-12
     rng = np.random.default_rng(4)
     S = rng.normal(size=(50, 3, 3))
     assert np.abs(fit_rotations(S) - fit_rotations_svd(S)).max() < 1e-10
     L = laplacian.cotmatrix(mesh.V, mesh.F)
     assert laplacian.laplacian_form(L, mesh.V) == pytest.approx(-np.sum(mesh.V * (L @ mesh.V)), rel=1e-12)
+
+
+@pytest.mark.parametrize("acceleration", ["none", "lbfgs"])
+def test_chunked_kernels_give_the_same_bits_shared_or_not(knight, monkeypatch, acceleration):
+    """Chunked kernels (two cores): serial or shared with a helper thread, the same result bit for bit."""
+    from igl_face.deform import rotations
+
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    h = ig.Handles.from_vertices(b, T)
+    monkeypatch.setattr(rotations, "CHUNKED_THRESHOLD", 1)
+    monkeypatch.setattr(rotations, "chunked_workers", lambda rows: 1)
+    results = []
+    for shared in (False, True):
+        monkeypatch.setattr(rotations.POLICY, "choose", lambda name, s=shared: s)
+        p = Arap(acceleration=acceleration, iterations=20, energy_tolerance=None).prepare(mesh, h)
+        results.append((p.solve(T), p.info["energies"]))
+    assert np.array_equal(results[0][0], results[1][0]) and results[0][1] == results[1][1]
+    serial = plain(iterations=20).prepare(mesh, h).solve(T) if acceleration == "none" else None
+    if serial is not None:
+        monkeypatch.undo()
+        assert rel(plain(iterations=20).prepare(mesh, h).solve(T), results[0][0], mesh) < 1e-12
+
+
+def test_chunk_policy_uses_the_faster_way_and_probes():
+    from igl_face.deform.rotations import PROBE_EVERY, ChunkPolicy
+
+    pol = ChunkPolicy()
+    first = [pol.choose("k") for _ in range(2)]
+    assert first == [True, True]  # no shared time yet
+    pol.record("k", True, 2.0)
+    assert pol.choose("k") is False
+    pol.record("k", False, 1.0)
+    picks = [pol.choose("k") for _ in range(3 * PROBE_EVERY)]
+    assert 1 <= sum(picks) <= 4  # serial is faster: shared only as a probe now and then
 
 
 def test_rotation_fit_rejects_bad_shapes():
@@ -445,7 +517,12 @@ def test_bad_parameters_and_inputs(knight):
     mesh, b, _ = knight
     h = ig.Handles.at_rest(mesh.V, b)
     for bad in ({"energy": "rims"}, {"iterations": 0}, {"iterations": 2.5}, {"tolerance": -1.0},
-                {"rotation_fit": "qr"}):
+                {"rotation_fit": "qr"}, {"iterations": MAX_ITERATIONS + 1}, {"iterations": True},
+                {"tolerance": float("nan")}, {"tolerance": float("inf")}, {"tolerance": True},
+                {"energy_tolerance": -1e-6}, {"energy_tolerance": float("nan")},
+                {"energy_tolerance": float("inf")}, {"energy_tolerance": 0.0}, {"energy_tolerance": "1e-6"},
+                {"acceleration": "newton"}, {"history": 0}, {"history": MAX_HISTORY + 1},
+                {"history": float("nan")}):
         with pytest.raises(PluginError):
             Arap(**bad).prepare(mesh, h)
     p = Arap().prepare(mesh, h)
@@ -473,5 +550,189 @@ def test_registered_with_capabilities():
     assert cls is Arap
     assert {"soft_handles", "surface_handles", "rigid_invariant", "iterative"} <= cls.capabilities
     d = ig.registry.describe("deformer", "arap")
-    assert d["params"] == {"energy": "spokes-and-rims", "iterations": 10, "tolerance": None,
-                           "rotation_fit": "horn"}
+    assert d["params"] == {"energy": "spokes-and-rims", "iterations": 500, "tolerance": None,
+                           "energy_tolerance": 1e-9, "rotation_fit": "horn", "acceleration": "lbfgs",
+                           "history": 5}
+
+
+# ---- accelerated iterations (Anderson, L-BFGS) ------------------------------------------------------
+ACCELERATED = ("anderson", "lbfgs")
+SETTINGS = [{"acceleration": "none"}, {"acceleration": "anderson"}, {"acceleration": "lbfgs"},
+            {"acceleration": "anderson", "history": 1}, {"acceleration": "lbfgs", "energy": "elements"},
+            {"acceleration": "anderson", "energy": "spokes", "rotation_fit": "svd"}]
+
+
+@pytest.fixture(scope="module")
+def converged_plain():
+    """Each sample's converged shape by a long plain run (displacement per iteration < 1e-11)."""
+    out = {}
+    for name in NAMES:
+        mesh, h = sample(name)
+        p = plain(iterations=20000, tolerance=1e-11).prepare(mesh, h)
+        U = p.solve(h.targets)
+        assert p.info["converged"]
+        out[name] = (mesh, h, U)
+    return out
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+@pytest.mark.parametrize("name", NAMES)
+def test_accelerated_converges_to_the_plain_shape(converged_plain, name, acceleration):
+    mesh, h, Ur = converged_plain[name]
+    p = Arap(acceleration=acceleration, iterations=3000, energy_tolerance=None, tolerance=1e-10)
+    p = p.prepare(mesh, h)
+    U = p.solve(h.targets)
+    assert p.info["converged"] and p.info["criterion"] in ("tolerance", "stationary")
+    assert rel(U, Ur, mesh) < 1e-6
+    assert p.info["iterations"] < 300  # the plain run needs 200 to 3500
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+@pytest.mark.parametrize("energy", ENERGIES)
+def test_accelerated_energy_never_increases(knight, energy, acceleration):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    p = Arap(energy=energy, acceleration=acceleration, iterations=400, energy_tolerance=None).prepare(
+        mesh, ig.Handles.from_vertices(b, T))
+    p.solve(T)
+    e = np.array([p.info["initial_energy"], *p.info["energies"]])
+    assert len(e) == p.info["iterations"] + 1
+    assert np.all(np.diff(e) <= 0.0)  # no allowance: accepted steps lower the energy, exactly
+    q = plain(energy=energy, iterations=len(e) - 1).prepare(mesh, ig.Handles.from_vertices(b, T))
+    q.solve(T)
+    assert e[-1] <= q.info["energies"][-1]
+    assert e[-1] == pytest.approx(arap_energy(mesh.V, p.solve(T), mesh.F, energy), rel=1e-12)
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+def test_accelerated_is_faster_than_plain(knight, acceleration):
+    """Fewer iterations to the same energy than the plain iteration (the point of it)."""
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    h = ig.Handles.from_vertices(b, T)
+    q = plain(iterations=400).prepare(mesh, h)
+    q.solve(T)
+    target = q.info["energies"][-1]
+    p = Arap(acceleration=acceleration, iterations=400, energy_tolerance=None).prepare(mesh, h)
+    p.solve(T)
+    e = np.array(p.info["energies"])
+    assert (e <= target).any() and np.argmax(e <= target) < 400 // 3
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+def test_accelerated_meets_hard_handles_exactly(acceleration):
+    mesh, h = sample("bar")
+    U = Arap(acceleration=acceleration, iterations=50).prepare(mesh, h).solve(h.targets)
+    assert np.array_equal(U[h.indices], h.targets)  # not only to rounding
+    mesh, hs, targets = surface_handles_case()
+    p = Arap(acceleration=acceleration, iterations=30).prepare(mesh, hs)
+    Us = p.solve(targets)
+    assert float(np.abs(hs.points(Us) - targets).max()) < 1e-12 * mesh.bbox_diagonal
+    e = np.array(p.info["energies"])
+    assert np.all(np.diff(e) <= 0.0) and p.info["iterations"] >= 2
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+def test_accelerated_soft_handles_lower_the_energy_with_soft_terms(knight, acceleration):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 0.5)
+    h = ig.Handles.from_vertices(b, T, weights=np.linspace(0.5, 2.0, len(b)))
+    p = Arap(acceleration=acceleration, iterations=200, energy_tolerance=None).prepare(mesh, h)
+    p.solve(T)
+    e = np.array([p.info["initial_energy"], *p.info["energies"]])
+    assert np.all(np.diff(e) <= 0.0)
+    q = plain(iterations=2000, tolerance=1e-11).prepare(mesh, h)
+    assert rel(p.solve(T), q.solve(T), mesh) < 1e-6
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+def test_accelerated_is_deterministic(knight, acceleration):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    h = ig.Handles.from_vertices(b, T)
+    p = Arap(acceleration=acceleration).prepare(mesh, h)
+    a = p.solve(T)
+    info = p.info
+    p.solve(0.5 * (T + mesh.V[b]))
+    assert np.array_equal(p.solve(T), a)
+    assert p.info["energies"] == info["energies"]
+    assert np.array_equal(Arap(acceleration=acceleration).prepare(mesh, h).solve(T), a)
+
+
+def test_stopping_rules_and_info(knight):
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    h = ig.Handles.from_vertices(b, T)
+    for acc in ("none", *ACCELERATED):
+        p = Arap(acceleration=acc, iterations=2000, energy_tolerance=1e-4).prepare(mesh, h)
+        p.solve(T)
+        i = p.info
+        assert i["criterion"] == "energy_tolerance" and i["converged"] and i["iterations"] < 2000
+        e = [i["initial_energy"], *i["energies"]]
+        assert e[-2] - e[-1] <= 1e-4 * abs(e[-2])
+        if acc == "none":  # the plain iteration stops at the first small decrease
+            assert all(a - b_ > 1e-4 * abs(a) for a, b_ in itertools.pairwise(e[:-1]))
+        assert len(i["times"]) == i["iterations"] and np.all(np.diff(i["times"]) >= 0)
+        assert 0 < i["times"][-1] <= i["seconds"]
+        assert i["acceleration"] == acc
+        q = Arap(acceleration=acc, iterations=3, energy_tolerance=None).prepare(mesh, h)
+        q.solve(T)
+        assert q.info["criterion"] == "iterations" and not q.info["converged"] and q.info["iterations"] == 3
+        r = Arap(acceleration=acc, iterations=2000, energy_tolerance=None, tolerance=1e-4).prepare(mesh, h)
+        r.solve(T)
+        assert r.info["criterion"] == "tolerance" and r.info["max_change"] < 1e-4
+
+
+def test_energy_tolerance_ignores_a_start_off_the_handles(knight):
+    """A warm start from the last drag does not meet the new targets: its (lower) energy is no
+    reason to stop after one iteration."""
+    mesh, b, g = knight
+    h = ig.Handles.from_vertices(b, tutorial_targets(mesh.V, b, g, 0.5))
+    U = Arap().prepare(mesh, h).solve(h.targets)
+    T = tutorial_targets(mesh.V, b, g, 0.6)
+    for acc in ("none", *ACCELERATED):
+        p = Arap(acceleration=acc, energy_tolerance=1e-6).prepare(mesh, h)
+        p.solve(T, initial=U)
+        assert p.info["iterations"] > 2 and p.info["criterion"] != "iterations"
+
+
+def test_plain_setting_is_libigls_iteration(knight):
+    """acceleration="none" with 10 iterations is the plain iteration (the double reference)."""
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 1.0)
+    h = ig.Handles.from_vertices(b, T)
+    U = Arap(acceleration="none", iterations=10, energy_tolerance=None).prepare(mesh, h).solve(T)
+    Ur = reference_arap(mesh.V, mesh.F, "spokes-and-rims", h.constraint_matrix(mesh.n_vertices), T,
+                        start(mesh.V, b, T), 10)
+    assert rel(U, Ur, mesh) < 1e-9
+
+
+def test_warm_started_drag_converges_in_few_iterations(knight):
+    """An editor's drag: from the converged last shape, a small step is within 1e-3 in <= 3 iterations."""
+    mesh, b, g = knight
+    T0 = tutorial_targets(mesh.V, b, g, 0.5)
+    h = ig.Handles.from_vertices(b, T0)
+    long = {"iterations": 3000, "energy_tolerance": None, "tolerance": 1e-10}
+    U = Arap(**long).prepare(mesh, h).solve(T0)
+    for acc in ACCELERATED:
+        U_prev = U
+        for t in (0.51, 0.52, 0.53):
+            T = tutorial_targets(mesh.V, b, g, t)
+            ref = Arap(**long).prepare(mesh, h)
+            U_star = ref.solve(T, initial=U_prev)
+            e_star = ref.info["energies"][-1]
+            p = Arap(acceleration=acc, iterations=3, energy_tolerance=None).prepare(mesh, h)
+            p.solve(T, initial=U_prev)
+            assert p.info["energies"][-1] <= e_star * (1 + 1e-3) + 1e-12
+            U_prev = U_star
+
+
+@pytest.mark.parametrize("setting", SETTINGS, ids=lambda s: ",".join(f"{k}={v}" for k, v in s.items()))
+def test_conformance_with_every_setting(monkeypatch, setting):
+    """The deformer conformance suite passes with each setting, not only the defaults."""
+    import igl_face.testing.deformer as conformance
+    from igl_face.testing import checks_for
+
+    monkeypatch.setattr(conformance, "_deformer", lambda name: Arap(**setting))
+    for check in checks_for("deformer"):
+        check("deformer", "arap")

@@ -86,7 +86,7 @@ def test_param_syntax():
 
 def test_same_value_syntax_in_deform_and_edit_help(capsys):
     text = schema_help("deformer", "arap")
-    assert "iterations=10" in text and "[int in [1, 100000]]" in text
+    assert "iterations=500" in text and "[int in [1, 100000]]" in text
 
 
 def test_describe_carries_the_schema():
@@ -155,9 +155,9 @@ def test_fit_help_shows_the_default_stages_and_their_parameters(capsys):
 def test_plugins_table_lists_parameters(capsys):
     assert main(["plugins", "--kind", "deformer"]) == 0
     out = capsys.readouterr().out
-    assert "iterations=10" in out and "relative=true" in out
+    assert "iterations=500" in out and "relative=true" in out
     assert main(["plugins", "--kind", "deformer", "--brief"]) == 0
-    assert "iterations=10" not in capsys.readouterr().out
+    assert "iterations=500" not in capsys.readouterr().out
 
 
 def test_default_stages_are_defined_once():

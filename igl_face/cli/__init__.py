@@ -38,6 +38,7 @@ COMMAND_MODULES = (
     "igl_face.cli.detect",
     "igl_face.cli.model",
     "igl_face.cli.apps",
+    "igl_face.cli.batch",
 )
 
 
