@@ -8,7 +8,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from igl_face import registry
+from igl_face import kernel_cache, registry  # noqa: F401 (kernel_cache first: before any numba import)
 from igl_face.deform.handles import Handles
 from igl_face.errors import (
     DeformError,

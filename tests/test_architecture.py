@@ -271,3 +271,15 @@ def test_importing_the_kernels_leaves_numba_configured_as_it_was():
             "now = list(numba.config.THREADING_LAYER_PRIORITY); assert now == before, now")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_compiled_kernels_are_cached_outside_the_installed_sources(tmp_path):
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in __import__("os").environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+    code = "import igl_face, numba, os; print(numba.config.CACHE_DIR)"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == str(tmp_path / "igl-face" / "numba")
