@@ -48,10 +48,15 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
         return
     n = workers or os.cpu_count() or 1
     settings: dict[str, Any] = {"distributed.admin.tick.limit": "10s"}
-    if _fork_ok():
-        # forked workers inherit the driver's loaded model and imported modules: ~0.3 s to start
-        # two workers instead of several seconds of imports and model loading in each
-        settings["distributed.worker.multiprocessing-method"] = "fork"
+    if _forkserver_ok():
+        # Workers forked from a fork server that has imported the fitting code start in well under
+        # a second, without each importing numpy, scipy and igl-face anew. Never forked from the
+        # driver itself: it runs threads (Dask's event loop, progress bars, a caller's logging), and
+        # a child forked while one of them holds a lock (logging's, for one) waits for it forever.
+        import multiprocessing
+
+        multiprocessing.get_context("forkserver").set_forkserver_preload(list(WARM_MODULES))
+        settings["distributed.worker.multiprocessing-method"] = "forkserver"
     with dask.config.set(settings):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                dashboard_address=None, scheduler_port=0, silence_logs=logging.ERROR,
@@ -64,22 +69,27 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
         cluster.close()
 
 
-def _fork_ok() -> bool:
-    """Fork the local workers: on Linux, unless the user configured another start method."""
+WARM_MODULES = ("pyarrow.parquet", "igl_face.batch.schema", "igl_face.fitting.batch_fit")
+"""What the workers run, imported once by the fork server (and by the driver) before any work."""
+
+
+def _forkserver_ok() -> bool:
+    """Start the local workers from a fork server: where there is one (Linux), unless the user
+    configured another start method."""
     import multiprocessing
 
     import dask
 
-    return (sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
+    return (sys.platform.startswith("linux") and "forkserver" in multiprocessing.get_all_start_methods()
             and dask.config.get("distributed.worker.multiprocessing-method", "spawn") == "spawn")
 
 
 def _warm() -> None:
-    """Import what the workers run (forked workers then start with it loaded)."""
-    import pyarrow.parquet  # noqa: F401
+    """Import what the workers run."""
+    import importlib
 
-    import igl_face.batch.schema
-    import igl_face.fitting.batch_fit  # noqa: F401
+    for name in WARM_MODULES:
+        importlib.import_module(name)
 
 
 def _progress(total: int | None) -> Any:
