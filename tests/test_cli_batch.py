@@ -265,7 +265,8 @@ def test_resume_after_kill_9(tmp_path, manifest, model_file):
     _check_complete(out, N_MANIFEST)
     assert all(os.stat(out / k).st_mtime_ns == v for k, v in kept.items()), "finished chunks were refitted"
     assert not [f for f in out.iterdir() if f.name.startswith(".")], "temporary files left behind"
-    assert json.loads((out / "_run.json").read_text())["complete"] is True
+    run = json.loads((out / "_run.json").read_text())
+    assert run["complete"] is True and "model_licence" in run
 
 
 def _free_port() -> int:

@@ -110,9 +110,11 @@ def run_batch(input_path: str, out: str, *, config: JobConfig, chunk: int = 1000
     if workers is not None and workers < 1:
         raise IglFaceError(f"--workers must be a positive integer, got {workers!r}")
     source = InputSource(input_path)
-    _check_config(config)
+    model = _check_config(config)
     _warm()
-    run = {"input": source.fingerprint, "chunk": chunk, "config": asdict(config)}
+    # the results are made from the model: they carry its terms of use (the SFM's: non-commercial)
+    run = {"input": source.fingerprint, "chunk": chunk, "config": asdict(config),
+           "model_licence": model.licence}
     folder = ResultsFolder(out, run)
     done = folder.done()
     counts: dict[str, int] = {}
@@ -179,14 +181,15 @@ def _status_counts(table: Any) -> tuple[list[str], list[int]]:
     return [str(v) for v in vc.field("values").to_pylist()], [int(c) for c in vc.field("counts").to_pylist()]
 
 
-def _check_config(config: JobConfig) -> None:
-    """Fail before starting workers for an unknown model, stage name or parameter."""
+def _check_config(config: JobConfig) -> Any:
+    """Fail before starting workers for an unknown model, stage name or parameter; the model."""
     from igl_face.fitting.api import _check_model
     from igl_face.fitting.driver import make_fitter
     from igl_face.fitting.model_io import load_model
 
     model = _check_model(load_model(config.model))
     make_fitter(model, **config.fit_options())
+    return model
 
 
 def _worker_usage() -> tuple[float, float]:
