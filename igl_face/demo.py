@@ -285,9 +285,9 @@ SAMPLE = "image_0010"
 def _model_folder() -> Path | None:
     """Where the Surrey Face Model's files are found (data folder, then cache), or None."""
     from igl_face.data import search_dirs
-    from igl_face.fitting.model_io import SOURCES
+    from igl_face.fitting.model_io import sources
 
-    shape = next(iter(SOURCES["sfm"]["files"]))
+    shape = next(iter(sources()["sfm"]["files"]))
     for d in search_dirs():
         if (d / "sfm" / shape).is_file():
             return d / "sfm"
@@ -312,13 +312,13 @@ def _fetch(ctx: DemoContext) -> list[Path]:
     from igl_face.fitting.model_io import (
         EOS_COMMIT,
         SAMPLE_PHOTO,
-        SOURCES,
         fetch_model,
         fetch_sample_photo,
         missing_files,
+        sources,
     )
 
-    sfm = SOURCES["sfm"]
+    sfm = sources()["sfm"]
     folder = _model_folder()
     # a copy in the cache (ours) with damaged files is repaired; one in the data folder is the user's
     model_todo = (list(sfm["files"]) if folder is None else

@@ -17,12 +17,13 @@ from __future__ import annotations
 import os
 import zlib
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
 from igl_face.errors import ModelError
 from igl_face.fitting.model import ModelLoader, MorphableModel
+from igl_face.fitting.model_io import EOS_COMMIT
 from igl_face.fitting.pca_model import find_mapping_file, find_model_file, pca_model
 from igl_face.plugin import Param
 
@@ -70,6 +71,21 @@ def read_bfm2009(path: str | os.PathLike[str], *, mapping: str | os.PathLike[str
                      max_components=max_components, licence=LICENCE)
 
 
+MAPPINGS_SOURCE: dict[str, Any] = {
+    "base_url": f"https://raw.githubusercontent.com/patrikhuber/eos/{EOS_COMMIT}/share",
+    "files": {
+        "ibug_to_bfm2009.txt":
+            "42c9e50ce9ff37308fdd52f401c4572697c3473a4386dbbd11a7eb9613f4ad7f",
+        "bfm2009_model_contours.json":
+            "fa9f773698b7952aa20d58ebaac700ea21a053eb0a7ad35ec9e9000757f852a9",
+    },
+    "licence": ("These are only eos's landmark mappings and contours for the Basel Face Models; the "
+                    "models themselves are not redistributable: download them from the University of "
+                    "Basel (https://faces.dmi.unibas.ch/bfm/) and give their path."),
+}
+"""eos's landmark mapping and contours for this model (``igl-face fetch-model bfm``; never the model)."""
+
+
 class BaselFaceModel2009(ModelLoader):
     """The Basel Face Model 2009 (MATLAB; shape and colour models) from your own copy.
 
@@ -83,6 +99,7 @@ class BaselFaceModel2009(ModelLoader):
     """
 
     name: ClassVar[str] = "bfm2009"
+    sources: ClassVar[dict[str, dict[str, Any]]] = {"bfm": MAPPINGS_SOURCE}
     schema: ClassVar[dict[str, Param]] = {
         "path": Param(str, "the model file (the model is not redistributable: your own copy)", optional=True),
         "mapping": Param(str, "eos's ibug-68 mapping file (none: bfm/ under IGL_FACE_DATA or the cache)",

@@ -19,10 +19,11 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from igl_face.errors import ModelError
 from igl_face.fitting.model import ModelLoader, MorphableModel
+from igl_face.fitting.model_io import EOS_COMMIT
 from igl_face.fitting.pca_model import find_mapping_file, find_model_file, pca_model
 from igl_face.plugin import Param
 
@@ -76,6 +77,21 @@ def read_bfm2017(path: str | os.PathLike[str], *, mapping: str | os.PathLike[str
                      colour_scale=1.0, max_components=max_components, licence=LICENCE)
 
 
+MAPPINGS_SOURCE: dict[str, Any] = {
+    "base_url": f"https://raw.githubusercontent.com/patrikhuber/eos/{EOS_COMMIT}/share",
+    "files": {
+        "ibug_to_bfm2017-1_bfm_nomouth.txt":
+            "419d1eea9de6f57f566dfc90a748d446a2af8ebc434d1ceeed4c124aa9ea06c5",
+        "bfm2017-1_bfm_nomouth_model_contours.json":
+            "9aabff00066875d5d6e4dba711919e30a60b43bfbf98ccbecb2ea8c0de33c0ea",
+    },
+    "licence": ("These are only eos's landmark mappings and contours for the Basel Face Models; the "
+                    "models themselves are not redistributable: download them from the University of "
+                    "Basel (https://faces.dmi.unibas.ch/bfm/) and give their path."),
+}
+"""eos's landmark mapping and contours for this model (``igl-face fetch-model bfm``; never the model)."""
+
+
 class BaselFaceModel2017(ModelLoader):
     """The Basel Face Model 2017 (HDF5; shape, PCA expression and colour models) from your own copy.
 
@@ -90,6 +106,7 @@ class BaselFaceModel2017(ModelLoader):
     """
 
     name: ClassVar[str] = "bfm2017"
+    sources: ClassVar[dict[str, dict[str, Any]]] = {"bfm": MAPPINGS_SOURCE}
     schema: ClassVar[dict[str, Param]] = {
         "path": Param(str, "the model file (the model is not redistributable: your own copy)", optional=True),
         "mapping": Param(str, "eos's ibug-68 mapping file (none: bfm/ under IGL_FACE_DATA or the cache)",

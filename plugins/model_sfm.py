@@ -44,6 +44,7 @@ from igl_face.files import read_input
 from igl_face.fitting.mapping import read_landmark_mapping as _read_mapping
 from igl_face.fitting.mapping import read_model_contours as _read_contours
 from igl_face.fitting.model import ModelLoader, MorphableModel
+from igl_face.fitting.model_io import EOS_COMMIT
 from igl_face.plugin import Param
 
 SHAPE_FILE = "sfm_shape_3448.bin"
@@ -326,6 +327,35 @@ LICENCE = "Surrey Face Model: free for non-commercial use only (University of Su
 """The terms the model's outputs carry."""
 
 
+SFM_SOURCE: dict[str, Any] = {
+    "base_url": f"https://raw.githubusercontent.com/patrikhuber/eos/{EOS_COMMIT}/share",
+    "files": {
+        "sfm_shape_3448.bin": "43750338ae533e7fb981e924b6f67ebde3d292f15ec4fc886ae5af14308ad980",
+        "expression_blendshapes_3448.bin":
+            "a77c81712fc5e8b08a1be4cd2824d51514e5bde6578109ae5240dfb3489efd43",
+        "ibug_to_sfm.txt": "810810c457184526c7d54305ecbc5da764e2431b5e66025d921a7d424aebfac9",
+        "sfm_model_contours.json": "c9e69bfa995ab19ac6b27abb07729eb0520a00bb192be12426ca6bce76f3fded",
+        "sfm_3448_edge_topology.json":
+            "5934e5ec34dd6779fda06d28a1f8d02ca9a238bff882e5ccd6da5af9fffe61d5",
+        "sfm_reference.obj": "1ac929fc7db5a2ec5a1bc9160b92cf8478a360866422a35105717dbc5992ca56",
+        "sfm_reference_annotated.obj":
+            "f4b016f7f9442658c81855695ba591affab79066cbf0de937a3802ae27fdb9cf",
+        "sfm_reference_symmetry.txt":
+            "d26e02dbb2cf72bfa88bc6bf6f175bf261bae7aff00509cc0ff277675f2fff47",
+    },
+    "sizes": {
+        "sfm_shape_3448.bin": 2784392, "expression_blendshapes_3448.bin": 248400,
+        "ibug_to_sfm.txt": 3166, "sfm_model_contours.json": 679,
+        "sfm_3448_edge_topology.json": 1861240, "sfm_reference.obj": 45107,
+        "sfm_reference_annotated.obj": 47564, "sfm_reference_symmetry.txt": 3447,
+    },
+    "description": "the Surrey Face Model (low resolution, 3448 vertices) from the eos repository",
+    "licence": "Surrey Face Model: free for non-commercial use only (see the eos repository).",
+}
+"""Where ``igl-face fetch-model sfm`` gets the files: eos's ``share/`` at the pinned commit, each
+file checked against its SHA-256 (and size) before it is stored."""
+
+
 class SurreyFaceModel(ModelLoader):
     """The Surrey Face Model (3448 vertices, 63 identity components, 6 expression blendshapes).
 
@@ -337,6 +367,7 @@ class SurreyFaceModel(ModelLoader):
     """
 
     name: ClassVar[str] = "sfm"
+    sources: ClassVar[dict[str, dict[str, Any]]] = {"sfm": SFM_SOURCE}
     schema: ClassVar[dict[str, Param]] = {
         "path": Param(str, "folder of the eos SFM files (none: IGL_FACE_DATA's sfm/, then the cache)",
                       optional=True),

@@ -12,7 +12,7 @@ from loopback import closed_port_url, serve
 
 from igl_face import progress
 from igl_face.cli import main
-from igl_face.fitting.model_io import SAMPLE_PHOTO, SOURCES, clear_model_cache
+from igl_face.fitting.model_io import SAMPLE_PHOTO, clear_model_cache, sources
 
 FACE_STEPS = "fetch,fit,face-ik,edit,swap-mouth"
 
@@ -82,7 +82,7 @@ def test_fresh_machine_fetches_then_does_the_whole_job(shared, fresh, tmp_path, 
         monkeypatch.setenv("IGL_FACE_MODEL_URL", url + "/share")
         monkeypatch.setenv("IGL_FACE_SAMPLE_URL", url + "/photos")
         assert main(["demo", "--out", str(out), "--steps", FACE_STEPS]) == 0
-    n_files = len(SOURCES["sfm"]["files"]) + len(SAMPLE_PHOTO["files"])
+    n_files = len(sources()["sfm"]["files"]) + len(SAMPLE_PHOTO["files"])
     assert len(requests) == n_files
     text = capsys.readouterr().out
     assert len(_lines(text, "[fetch]")) == 1 and not _lines(text, "] skipped")

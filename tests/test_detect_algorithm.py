@@ -228,11 +228,11 @@ def test_detection_object():
 
 
 def test_model_checksums_pinned_once():
-    from igl_face.fitting.model_io import SOURCES
+    from igl_face.fitting.model_io import sources
 
-    assert SOURCES["detector"]["files"] == DETECTOR_MODEL_FILES
+    assert sources()["detector"]["files"] == DETECTOR_MODEL_FILES
     assert all(len(v) == 64 for v in DETECTOR_MODEL_FILES.values())
-    assert len(SOURCES["detector"]["wheel"]["sha256"]) == 64
+    assert len(sources()["detector"]["wheel"]["sha256"]) == 64
 
 
 def test_area_downscale_keeps_corner_coordinates():

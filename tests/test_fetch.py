@@ -21,12 +21,12 @@ from igl_face.fitting import model_io
 from igl_face.fitting.model_io import (
     EOS_COMMIT,
     SAMPLE_PHOTO,
-    SOURCES,
     check_pinned_file,
     clear_model_cache,
     fetch_model,
     fetch_sample_photo,
     load_model,
+    sources,
 )
 
 FILES = {"a.bin": 40_000, "b.txt": 300, "c.json": 1}
@@ -43,8 +43,9 @@ def fake_source(tmp_path, monkeypatch):
         data = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
         (root / name).write_bytes(data)
         files[name], sizes[name] = hashlib.sha256(data).hexdigest(), n
-    spec = {**SOURCES["sfm"], "files": files, "sizes": sizes}
-    monkeypatch.setitem(model_io.SOURCES, "sfm", spec)
+    spec = {**sources()["sfm"], "files": files, "sizes": sizes}
+    real = model_io.sources
+    monkeypatch.setattr(model_io, "sources", lambda: {**real(), "sfm": spec})
     return root
 
 
@@ -188,15 +189,15 @@ def test_pinned_file_check(tmp_path, fake_source):
 # ---- against the shared copies (skip without them) -------------------------------------------------
 def test_pins_match_the_shared_copies():
     src = data_path("sfm")
-    for name, sha in SOURCES["sfm"]["files"].items():
+    for name, sha in sources()["sfm"]["files"].items():
         data = (src / name).read_bytes()
         assert hashlib.sha256(data).hexdigest() == sha, name
-        assert len(data) == SOURCES["sfm"]["sizes"][name], name
+        assert len(data) == sources()["sfm"]["sizes"][name], name
     faces = data_path("faces")
     for name, sha in SAMPLE_PHOTO["files"].items():
         data = (faces / name).read_bytes()
         assert hashlib.sha256(data).hexdigest() == sha and len(data) == SAMPLE_PHOTO["sizes"][name]
-    assert EOS_COMMIT in SOURCES["sfm"]["base_url"] and EOS_COMMIT in SAMPLE_PHOTO["base_url"]
+    assert EOS_COMMIT in sources()["sfm"]["base_url"] and EOS_COMMIT in SAMPLE_PHOTO["base_url"]
     assert len(EOS_COMMIT) == 40
 
 
@@ -230,5 +231,5 @@ def test_fetch_bfm_mappings_only(tmp_path, shared_bfm, empty_cache):
     shutil.copytree(shared_bfm, root)
     with serve(root) as (url, requests):
         folder = fetch_model("bfm", base_url=url)
-    assert sorted(p.name for p in folder.iterdir()) == sorted(SOURCES["bfm"]["files"])
+    assert sorted(p.name for p in folder.iterdir()) == sorted(sources()["bfm"]["files"])
     assert not any(r.endswith((".h5", ".mat")) for r in requests)

@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import os
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
@@ -214,6 +215,9 @@ class ModelLoader(Plugin, ABC):
 
     kind: ClassVar[str] = "model"
     suffixes: ClassVar[tuple[str, ...]] = ()
+    sources: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
+    """Files ``igl-face fetch-model NAME`` may download for this loader, by source name:
+    ``{"base_url", "files": {name: sha256}, "sizes"?, "description"?, "licence"}``."""
     """File name endings this loader reads (and writes, where it has ``save``), e.g. ``(".npz",)``."""
 
     @abstractmethod
