@@ -126,6 +126,20 @@ def load_json(text: str | bytes, source: str, error: type[IglFaceError] = IglFac
         raise error(f"{source}: not valid JSON: {exc}") from None
 
 
+def read_document(path: str | os.PathLike[str], fmt: str, versions: tuple[int, ...], what: str,
+                  error: type[IglFaceError] = IglFaceError) -> dict[str, Any]:
+    """A JSON file igl-face wrote: an object whose ``format`` is ``fmt`` and ``version`` one of
+    ``versions``; anything else raises ``error`` naming the file (``what``: "a fit file", ...)."""
+    p = os.fspath(path)
+    doc = load_json(read_input(p, error), p, error)
+    if not isinstance(doc, dict) or doc.get("format") != fmt:
+        raise error(f"{p}: not {what} (format {fmt!r} expected)")
+    if doc.get("version") not in versions:
+        raise error(f"{p}: {what} of version {doc.get('version')!r} is not supported (this igl-face reads "
+                    f"version {', '.join(map(str, versions))})")
+    return doc
+
+
 def refuse_overwrite(out: str | os.PathLike[str], *inputs: str | os.PathLike[str] | None) -> None:
     """Raise ``IglFaceError`` if ``out`` is the same file as any of ``inputs``."""
     o = Path(out).expanduser().resolve()

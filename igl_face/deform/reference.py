@@ -39,7 +39,7 @@ import numpy as np
 from igl_face.deform.compare import ComparisonReport, MethodSpec, compare, params_text, parse_method
 from igl_face.deform.handles import Handles
 from igl_face.errors import IglFaceError
-from igl_face.files import read_input, refuse_overwrite, write_text
+from igl_face.files import read_document, refuse_overwrite, write_text
 from igl_face.jsonable import jsonable
 from igl_face.mesh import Mesh
 
@@ -171,16 +171,7 @@ def write_reference(report: ComparisonReport, path: str | os.PathLike[str], *,
 def load_reference(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Read and check a reference file (format, version, methods); ``IglFaceError`` if it is not one."""
     where = f"reference {os.fspath(path)!r}"
-    raw = read_input(path)
-    try:
-        doc = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
-        raise IglFaceError(f"{where}: not JSON ({exc})") from None
-    if not isinstance(doc, dict) or doc.get("format") != REFERENCE_FORMAT:
-        raise IglFaceError(f"{where}: not an igl-face compare reference (format {REFERENCE_FORMAT!r})")
-    if doc.get("version") != REFERENCE_VERSION:
-        raise IglFaceError(f"{where}: version {doc.get('version')!r}; this igl-face reads version "
-                           f"{REFERENCE_VERSION}")
+    doc = read_document(path, REFERENCE_FORMAT, (REFERENCE_VERSION,), "an igl-face compare reference")
     methods = doc.get("methods")
     mesh = doc.get("mesh")
     if not isinstance(methods, dict) or not isinstance(mesh, dict):

@@ -188,21 +188,12 @@ def load_fit_instance(path: str | os.PathLike[str], model: MorphableModel | None
     Raises ``ModelError`` naming the file for another format or version, or coefficients that do
     not fit the model.
     """
-    import json
 
-    from igl_face.files import read_input
+    from igl_face.files import read_document
     from igl_face.fitting.model_io import load_model
 
     p = os.fspath(path)
-    try:
-        doc = json.loads(read_input(p, ModelError).decode("utf-8"))
-    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
-        raise ModelError(f"{p}: not a fit.json file ({type(exc).__name__})") from None
-    if not isinstance(doc, dict) or doc.get("format") != FIT_FORMAT:
-        raise ModelError(f"{p}: not an igl-face fit file (format {FIT_FORMAT!r} expected)")
-    if doc.get("version") != FIT_VERSION:
-        raise ModelError(f"{p}: fit file version {doc.get('version')!r} is not supported (this igl-face "
-                         f"reads version {FIT_VERSION})")
+    doc = read_document(p, FIT_FORMAT, (FIT_VERSION,), "an igl-face fit file", ModelError)
     if model is None:
         name = doc.get("model")
         if not isinstance(name, str):
