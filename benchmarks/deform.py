@@ -3,11 +3,12 @@
     python benchmarks/deform.py [--sizes 3500,28000,112000] [--repeat 5] [--iterations 10]
     python benchmarks/deform.py --table convergence [--cases bust,face,bunny] [--budget 60]
 
-Meshes: pymeshlab's sample bunny (28k vertices), decimated with fast-simplification and
-upsampled with igl.upsample to the requested sizes. Handles: about 10% of the vertices, in two
-groups as in the libigl tutorials, the lowest 5% (fixed) and the highest 5% (rotated by 20
-degrees and moved by 10% of the bounding-box diagonal); a second set of targets adds a per-vertex
-perturbation, so that no group moves rigidly ("arbitrary targets").
+Meshes: pymeshlab's sample bunny (28k vertices), decimated (pymeshlab's quadric edge collapse
+with a quality threshold) and then upsampled with igl.upsample to the requested sizes
+(``mesh_of_size``). Handles: about 10% of the vertices, in two groups as in the libigl
+tutorials, the lowest 5% (fixed) and the highest 5% (rotated by 20 degrees and moved by 10% of
+the bounding-box diagonal); a second set of targets adds a per-vertex perturbation, so that no
+group moves rigidly ("arbitrary targets").
 
 Columns: prepare and solve seconds (medians of ``--repeat`` runs after a warm-up, or minima
 with ``--stat min``), per-iteration
@@ -76,17 +77,34 @@ def bunny() -> tuple[np.ndarray, np.ndarray]:
     return m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
 
 
-def mesh_of_size(V: np.ndarray, F: np.ndarray, size: int) -> ig.Mesh:
-    import fast_simplification
+def decimate(V: np.ndarray, F: np.ndarray, n: float) -> tuple[np.ndarray, np.ndarray]:
+    """About ``n`` vertices by pymeshlab's quadric edge collapse, keeping the topology and refusing
+    collapses that make poorly shaped triangles (``qualitythr``)."""
+    import pymeshlab
 
-    while len(V) < 0.95 * size:
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(V, F))
+    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(round(len(F) * n / len(V))),
+                                                preservetopology=True, qualitythr=0.6)
+    ms.meshing_remove_unreferenced_vertices()
+    m = ms.current_mesh()
+    return m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
+
+
+def mesh_of_size(V: np.ndarray, F: np.ndarray, size: int) -> ig.Mesh:
+    """The bunny at about ``size`` vertices: decimated first (``decimate``), then subdivided with
+    ``igl.upsample`` (each subdivision splits every triangle into four similar ones, about 4x the
+    vertices), so that the triangles keep the shapes of a decimated 28k mesh (smallest angle about
+    10 degrees). Decimating a subdivided mesh instead leaves slivers (at 173k, fast-simplification
+    of the 449k mesh: angles of 1e-13 degrees, cotangent weights of 1e14, Voronoi areas of 1e-24,
+    so ``L M^-1 L`` is not numerically positive definite and libigl's precompute fails too)."""
+    steps = 0
+    while len(V) * 4**steps < 0.95 * size:
+        steps += 1
+    if len(V) * 4**steps > 1.05 * size:
+        V, F = decimate(V, F, size / 4**steps)
+    for _ in range(steps):
         V, F = igl.upsample(V, F)
-    if len(V) > 1.05 * size:
-        V, F = fast_simplification.simplify(V, F, target_reduction=1.0 - size / len(V))
-        used = np.unique(F)
-        remap = np.full(len(V), -1)
-        remap[used] = np.arange(len(used))
-        V, F = V[used], remap[F]
     return ig.Mesh(V, F)
 
 
