@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import os
 
 import igl
 import numpy as np
@@ -490,6 +491,32 @@ def test_chunked_kernels_give_the_same_bits_shared_or_not(knight, monkeypatch, a
     if serial is not None:
         monkeypatch.undo()
         assert rel(plain(iterations=20).prepare(mesh, h).solve(T), results[0][0], mesh) < 1e-12
+
+
+def test_chunked_kernels_do_not_start_numbas_threading_layer():
+    """The chunked kernels run on a Python thread pool: they never start numba's threading layer
+    (whose start prints TBB's version warning where the installed TBB is old)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import warnings; warnings.simplefilter('error')\n"
+        "import numpy as np, igl_face as ig\n"
+        "from numba.np.ufunc import parallel\n"
+        "from igl_face.deform import rotations\n"
+        "from igl_face_plugins.deform_arap import Arap\n"
+        "from igl_face.mesh.samples import sample\n"
+        "rotations.CHUNKED_THRESHOLD = 1\n"
+        "mesh, h = sample('bar')\n"
+        "T = h.points(mesh.V) + 0.1\n"
+        "Arap(acceleration='none', iterations=3).prepare(mesh, h).solve(T)\n"
+        "assert rotations.chunked_workers(10) >= 0\n"
+        "assert not parallel._is_initialized, 'numba threading layer started'\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_THREADING_LAYER")}
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "TBB" not in run.stderr
 
 
 def test_chunk_policy_uses_the_faster_way_and_probes():

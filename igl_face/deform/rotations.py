@@ -138,7 +138,20 @@ def chunked_workers(rows: int) -> int:
     """Helper threads available to the chunked kernels over ``rows`` rows (-1: do not chunk)."""
     if rows < CHUNKED_THRESHOLD or use_parallel(rows):
         return -1
-    return max(0, min(numba.get_num_threads(), _cores()) - 1)
+    return max(0, min(_numba_threads(), _cores()) - 1)
+
+
+def _numba_threads() -> int:
+    """numba's thread count, without starting its threading layer (the chunked kernels run on
+    a Python thread pool: starting the layer would only print TBB's version warning)."""
+    try:
+        from numba.np.ufunc import parallel as _parallel
+
+        if getattr(_parallel, "_is_initialized", False):
+            return int(numba.get_num_threads())
+    except ImportError:  # pragma: no cover - another numba layout
+        pass
+    return int(numba.config.NUMBA_NUM_THREADS)
 
 
 @functools.cache
