@@ -84,7 +84,7 @@ def decimate(V: np.ndarray, F: np.ndarray, n: float) -> tuple[np.ndarray, np.nda
 
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(V, F))
-    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(round(len(F) * n / len(V))),
+    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=round(len(F) * n / len(V)),
                                                 preservetopology=True, qualitythr=0.6)
     ms.meshing_remove_unreferenced_vertices()
     m = ms.current_mesh()
