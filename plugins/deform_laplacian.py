@@ -59,12 +59,12 @@ import numpy as np
 import scipy.sparse as sp
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
-from igl_face.deform.arap import arap_terms, covariance_scatter, covariances
+from igl_face.deform.arap import arap_scatter
 from igl_face.deform.deformer import check_initial
 from igl_face.deform.handles import Handles
 from igl_face.deform.laplacian import cotangent_operators, cotangent_weights
 from igl_face.deform.quadratic import ConstrainedQuadratic, check_constrained
-from igl_face.deform.rotations import fit_rotations
+from igl_face.deform.rotations import fit_rotations, fit_rotations_sparse
 from igl_face.errors import DeformError, PluginError
 from igl_face.mesh import Mesh
 from igl_face.plugin import Param
@@ -182,7 +182,7 @@ class PreparedLaplacian(PreparedDeformation):
         self._quad = ConstrainedQuadratic(Q * scale, handles, n, reference=self._rest_points)
         if rotate:
             Cw = np.abs(cotangent_weights(V, F)) if weights == "cotangent" else np.full(F.shape, 0.5)
-            self._A = covariance_scatter(V, arap_terms(V, F, "spokes", Cw))
+            self._scatter = arap_scatter(V, F, "spokes", Cw)  # the one-ring spokes, weights |w_ij|
             self._prepare_group_rotations()
         self._info: dict[str, Any] = {}
 
@@ -212,13 +212,11 @@ class PreparedLaplacian(PreparedDeformation):
         if self._quad.has_fast_path and len(labels) <= MAX_GROUPS and n * 3 * g * 8 <= RESPONSE_BUDGET:
             # x - V is linear in the blended rotations: the response to group g's field w_g R_g δ is
             # r_g R_g^T, with r_g the response to w_g δ (the solve treats the 3 columns alike)
-            zero = np.zeros((h.k, 3))
-            resp = np.empty((n, 3 * g))
-            for gi in range(g):
-                B = self._LtW @ (W[:, gi:gi + 1] * self._delta)
-                resp[:, 3 * gi:3 * gi + 3] = self._quad.solve(zero, B)
-            self._resp = resp
-            self._resp_delta = self._quad.solve(zero, self._LtW @ self._delta)
+            # all groups' responses and the response to δ in one back-substitution of 3g + 3 columns
+            fields = np.concatenate([W[:, gi:gi + 1] * self._delta for gi in range(g)] + [self._delta], axis=1)
+            resp = self._quad.solve_columns(np.zeros((h.k, 3 * g + 3)), self._LtW @ fields)
+            self._resp = np.ascontiguousarray(resp[:, :3 * g])
+            self._resp_delta = np.ascontiguousarray(resp[:, 3 * g:])
 
     def _group_fits(self, T: np.ndarray) -> np.ndarray | None:
         """``(g,3,3)`` each group's best-fit rotation (identity if it cannot turn); None if all are."""
@@ -291,7 +289,8 @@ class PreparedLaplacian(PreparedDeformation):
         rounds = self.iterations if initial is None else max(self.iterations, 1)
         P = np.empty((self.mesh.n_vertices, 3, 3))
         for _ in range(rounds):
-            P = fit_rotations(covariances(self._A, X), out=P)
+            sc = self._scatter
+            fit_rotations_sparse(sc.indptr, sc.indices, sc.data, np.ascontiguousarray(X), P)
             # R_i = P_i^T maps rest spokes onto deformed ones
             rdelta = np.einsum("nji,nj->ni", P, self._delta)
             X = V + self._quad.solve(T - self._rest_points, self._LtW @ (rdelta - self._delta))

@@ -344,6 +344,18 @@ class ConstrainedQuadratic:
         """Whether the rigid-group responses were precomputed."""
         return self._resp is not None
 
+    def solve_columns(self, T: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """``x (n,m) float64``: the solutions for ``m`` columns of targets ``T (k,m)`` and linear
+        terms ``B (n,m)`` at once (one back-substitution; ``Q (n,n)`` only, not coupled)."""
+        if self.coupled:
+            raise DeformError("solve_columns needs an (n,n) Q, not a coupled (3n,3n) one")
+        T = np.asarray(T, dtype=np.float64)
+        B = np.asarray(B, dtype=np.float64)
+        if T.ndim != 2 or T.shape[0] != self.k or B.shape != (self.n, T.shape[1]):
+            raise DeformError(f"solve_columns: T must be ({self.k}, m) and B ({self.n}, m), "
+                              f"got {T.shape} and {B.shape}")
+        return self._core.solve(T, B)
+
     def solve(self, T: np.ndarray, B: np.ndarray | None = None) -> np.ndarray:
         """``x (n,3) float64`` for targets ``T (k,3)`` and linear term ``B (n,3)`` (None: prepared)."""
         T = np.asarray(T, dtype=np.float64)
