@@ -213,7 +213,8 @@ class PreparedLaplacian(PreparedDeformation):
             # x - V is linear in the blended rotations: the response to group g's field w_g R_g δ is
             # r_g R_g^T, with r_g the response to w_g δ (the solve treats the 3 columns alike)
             # all groups' responses and the response to δ in one back-substitution of 3g + 3 columns
-            fields = np.concatenate([W[:, gi:gi + 1] * self._delta for gi in range(g)] + [self._delta], axis=1)
+            fields = np.concatenate([W[:, gi:gi + 1] * self._delta for gi in range(g)] + [self._delta],
+                                    axis=1)
             resp = self._quad.solve_columns(np.zeros((h.k, 3 * g + 3)), self._LtW @ fields)
             self._resp = np.ascontiguousarray(resp[:, :3 * g])
             self._resp_delta = np.ascontiguousarray(resp[:, 3 * g:])
