@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
@@ -142,16 +143,38 @@ class _Core:
         x = np.empty((self.N, m))
         y = np.zeros((0, m))
         if self.factor is not None:
-            rhs = -(self.R @ T)
-            if B is not None:
-                rhs += B[self.fcol] if self.simple else self.NT @ B
+            rhs = np.ascontiguousarray(self.R @ T)
+            if B is not None and self.simple:
+                _gather_minus(np.ascontiguousarray(B, dtype=np.float64), self.fcol, rhs)
+            else:
+                rhs = -rhs
+                if B is not None:
+                    rhs += self.NT @ B
             y = self.factor.solve(rhs)
-            x[self.fcol] = y
+            _scatter_rows(y, self.fcol, x)
         if len(self.kcol):
             x[self.kcol] = self.S @ T
         if len(self.dcol):
             x[self.dcol] = self.G_T @ T - self.G_F @ y
         return x
+
+
+@numba.njit(cache=True, nogil=True)
+def _gather_minus(B: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover
+    """``out[i] = B[rows[i]] - out[i]``: the reduced right-hand side (fancy indexing is slower)."""
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        for c in range(out.shape[1]):
+            out[i, c] = B[r, c] - out[i, c]
+
+
+@numba.njit(cache=True, nogil=True)
+def _scatter_rows(y: np.ndarray, rows: np.ndarray, x: np.ndarray) -> None:  # pragma: no cover
+    """``x[rows[i]] = y[i]``."""
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        for c in range(x.shape[1]):
+            x[r, c] = y[i, c]
 
 
 def _classify_unknowns(C: sp.spmatrix, N: int) -> tuple[np.ndarray, ...]:
