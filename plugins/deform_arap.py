@@ -45,7 +45,14 @@ from igl_face.deform.deformer import check_initial
 from igl_face.deform.handles import Handles
 from igl_face.deform.laplacian import cotangent_weights, cotmatrix, laplacian_form
 from igl_face.deform.quadratic import ConstrainedQuadratic
-from igl_face.deform.rotations import METHODS, fit_rotations_sparse, fit_rotations_svd, scatter_rotations
+from igl_face.deform.rotations import (
+    METHODS,
+    fit_rotations_laplacian,
+    fit_rotations_sparse,
+    fit_rotations_svd,
+    scatter_rotations,
+    settle,
+)
 from igl_face.errors import PluginError
 from igl_face.mesh import Mesh
 from igl_face.plugin import Param
@@ -199,6 +206,10 @@ class PreparedArap(PreparedDeformation):
         self._L = cotmatrix(V0, mesh.F, C)
         self._scatter = arap_scatter(V0, mesh.F, params.energy, C, (self._L.indptr, self._L.indices))
         self._A = self._scatter.matrix() if params.rotation_fit == "svd" else None
+        sc = self._scatter
+        # the local step can evaluate tr(U^T (-L) U) in the same pass when its rows are L's
+        self._fused = self._A is None and params.energy != "elements" and \
+            np.array_equal(sc.indptr, self._L.indptr) and np.array_equal(sc.indices, self._L.indices)
         self._rest = laplacian_form(self._L, V0)
         self._diag = max(mesh.bbox_diagonal, np.finfo(float).tiny)
         # E = tr(U^T (-L) U) - 2 tr(U^T rhs) + const  <=>  1/2 tr(U^T Q U) - tr(U^T B), Q = -2L, B = 2 rhs
@@ -231,10 +242,17 @@ class PreparedArap(PreparedDeformation):
         """Best rotations for ``U`` into ``P``; returns ``sum tr(P^T S)``."""
         sc = self._scatter
         if self._A is None:
-            return fit_rotations_sparse(sc.indptr, sc.indices, sc.data, U, P)
+            return fit_rotations_sparse(sc.indptr, sc.indices, sc.data, U, P, lazy=True)
         S = covariances(self._A, U)
         P[:] = fit_rotations_svd(S)
         return float(np.einsum("rij,rij->", P, S))
+
+    def _local_form(self, U: np.ndarray, P: np.ndarray) -> tuple[float, float]:
+        """``_local`` and ``laplacian_form(L, U)``, in one pass where the scatter has L's pattern."""
+        sc = self._scatter
+        if self._fused:
+            return fit_rotations_laplacian(sc.indptr, sc.indices, sc.data, self._L.data, U, P, lazy=True)
+        return self._local(U, P), laplacian_form(self._L, U)
 
     def _soft(self, U: np.ndarray, targets: np.ndarray) -> float:
         if self._C is None:
@@ -247,12 +265,12 @@ class PreparedArap(PreparedDeformation):
 
     def _evaluate(self, U: np.ndarray, P: np.ndarray, T: np.ndarray) -> float:
         """The local step at ``U`` (rotations into ``P``) and the energy there (expanded form)."""
-        return self._energy(U, self._local(U, P), T)
+        fit, lap = self._local_form(U, P)
+        return lap + self._rest - 2.0 * fit + self._soft(U, T)
 
     def _evaluate_scaled(self, U: np.ndarray, P: np.ndarray, T: np.ndarray) -> tuple[float, float]:
         """``_evaluate`` and the size of its terms, which bounds its rounding."""
-        fit = self._local(U, P)
-        lap = laplacian_form(self._L, U)
+        fit, lap = self._local_form(U, P)
         soft = self._soft(U, T)
         return lap + self._rest - 2.0 * fit + soft, abs(lap) + abs(self._rest) + 2.0 * abs(fit) + soft
 
@@ -264,7 +282,7 @@ class PreparedArap(PreparedDeformation):
     def _global(self, P: np.ndarray, T: np.ndarray, B: np.ndarray) -> np.ndarray:
         """The global step: the best positions for rotations ``P`` (``B`` is scratch)."""
         sc = self._scatter
-        scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0)
+        scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0, lazy=True)
         return self._quad.solve(T, B)
 
     def solve(self, targets: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
@@ -273,12 +291,16 @@ class PreparedArap(PreparedDeformation):
         U = self._start(T) if initial is None else check_initial(initial, self._V0.shape)
         # The back-substitutions gain nothing from BLAS threads, whose spinning would stall the
         # compiled kernels' threads on a machine with few cores.
+        # The kernels' helper threads may still be finishing a chunk taken over: settle them.
         with single_blas_thread():
-            if self.params["acceleration"] == "anderson":
-                return self._iterate_anderson(T, U)
-            if self.params["acceleration"] == "lbfgs":
-                return self._iterate_lbfgs(T, U)
-            return self._iterate(T, U)
+            try:
+                if self.params["acceleration"] == "anderson":
+                    return self._iterate_anderson(T, U)
+                if self.params["acceleration"] == "lbfgs":
+                    return self._iterate_lbfgs(T, U)
+                return self._iterate(T, U)
+            finally:
+                settle()
 
     def _stopping(self) -> tuple[float | None, float | None, int]:
         p = self.params
@@ -379,7 +401,7 @@ class PreparedArap(PreparedDeformation):
     def _gradient(self, U: np.ndarray, P: np.ndarray, T: np.ndarray, B: np.ndarray) -> np.ndarray:
         """``dE/dU (n,3)`` at ``U`` whose best rotations are ``P`` (envelope theorem: ``Q U - B(P)``)."""
         sc = self._scatter
-        scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0)
+        scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0, lazy=True)
         g = self._Q @ U
         g -= B
         if self._C is not None:

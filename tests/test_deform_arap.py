@@ -519,6 +519,41 @@ def test_chunked_kernels_do_not_start_numbas_threading_layer():
     assert "TBB" not in run.stderr
 
 
+def test_chunked_run_takes_over_a_stalled_helpers_chunk(monkeypatch):
+    """A helper held back mid-chunk (a busy core) does not hold the caller: the caller computes
+    that chunk too (the same bits), and the helper's late write is settled later."""
+    import threading
+    import time
+
+    from igl_face.deform import rotations
+
+    monkeypatch.setattr(rotations.POLICY, "choose", lambda name: True)
+    caller = threading.get_ident()
+    release = threading.Event()
+    stalled: list[tuple[int, int]] = []
+
+    def kernel(x, out, r0, r1):
+        if threading.get_ident() == caller:
+            time.sleep(0.005)  # so that the helper surely takes a chunk
+        elif not stalled:
+            stalled.append((r0, r1))
+            release.wait(30)
+        out[r0:r1] = 2.0 * x[r0:r1]
+        return float(x[r0:r1].sum()), float(r1 - r0)
+
+    x = np.random.default_rng(0).normal(size=1000)
+    out = np.zeros(1000)
+    bounds = np.linspace(0, 1000, rotations.CHUNKS + 1).astype(np.int64)
+    expected = (float(sum(float(x[a:b].sum()) for a, b in itertools.pairwise(bounds))), 1000.0)
+    got = rotations.run_chunked(kernel, 1000, (x, out), 1, "stall-test", out, lazy=True)
+    assert stalled, "the helper took no chunk"
+    assert got == expected and np.array_equal(out, 2.0 * x)
+    assert rotations._STRAGGLERS  # the helper is still in its chunk
+    release.set()
+    rotations.settle()
+    assert not rotations._STRAGGLERS and np.array_equal(out, 2.0 * x)
+
+
 def test_chunk_policy_uses_the_faster_way_and_probes():
     from igl_face.deform.rotations import PROBE_EVERY, ChunkPolicy
 

@@ -36,7 +36,8 @@ import os
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Any
 
 import numba
 import numpy as np
@@ -91,7 +92,7 @@ CHUNKED_THRESHOLD = 50_000
 run as ``CHUNKS`` row ranges whose partial sums are added in chunk order, serially or shared with
 helper threads (``run_chunked``): the same result bit for bit either way."""
 
-CHUNKS = 16
+CHUNKS = 32
 
 PROBE_EVERY = 16
 """``ChunkPolicy`` runs a kernel the other way (serial or shared) once every this many calls."""
@@ -167,16 +168,49 @@ def _pool(workers: int) -> ThreadPoolExecutor:
     return ThreadPoolExecutor(max_workers=workers, thread_name_prefix="igl-face-kernel")
 
 
-def run_chunked(kernel: Callable[..., float], rows: int, args: tuple, workers: int, name: str = "") -> float:
+_STRAGGLERS: list[tuple[Future, np.ndarray]] = []
+"""Helper tasks still finishing a chunk that the caller took over, with the array they write."""
+_STRAGGLERS_LOCK = threading.Lock()
+
+
+def settle(out: np.ndarray | None = None) -> None:
+    """Wait for helper threads still writing a chunk the caller took over (``run_chunked`` with
+    ``lazy``): all of them, or only those writing into memory shared with ``out``."""
+    keep: list[tuple[Future, np.ndarray]] = []
+    waiting: list[Future] = []
+    with _STRAGGLERS_LOCK:
+        for f, o in _STRAGGLERS:
+            if not f.done():
+                if out is None or np.may_share_memory(o, out):
+                    waiting.append(f)
+                else:
+                    keep.append((f, o))
+        _STRAGGLERS[:] = keep
+    for f in waiting:
+        f.result()
+
+
+def run_chunked(kernel: Callable[..., Any], rows: int, args: tuple, workers: int, name: str = "",
+                out: np.ndarray | None = None, lazy: bool = False) -> Any:
     """``sum_c kernel(*args, r0_c, r1_c)`` over ``CHUNKS`` row ranges, added in chunk order.
 
-    With ``workers > 0`` helper threads and ``POLICY`` choosing to share, the caller and the
-    helpers take chunks in turn from a shared counter; the caller waits only for chunks a helper
-    has begun (a helper its core has not run by then takes none). Otherwise the caller runs them.
+    ``kernel`` returns a float or a tuple of floats (summed component-wise) and writes rows
+    ``r0:r1`` of ``out``. With ``workers > 0`` helper threads and ``POLICY`` choosing to share,
+    the caller and the helpers take chunks in turn from a shared counter, with no barrier: once
+    the counter is exhausted, the caller waits for a chunk a helper has begun at most as long as
+    its own chunks took, and then computes that chunk itself (the same result bit for bit: same
+    kernel, same inputs, same order). The helper's late write is waited for before returning;
+    with ``lazy``, not: it may still rewrite its rows of ``out`` with the same values until
+    ``settle(out)``, which the next run writing ``out`` calls first, so a helper whose core a busy
+    neighbour holds back costs at most about one chunk. ``lazy`` callers must not change ``out``
+    or the inputs before the next run or ``settle()`` (the ARAP loops do not, and settle before
+    ``solve`` returns). Otherwise the caller runs all chunks.
     """
+    settle(out)
     bounds = np.linspace(0, rows, CHUNKS + 1).astype(np.int64)
-    parts = [0.0] * CHUNKS
-    shared = workers > 0 and POLICY.choose(name or kernel.__name__)
+    parts: list[Any] = [None] * CHUNKS
+    key = name or kernel.__name__
+    shared = workers > 0 and POLICY.choose(key)
     t0 = time.perf_counter()
     if not shared:
         for c in range(CHUNKS):
@@ -186,25 +220,39 @@ def run_chunked(kernel: Callable[..., float], rows: int, args: tuple, workers: i
         errors: list[BaseException] = []
         counter = itertools.count()
 
-        def work() -> None:
+        def work() -> int:
+            ran = 0
             while (c := next(counter)) < CHUNKS:
                 try:
                     parts[c] = kernel(*args, bounds[c], bounds[c + 1])
+                    ran += 1
                 except BaseException as exc:  # pragma: no cover - kernels do not raise
                     errors.append(exc)
                 finally:
                     done[c].set()
+            return ran
 
         pool = _pool(workers)
-        for _ in range(workers):
-            pool.submit(work)
-        work()
-        for event in done:
-            event.wait()
+        futures = [pool.submit(work) for _ in range(workers)]
+        mine = work()
+        own = (time.perf_counter() - t0) / max(mine, 1)
+        late = []
+        for c in range(CHUNKS):
+            if not done[c].wait(timeout=own):
+                parts[c] = kernel(*args, bounds[c], bounds[c + 1])
+                late.append(c)
         if errors:  # pragma: no cover
             raise errors[0]
+        if late and lazy and out is not None:
+            with _STRAGGLERS_LOCK:
+                _STRAGGLERS.extend((f, out) for f in futures if not f.done())
+        elif late:
+            for f in futures:
+                f.result()
     if workers > 0:
-        POLICY.record(name or kernel.__name__, shared, time.perf_counter() - t0)
+        POLICY.record(key, shared, time.perf_counter() - t0)
+    if isinstance(parts[0], tuple):
+        return tuple(float(sum(p[i] for p in parts)) for i in range(len(parts[0])))
     return float(sum(parts))
 
 
@@ -463,21 +511,106 @@ def _horn_parallel(S: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover 
 
 
 def fit_rotations_sparse(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, U: np.ndarray,
-                         out: np.ndarray) -> float:
+                         out: np.ndarray, lazy: bool = False) -> float:
     """Covariances from a row-compressed scatter, and their best rotations, in one compiled pass.
 
     Row ``r`` of the scatter (``indptr (r+1,) int64``, ``indices (nnz,) int64``, ``data (nnz,3)``)
     gives ``S[r][b, :] = sum_j data[j, b] U[indices[j], :]`` for positions ``U (n,3)``; the best
     rotation of each ``S[r]`` (as ``fit_rotations``) is written to ``out (r,3,3)``. Returns
-    ``sum_r tr(out[r]^T S[r])``. This is ARAP's local step without forming ``S``.
+    ``sum_r tr(out[r]^T S[r])``. This is ARAP's local step without forming ``S``. ``lazy``: see
+    ``run_chunked`` (for loops that settle themselves).
     """
     rows = len(indptr) - 1
     if use_parallel(rows):
         return float(_sparse_fit_parallel(indptr, indices, data, U, out))
     workers = chunked_workers(rows)
     if workers >= 0:
-        return run_chunked(_sparse_fit_range, rows, (indptr, indices, data, U, out), workers, "fit")
+        return run_chunked(_sparse_fit_range, rows, (indptr, indices, data, U, out), workers, "fit", out,
+                           lazy)
     return float(_sparse_fit_serial(indptr, indices, data, U, out))
+
+
+def fit_rotations_laplacian(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, lap: np.ndarray,
+                            U: np.ndarray, out: np.ndarray, lazy: bool = False) -> tuple[float, float]:
+    """``fit_rotations_sparse`` and ``laplacian.laplacian_form`` in the same pass over the rows.
+
+    For a scatter with the pattern of a Laplacian ``L (n,n)`` (one rotation per vertex, row ``r``
+    over the one ring of vertex ``r``: the spokes and spokes-and-rims energies), ``lap (nnz,)``
+    being ``L.data``. Returns ``(sum_r tr(out[r]^T S[r]), tr(U^T (-L) U))``, the latter summed
+    over edges as ``laplacian_form`` does (the same to rounding).
+    """
+    rows = len(indptr) - 1
+    if use_parallel(rows):
+        fit, form = _sparse_fit_lap_parallel(indptr, indices, data, lap, U, out)
+        return float(fit), float(form)
+    workers = chunked_workers(rows)
+    if workers >= 0:
+        return run_chunked(_sparse_fit_lap_range, rows, (indptr, indices, data, lap, U, out), workers,
+                           "fit", out, lazy)
+    fit, form = _sparse_fit_lap_range(indptr, indices, data, lap, U, out, 0, rows)
+    return float(fit), float(form)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sparse_fit_lap_row(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, lap: np.ndarray,
+                        U: np.ndarray, out: np.ndarray, r: int) -> tuple[float, float]:  # pragma: no cover
+    s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
+    ur0 = U[r, 0]
+    ur1 = U[r, 1]
+    ur2 = U[r, 2]
+    form = 0.0
+    for j in range(indptr[r], indptr[r + 1]):
+        v = indices[j]
+        a0 = data[j, 0]
+        a1 = data[j, 1]
+        a2 = data[j, 2]
+        u0 = U[v, 0]
+        u1 = U[v, 1]
+        u2 = U[v, 2]
+        s00 += a0 * u0
+        s01 += a0 * u1
+        s02 += a0 * u2
+        s10 += a1 * u0
+        s11 += a1 * u1
+        s12 += a1 * u2
+        s20 += a2 * u0
+        s21 += a2 * u1
+        s22 += a2 * u2
+        if v != r:
+            d0 = ur0 - u0
+            d1 = ur1 - u1
+            d2 = ur2 - u2
+            form += lap[j] * (d0 * d0 + d1 * d1 + d2 * d2)
+    _horn_fit(s00, s01, s02, s10, s11, s12, s20, s21, s22, out, r)
+    fit = (out[r, 0, 0] * s00 + out[r, 0, 1] * s01 + out[r, 0, 2] * s02
+           + out[r, 1, 0] * s10 + out[r, 1, 1] * s11 + out[r, 1, 2] * s12
+           + out[r, 2, 0] * s20 + out[r, 2, 1] * s21 + out[r, 2, 2] * s22)
+    return fit, 0.5 * form
+
+
+@numba.njit(cache=True, nogil=True)
+def _sparse_fit_lap_range(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, lap: np.ndarray,
+                          U: np.ndarray, out: np.ndarray, r0: int, r1: int
+                          ) -> tuple[float, float]:  # pragma: no cover - compiled
+    fit = 0.0
+    form = 0.0
+    for r in range(r0, r1):
+        a, b = _sparse_fit_lap_row(indptr, indices, data, lap, U, out, r)
+        fit += a
+        form += b
+    return fit, form
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _sparse_fit_lap_parallel(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, lap: np.ndarray,
+                             U: np.ndarray, out: np.ndarray) -> tuple[float, float]:  # pragma: no cover
+    fit = 0.0
+    form = 0.0
+    for r in numba.prange(len(indptr) - 1):
+        a, b = _sparse_fit_lap_row(indptr, indices, data, lap, U, out, r)
+        fit += a
+        form += b
+    return fit, form
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -535,7 +668,7 @@ def _sparse_fit_parallel(indptr: np.ndarray, indices: np.ndarray, data: np.ndarr
 
 
 def scatter_rotations(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, P: np.ndarray,
-                      out: np.ndarray, scale: float = 1.0) -> np.ndarray:
+                      out: np.ndarray, scale: float = 1.0, lazy: bool = False) -> np.ndarray:
     """``out[v, :] = scale * sum_j sum_b data[j, b] P[indices[j]][b, :]`` over row ``v``, compiled.
 
     With the by-vertex arrays of ``energies.ArapScatter`` this is ARAP's global right-hand side
@@ -545,7 +678,8 @@ def scatter_rotations(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
     if use_parallel(rows):
         _scatter_parallel(indptr, indices, data, P, out, scale)
     elif (workers := chunked_workers(rows)) >= 0:
-        run_chunked(_scatter_range, rows, (indptr, indices, data, P, out, scale), workers, "scatter")
+        run_chunked(_scatter_range, rows, (indptr, indices, data, P, out, scale), workers, "scatter", out,
+                    lazy)
     else:
         _scatter_serial(indptr, indices, data, P, out, scale)
     return out
