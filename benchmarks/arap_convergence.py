@@ -146,7 +146,7 @@ def convergence_rows(name: str, mesh: ig.Mesh, max_iterations: int, budget: floa
     P = np.empty((probe._scatter.n_rotations, 3, 3))
 
     def evaluate(U: np.ndarray) -> float:
-        return probe._evaluate(np.ascontiguousarray(U, dtype=np.float64), P, T)
+        return probe._evaluate(np.ascontiguousarray(U[probe._perm], dtype=np.float64), P, T)  # its order
 
     lowest = e_star
     e_lib, t_lib = libigl_trace(mesh, handles, evaluate, max_iterations, budget,

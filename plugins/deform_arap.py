@@ -43,7 +43,7 @@ from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.arap import ARAP_ENERGIES, arap_energy_terms, arap_scatter, covariances
 from igl_face.deform.deformer import check_initial
 from igl_face.deform.handles import Handles
-from igl_face.deform.laplacian import cotangent_weights, cotmatrix, laplacian_form
+from igl_face.deform.laplacian import cotangent_weights, cotmatrix, laplacian_form, locality_order
 from igl_face.deform.quadratic import ConstrainedQuadratic
 from igl_face.deform.rotations import (
     METHODS,
@@ -199,12 +199,20 @@ class PreparedArap(PreparedDeformation):
         self.mesh = mesh
         self.handles = handles
         self.params = params.get_params()
-        V0 = mesh.V
+        # Internally the vertices are renumbered so that one-ring neighbours lie close in memory
+        # (the kernels gather them: a third of an iteration at 173k vertices); solve maps back.
+        self._perm, self._inv = locality_order(mesh.n_vertices, mesh.F)
+        V0 = np.ascontiguousarray(mesh.V[self._perm])
+        F = self._inv[mesh.F]
+        handles = Handles(self._inv[handles.vertex_ids], handles.bary, handles.targets, handles.weights,
+                          handles.groups)
         self._V0 = V0
-        C = cotangent_weights(V0, mesh.F)
+        self._F = F
+        self._h = handles
+        C = cotangent_weights(V0, F)
         self._cot = C
-        self._L = cotmatrix(V0, mesh.F, C)
-        self._scatter = arap_scatter(V0, mesh.F, params.energy, C, (self._L.indptr, self._L.indices))
+        self._L = cotmatrix(V0, F, C)
+        self._scatter = arap_scatter(V0, F, params.energy, C, (self._L.indptr, self._L.indices))
         self._A = self._scatter.matrix() if params.rotation_fit == "svd" else None
         sc = self._scatter
         # the local step can evaluate tr(U^T (-L) U) in the same pass when its rows are L's
@@ -221,7 +229,7 @@ class PreparedArap(PreparedDeformation):
 
     def _start(self, targets: np.ndarray) -> np.ndarray:
         U = np.array(self._V0, dtype=np.float64, order="C")
-        h = self.handles
+        h = self._h
         vi = self._vertex
         if vi.any():
             U[h.vertex_ids[vi, 0]] = targets[vi]
@@ -276,7 +284,7 @@ class PreparedArap(PreparedDeformation):
 
     def _accurate(self, U: np.ndarray, P: np.ndarray, T: np.ndarray) -> float:
         """The energy at ``U`` for its best rotations ``P``, summed term by term (no cancellation)."""
-        terms = arap_energy_terms(self._V0, self.mesh.F, self._cot, self.params["energy"], U, P)
+        terms = arap_energy_terms(self._V0, self._F, self._cot, self.params["energy"], U, P)
         return terms + self._soft(U, T)
 
     def _global(self, P: np.ndarray, T: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -288,19 +296,21 @@ class PreparedArap(PreparedDeformation):
     def solve(self, targets: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
         """Deformed vertices ``(n,3) float64``; ``initial (n,3)`` starts from a previous result."""
         T = self.handles.check_targets(targets)
-        U = self._start(T) if initial is None else check_initial(initial, self._V0.shape)
+        U = self._start(T) if initial is None else check_initial(initial, self._V0.shape)[self._perm]
         # The back-substitutions gain nothing from BLAS threads, whose spinning would stall the
         # compiled kernels' threads on a machine with few cores.
         # The kernels' helper threads may still be finishing a chunk taken over: settle them.
         with single_blas_thread():
             try:
                 if self.params["acceleration"] == "anderson":
-                    return self._iterate_anderson(T, U)
-                if self.params["acceleration"] == "lbfgs":
-                    return self._iterate_lbfgs(T, U)
-                return self._iterate(T, U)
+                    U = self._iterate_anderson(T, U)
+                elif self.params["acceleration"] == "lbfgs":
+                    U = self._iterate_lbfgs(T, U)
+                else:
+                    U = self._iterate(T, U)
             finally:
                 settle()
+        return U[self._inv]
 
     def _stopping(self) -> tuple[float | None, float | None, int]:
         p = self.params

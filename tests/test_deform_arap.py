@@ -247,15 +247,15 @@ def test_reported_energy_is_the_arap_energy(knight):
 @pytest.mark.parametrize("energy", ENERGIES)
 def test_energy_summed_term_by_term(knight, energy):
     """arap_energy_terms with the best rotations is arap_energy, and stays accurate near rigid."""
-    from igl_face.deform.arap import arap_energy_terms
+    from igl_face.deform.arap import arap_energy_terms, arap_terms, covariance_scatter, covariances
     from igl_face.deform.laplacian import cotangent_weights
 
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 0.5)
     p = plain(energy=energy, iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
     U = p.solve(T)
-    P = np.empty((p._scatter.n_rotations, 3, 3))
-    p._local(U, P)
+    A = covariance_scatter(mesh.V, arap_terms(mesh.V, mesh.F, energy))
+    P = fit_rotations(covariances(A, U))
     C = cotangent_weights(mesh.V, mesh.F)
     assert arap_energy_terms(mesh.V, mesh.F, C, energy, U, P) == pytest.approx(
         arap_energy(mesh.V, U, mesh.F, energy), rel=1e-12)
@@ -385,7 +385,7 @@ def test_surface_handles_are_met_and_match_reference():
     U = p.solve(targets)
     assert rel(h.points(U), targets, mesh) < 1e-9
     Ur = reference_arap(V, F, "spokes-and-rims", h.constraint_matrix(mesh.n_vertices), targets,
-                        p._start(targets), 6)
+                        p._start(targets)[p._inv], 6)  # its start, in the mesh's vertex order
     assert rel(U, Ur, mesh) < 1e-9
     e = np.array([p.info["initial_energy"], *p.info["energies"]])
     assert np.all(np.diff(e[1:]) <= 1e-12 * np.abs(e).max())
@@ -552,6 +552,24 @@ def test_chunked_run_takes_over_a_stalled_helpers_chunk(monkeypatch):
     release.set()
     rotations.settle()
     assert not rotations._STRAGGLERS and np.array_equal(out, 2.0 * x)
+
+
+@pytest.mark.parametrize("acceleration", ["none", "lbfgs"])
+def test_result_does_not_depend_on_the_vertex_numbering(knight, acceleration):
+    """The deformer renumbers vertices internally (locality): a renumbered mesh gives the
+    renumbered result, and ``initial`` is read in the caller's numbering."""
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 0.5)
+    perm = np.random.default_rng(3).permutation(mesh.n_vertices)
+    inv = np.empty_like(perm)
+    inv[perm] = np.arange(len(perm))
+    shuffled = ig.Mesh(mesh.V[perm], inv[mesh.F])
+    p = Arap(acceleration=acceleration, iterations=8, energy_tolerance=None)
+    U = p.prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
+    q = p.prepare(shuffled, ig.Handles.from_vertices(inv[b], T))
+    assert rel(q.solve(T)[inv], U, mesh) < 1e-10
+    assert rel(q.solve(T, initial=U[perm])[inv],
+               p.prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T, initial=U), mesh) < 1e-10
 
 
 def test_chunk_policy_uses_the_faster_way_and_probes():

@@ -63,6 +63,26 @@ def vertex_adjacency(n: int, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return indptr, indices
 
 
+def locality_order(n: int, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A renumbering of the vertices that keeps mesh neighbours close in memory.
+
+    ``(perm, inv)``, both ``(n,) int64``: new vertex ``i`` is old vertex ``perm[i]`` and old
+    vertex ``j`` is new ``inv[j]`` (``V[perm]``, ``inv[F]``). Reverse Cuthill-McKee on the vertex
+    adjacency (a bandwidth-reducing order: each vertex's one ring lies in a narrow band of
+    indices), so that kernels gathering neighbours' values (ARAP's local step and its
+    right-hand side) hit the cache: a subdivided mesh numbers its new vertices edge by edge, far
+    from their neighbours.
+    """
+    import scipy.sparse.csgraph as csgraph
+
+    indptr, indices = vertex_adjacency(n, F)
+    A = sp.csr_matrix((np.ones(len(indices), np.int8), indices, indptr), shape=(n, n))
+    perm = np.asarray(csgraph.reverse_cuthill_mckee(A, symmetric_mode=True), dtype=np.int64)
+    inv = np.empty(n, np.int64)
+    inv[perm] = np.arange(n, dtype=np.int64)
+    return perm, inv
+
+
 # ---- compiled construction kernels ------------------------------------------------------------
 @numba.njit(cache=True, nogil=True)
 def _cot_kernel(V: np.ndarray, F: np.ndarray, C: np.ndarray) -> None:  # pragma: no cover - compiled
