@@ -19,7 +19,10 @@ except ``prepare / libigl`` (ours over libigl's: below 1 is faster). Baselines:
 ``igl.min_quad_with_fixed_precompute`` / ``_solve`` with the biharmonic operator
 ``L M^-1 L``, and ``igl.harmonic(k=2)`` (a one-shot call that factorises every time). A ratio is
 printed only where libigl does the same work (``BASELINES``: ARAP against libigl's ARAP, biharmonic
-against libigl's biharmonic solve); the rotated Laplacian has no libigl counterpart and gets none.
+against libigl's biharmonic solve); the rotated Laplacian has no libigl counterpart and its solves
+get none, but its prepare factorises the biharmonic system and is compared with libigl's precompute
+(``PREPARE_BASELINES``). The per-iteration ratio is of ``acceleration="none"`` (one local/global
+iteration, libigl's work); ``--arap-acceleration lbfgs`` times the default's iterations instead.
 Both sides of a ratio are timed the same number of times with the same statistic, and a
 per-iteration time divides a solve by the iterations that solve ran (as the method reports them;
 libigl's ``arap_solve`` always runs ``max_iter``).
@@ -50,9 +53,16 @@ import igl_face as ig
 from igl_face.registry import registry
 
 STAT: Callable[[list[float]], float] = statistics.median
+ARAP_ACCELERATION = "none"
 
 BASELINES = {"arap": "arap", "biharmonic": "biharmonic"}
 """Our method -> the libigl baseline doing the same work (no entry: no ratio)."""
+
+PREPARE_BASELINES = {"laplacian": "biharmonic"}
+"""Methods without a libigl counterpart whose ``prepare`` factorises the same system as one:
+Laplacian editing's normal equations are the biharmonic ``L M^-1 L`` (its prepare also builds
+the rotation fits' scatter and the rigid-group responses), so its prepare is compared with
+libigl's ``min_quad_with_fixed_precompute`` of that matrix; its solves get no ratio."""
 
 
 def timed(fn: Callable[[], object], repeat: int) -> float:
@@ -133,7 +143,7 @@ def bench_deformer(name: str, mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndar
     if "needs_model" in cls.capabilities:
         return {"skip": "needs a morphable-model instance; the bunny is not one (see the Face IK row)"}
     # ARAP: the plain iteration, a fixed count (libigl's work); the others keep their defaults
-    params = {"iterations": iterations, "acceleration": "none", "energy_tolerance": None} \
+    params = {"iterations": iterations, "acceleration": ARAP_ACCELERATION, "energy_tolerance": None} \
         if name == "arap" else {}
     deformer = registry.create("deformer", name, **params)
     t = time.perf_counter()
@@ -334,9 +344,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-iterations", type=int, default=3000, help="iterations at most, convergence table")
     ap.add_argument("--warm-steps", type=int, default=3, help="warm-started drag steps per case")
     ap.add_argument("--warm-only", action="store_true", help="convergence table: only the warm-started drags")
+    ap.add_argument("--arap-acceleration", choices=("none", "lbfgs", "anderson"), default="none",
+                    help="ARAP's setting in the speed table (none: one plain iteration, libigl's work)")
     args = ap.parse_args(argv)
-    global STAT
+    global STAT, ARAP_ACCELERATION
     STAT = statistics.median if args.stat == "median" else min
+    ARAP_ACCELERATION = args.arap_acceleration
     sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
     names = registry.names("deformer")
     if args.deformers:
@@ -347,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"# Deformation benchmark ({platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"libigl {getattr(igl, '__version__', '2.6')}, {args.stat} of {args.repeat}, "
-          f"ARAP iterations {args.iterations})\n")
+          f"ARAP iterations {args.iterations}, acceleration={args.arap_acceleration})\n")
     V0, F0 = bunny()
     if args.table in ("convergence", "all"):
         convergence_table(args, V0, F0)
@@ -370,7 +383,9 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             ref = base.get(BASELINES[name]) if name in BASELINES else None
             if ref is None:
-                prep_txt, speed_txt = "—", "— (no libigl counterpart)"
+                pref = base.get(PREPARE_BASELINES[name]) if name in PREPARE_BASELINES else None
+                prep_txt = "—" if pref is None else fmt(ratio(r["prepare"], pref["prepare"]), "x")
+                speed_txt = "— (no libigl counterpart)"
             elif name == "arap":
                 prep_txt = fmt(ratio(r["prepare"], ref["prepare"]), "x")
                 speed_txt = f"{fmt(ratio(ref['per_it'], r['per_it']), 'x')} per iteration"
