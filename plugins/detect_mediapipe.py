@@ -79,6 +79,39 @@ MESH_EYE_CORNERS = (33, 263)
 """FaceMesh points at the subject's right and left outer eye corners (the tracking angle)."""
 CROP_SCALE = 1.5
 
+# Written by benchmarks/derive_facemesh_mirror.py from the geometry of MediaPipe's canonical face
+# model (mirror x, nearest point; exact, one to one, an involution).
+FACEMESH_MIRROR: tuple[int, ...] = (
+    0, 1, 2, 248, 4, 5, 6, 249, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 250, 251, 252,
+    253, 254, 255, 256, 257, 258, 259, 260, 261, 262, 263, 264, 265, 266, 267, 268, 269, 270,
+    271, 272, 273, 274, 275, 276, 277, 278, 279, 280, 281, 282, 283, 284, 285, 286, 287, 288,
+    289, 290, 291, 292, 293, 294, 295, 296, 297, 298, 299, 300, 301, 302, 303, 304, 305, 306,
+    307, 308, 309, 310, 311, 312, 313, 314, 315, 316, 317, 318, 319, 320, 321, 322, 323, 94,
+    324, 325, 326, 327, 328, 329, 330, 331, 332, 333, 334, 335, 336, 337, 338, 339, 340, 341,
+    342, 343, 344, 345, 346, 347, 348, 349, 350, 351, 352, 353, 354, 355, 356, 357, 358, 359,
+    360, 361, 362, 363, 364, 365, 366, 367, 368, 369, 370, 371, 372, 373, 374, 375, 376, 377,
+    378, 379, 151, 152, 380, 381, 382, 383, 384, 385, 386, 387, 388, 389, 390, 164, 391, 392,
+    393, 168, 394, 395, 396, 397, 398, 399, 175, 400, 401, 402, 403, 404, 405, 406, 407, 408,
+    409, 410, 411, 412, 413, 414, 415, 416, 417, 418, 195, 419, 197, 420, 199, 200, 421, 422,
+    423, 424, 425, 426, 427, 428, 429, 430, 431, 432, 433, 434, 435, 436, 437, 438, 439, 440,
+    441, 442, 443, 444, 445, 446, 447, 448, 449, 450, 451, 452, 453, 454, 455, 456, 457, 458,
+    459, 460, 461, 462, 463, 464, 465, 466, 467, 3, 7, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29,
+    30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43, 44, 45, 46, 47, 48, 49, 50, 51, 52,
+    53, 54, 55, 56, 57, 58, 59, 60, 61, 62, 63, 64, 65, 66, 67, 68, 69, 70, 71, 72, 73, 74, 75,
+    76, 77, 78, 79, 80, 81, 82, 83, 84, 85, 86, 87, 88, 89, 90, 91, 92, 93, 95, 96, 97, 98, 99,
+    100, 101, 102, 103, 104, 105, 106, 107, 108, 109, 110, 111, 112, 113, 114, 115, 116, 117,
+    118, 119, 120, 121, 122, 123, 124, 125, 126, 127, 128, 129, 130, 131, 132, 133, 134, 135,
+    136, 137, 138, 139, 140, 141, 142, 143, 144, 145, 146, 147, 148, 149, 150, 153, 154, 155,
+    156, 157, 158, 159, 160, 161, 162, 163, 165, 166, 167, 169, 170, 171, 172, 173, 174, 176,
+    177, 178, 179, 180, 181, 182, 183, 184, 185, 186, 187, 188, 189, 190, 191, 192, 193, 194,
+    196, 198, 201, 202, 203, 204, 205, 206, 207, 208, 209, 210, 211, 212, 213, 214, 215, 216,
+    217, 218, 219, 220, 221, 222, 223, 224, 225, 226, 227, 228, 229, 230, 231, 232, 233, 234,
+    235, 236, 237, 238, 239, 240, 241, 242, 243, 244, 245, 246, 247,
+)
+"""Per FaceMesh point, its mirror partner across the face's symmetry plane (the subject's right
+outer eye corner 33 <-> left 263; points on the plane map to themselves)."""
+_MIRROR = np.asarray(FACEMESH_MIRROR, np.intp)
+
 
 # ---- BlazeFace: anchors, decoding, suppression ----------------------------------------------
 def anchor_centres(input_size: int, strides: tuple[int, ...], interpolated: bool = True) -> np.ndarray:
@@ -317,7 +350,8 @@ class MediaPipe(Detector):
     min_score : BlazeFace score threshold (0.5, as MediaPipe)
     nms_threshold : intersection over union above which detections are merged (0.3)
     min_presence : FaceMesh face-presence threshold; detections below it are dropped (0.5)
-    refine_crop : take the FaceMesh region a second time from the first pass's points
+    crop_passes : FaceMesh passes after the first, each on the region of the previous pass's points
+    flip : average the last pass with that of the mirrored crop (one more FaceMesh run)
     max_faces : at most this many faces, largest first (None: every face)
     threads : LiteRT threads (1: the machine's cores are shared)
     model_dir : folder of the ``.tflite`` files (None: ``IGL_FACE_DATA/detector``, then the cache)
@@ -334,6 +368,7 @@ class MediaPipe(Detector):
         "min_presence": Param(float, "FaceMesh face-presence threshold", low=0.0, high=1.0),
         "crop_passes": Param(int, "FaceMesh passes after the first, each on the region of the previous "
                              "pass's points", low=0, high=10),
+        "flip": Param(bool, "average the last FaceMesh pass with that of the mirrored crop"),
         "max_faces": Param(int, "at most this many faces, largest first (None: all)", low=1,
                            optional=True),
         "threads": Param(int, "LiteRT threads", low=1, high=64),
@@ -350,6 +385,7 @@ class MediaPipe(Detector):
         nms_threshold: float = 0.3,
         min_presence: float = 0.5,
         crop_passes: int = 2,
+        flip: bool = True,
         max_faces: int | None = None,
         threads: int = 1,
         model_dir: str | None = None,
@@ -359,6 +395,7 @@ class MediaPipe(Detector):
         self.nms_threshold = nms_threshold
         self.min_presence = min_presence
         self.crop_passes = crop_passes
+        self.flip = flip
         self.max_faces = max_faces
         self.threads = threads
         self.model_dir = model_dir
@@ -403,16 +440,34 @@ class MediaPipe(Detector):
             out.append((corners, apply_affine(A, k * n), s))
         return out
 
-    def face_mesh(self, rgb: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, float]:
+    def face_mesh(self, rgb: np.ndarray, A: np.ndarray, flip: bool = False) -> tuple[np.ndarray, float]:
         """FaceMesh on the crop ``A`` (``face_crop``): ``(468,3)`` photo pixels (z in x's unit,
-        smaller nearer the camera) and the face-presence score."""
+        smaller nearer the camera) and the face-presence score.
+
+        The model's points are read as crop coordinates in the project's convention (the centre of
+        crop pixel ``i`` at ``i + 1/2``). MediaPipe's graph reads them as pixel-index coordinates
+        (centre at ``i``), half a crop pixel up and to the left of this reading; on the three shared
+        photos that reading measured worse against the annotations on every photo (whose own
+        convention, ``.pts`` read as they are, is the project's), and the mirror test below cannot
+        tell the two apart from a bias of the model. With ``flip`` the mirrored crop runs too; its
+        points, mirrored back (``size - u``) and renumbered by ``FACEMESH_MIRROR``, are averaged
+        with the direct ones (test-time augmentation: left-right errors of the model cancel).
+        """
         model = self._model(MESH_FILE)
         crop = warp_crop(rgb, A, MESH_INPUT)
-        pts, flag = model(crop.astype(np.float32) * np.float32(1 / 255.0))
+        x = crop.astype(np.float32) * np.float32(1 / 255.0)
+        pts, flag = model(x)
         P = pts.reshape(-1, 3).astype(np.float64)
+        presence = float(sigmoid_scores(flag)[0])
+        if flip:
+            pts_f, flag_f = model(np.ascontiguousarray(x[:, ::-1]))
+            F = pts_f.reshape(-1, 3).astype(np.float64)[_MIRROR]
+            F[:, 0] = MESH_INPUT - F[:, 0]
+            P = 0.5 * (P + F)
+            presence = 0.5 * (presence + float(sigmoid_scores(flag_f)[0]))
         xy = apply_affine(A, P[:, :2])
         z = P[:, 2] * math.hypot(A[0, 0], A[1, 0])
-        return np.column_stack([xy, z]), float(sigmoid_scores(flag)[0])
+        return np.column_stack([xy, z]), presence
 
     def detect(self, image: np.ndarray) -> list[Detection]:
         ranges = {"auto": ("short",), "short": ("short",), "full": ("full",), "both": ("short", "full")}
@@ -443,11 +498,14 @@ class MediaPipe(Detector):
         angle = math.atan2(eyes[1, 1] - eyes[0, 1], eyes[1, 0] - eyes[0, 0])
         centre = 0.5 * (box[:2] + box[2:])
         side = CROP_SCALE * float(max(box[2] - box[0], box[3] - box[1]))
-        P, presence = self.face_mesh(rgb, face_crop(centre, side, angle))
-        for _ in range(self.crop_passes):
+        # the mirrored crop runs on the last pass only (the earlier ones only place the crop)
+        P, presence = self.face_mesh(rgb, face_crop(centre, side, angle),
+                                     self.flip and self.crop_passes == 0)
+        for k in range(self.crop_passes):
             if presence < self.min_presence:
                 break
-            P, presence = self.face_mesh(rgb, _crop_from_points(P[:, :2]))
+            P, presence = self.face_mesh(rgb, _crop_from_points(P[:, :2]),
+                                         self.flip and k == self.crop_passes - 1)
         if presence < self.min_presence:
             return None
         return Detection(box=box, score=score, landmarks=P[:, :2], scheme=self.scheme,
@@ -456,7 +514,11 @@ class MediaPipe(Detector):
 
 def _crop_from_points(xy: np.ndarray) -> np.ndarray:
     """The FaceMesh crop from a previous pass's points: the angle of the outer eye corners, the
-    centre and longer side of the points' bounding box in that rotated frame, times 1.5."""
+    centre and longer side of the points' bounding box in that rotated frame, times 1.5.
+
+    (MediaPipe's face-landmark graph takes the box in the photo's axes and turns it by the same
+    angle; for an upright face the two agree, for a turned one this box is the tighter, and the
+    two measured alike on the shared photos.)"""
     a, b = xy[list(MESH_EYE_CORNERS)]
     angle = math.atan2(b[1] - a[1], b[0] - a[0])
     c, s = math.cos(angle), math.sin(angle)

@@ -244,3 +244,20 @@ def test_area_downscale_keeps_corner_coordinates():
     assert small.shape == (25, 39, 3)            # the last 3 rows and 1 column dropped
     assert small[10, 15, 0] == 200 and small[:, :, 0].sum() == 200   # (60, 40) / 4 = (15, 10)
     assert area_downscale(img, 1) is img
+
+
+# ---- the FaceMesh mirror permutation ---------------------------------------------------------
+def test_facemesh_mirror_is_an_involution_pairing_left_and_right():
+    from igl_face_plugins.detect_mediapipe import FACEMESH_MIRROR
+
+    m = np.asarray(FACEMESH_MIRROR)
+    assert sorted(m.tolist()) == list(range(468))
+    np.testing.assert_array_equal(m[m], np.arange(468))
+    # outer and inner eye corners, mouth corners swap sides; nose tip and chin are on the plane
+    for a, b in ((33, 263), (133, 362), (61, 291), (234, 454)):
+        assert m[a] == b and m[b] == a
+    assert m[1] == 1 and m[152] == 152 and m[10] == 10
+    # the face oval maps onto itself, traversed the other way round from the forehead
+    oval = list(FACEMESH_OVAL)
+    mirrored = [int(m[i]) for i in oval]
+    assert mirrored == [oval[0], *oval[:0:-1]]

@@ -21,7 +21,12 @@ from igl_face.cli import main
 from igl_face.errors import LandmarkError, ModelError, PluginError
 from igl_face.fitting.landmarks import load_landmarks
 from igl_face.image import image_size, read_image, write_image
-from igl_face.image.detection import DETECTOR_MODEL_FILES, detect_faces, detect_landmarks
+from igl_face.image.detection import (
+    DETECTOR_MODEL_FILES,
+    detect_faces,
+    detect_landmarks,
+    image_for_detection,
+)
 from igl_face.registry import registry
 
 pytestmark = pytest.mark.needs_data
@@ -209,7 +214,8 @@ def test_cli_fit_without_landmarks(available, tmp_path, capsys):
 
     det_pic, given_pic = read_image(out / "overlay.png"), read_image(given / "overlay.png")
     sky, blue = POINT_STYLES["detected"].color, POINT_STYLES["given"].color
-    assert count(det_pic, sky) > 100 and count(given_pic, blue) > 100
+    # (68 marks of a few exact-colour pixels each, partly covered by the fit's own marks)
+    assert count(det_pic, sky) > 50 and count(given_pic, blue) > 50
     assert count(det_pic, blue) < 0.1 * count(given_pic, blue)
     assert count(given_pic, sky) < 0.1 * count(det_pic, sky)
     multi = tmp_path / "multi"
@@ -294,3 +300,38 @@ def test_readme_detection_block_runs(available, tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     n, rms = r.stdout.split()
     assert n == "1" and 0 < float(rms) < 10
+
+
+@pytest.mark.parametrize("name", PHOTOS)
+def test_mirrored_crop_agrees_with_the_direct_one(available, name):
+    """FaceMesh on the mirrored crop, mirrored back and renumbered by FACEMESH_MIRROR, lands on the
+    direct prediction (a wrong pairing or mirror axis moves the points by a good part of an eye)."""
+    from igl_face_plugins import detect_mediapipe as mp
+
+    img, ann = _photo(name)
+    det = mp.MediaPipe(flip=False)
+    rgb = image_for_detection(img)
+    d = det.detect(rgb)[0]
+    A = mp._crop_from_points(d.landmarks)
+    direct, _ = det.face_mesh(rgb, A)
+    both, _ = det.face_mesh(rgb, A, flip=True)
+    eye = float(np.linalg.norm(ann[36] - ann[45]))
+    # the average moves each point by half the direct-mirrored disagreement
+    half = np.linalg.norm(both[:, :2] - direct[:, :2], axis=1) / eye
+    # (measured: medians 0.012-0.029 of the eye-corner distance; without the renumbering 0.24-0.32)
+    assert np.median(half) < 0.05 and half.max() < 0.15, (np.median(half), half.max())
+
+
+@pytest.mark.parametrize("name", PHOTOS)
+def test_refined_crop_holds_the_face(available, name):
+    """The crop taken from the landmarks (the refinement passes) contains every annotated point
+    with a margin, and is not much larger than the face."""
+    from igl_face_plugins import detect_mediapipe as mp
+
+    img, ann = _photo(name)
+    d = detect_faces(img)[0]
+    A = mp._crop_from_points(d.landmarks)
+    M = np.vstack([A, [0.0, 0.0, 1.0]])
+    uv = np.column_stack([ann, np.ones(68)]) @ np.linalg.inv(M)[:2].T / mp.MESH_INPUT
+    assert (uv > 0.1).all() and (uv < 0.9).all(), (uv.min(0), uv.max(0))
+    assert (np.ptp(uv, axis=0) > 0.4).any()
