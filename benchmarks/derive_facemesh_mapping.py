@@ -44,8 +44,9 @@ _START, _END = FACEMESH_OVAL.index(454), FACEMESH_OVAL.index(234)
 JAW_OVAL = FACEMESH_OVAL[_START : _END + 1]
 
 
-def photo_data(name: str, data: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Annotations (68,2), fitted model projections (68,2) and FaceMesh points (468,2) of a photo."""
+def photo_data(name: str, data: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """Annotations (68,2), fitted model projections (68,2), FaceMesh points (468,2) and their
+    depths (468,) of a photo, and the fit's yaw (degrees)."""
     img = read_image(os.path.join(data, "faces", name))
     ann = load_landmarks(os.path.join(data, "faces", os.path.splitext(name)[0] + ".pts"))
     r = ig.fit(ann, image_size(img), contour=("model-contour", {"sides": "both"}))
@@ -55,14 +56,74 @@ def photo_data(name: str, data: str) -> tuple[np.ndarray, np.ndarray, np.ndarray
     target = np.asarray(r.projected).copy()
     missing = ~np.isfinite(target).all(axis=1)
     target[missing] = ann[missing]
-    return ann, target, faces[0].landmarks
+    return ann, target, faces[0].landmarks, faces[0].depth, float(r.camera.euler_angles[0])
 
 
-def blends(target: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """``(68,468)``: the blend of FaceMesh points ``P`` that reproduces each ``target`` point."""
+def reference_triangles(points3: list[np.ndarray], yaws: list[float]) -> np.ndarray:
+    """``(t,3) int``: a fixed triangulation of FaceMesh's points, the Delaunay triangulation of a
+    frontal mean face: each photo's 3D points (x, y, depth) aligned by a similarity transform
+    (Procrustes) to those of the most frontal photo (smallest fitted yaw), averaged, made
+    mirror-symmetric (averaged with its mirror image, renumbered by ``FACEMESH_MIRROR``) and seen
+    from the front of its symmetry plane. Unlike a photo's own Delaunay triangulation it is the
+    same for every photo, so that a point's barycentric coordinates in it mean the same on each."""
+    from igl_face_plugins.detect_mediapipe import FACEMESH_MIRROR
+
+    ref = points3[int(np.argmin(np.abs(yaws)))]
+    ref = ref - ref.mean(0)
+    acc = np.zeros_like(ref)
+    for X in points3:
+        acc += _similarity(X - X.mean(0), ref)
+    M = acc / len(points3)
+    # the symmetric face: M and its mirror image (x negated, renumbered), rigidly aligned
+    Y = (M * np.array([-1.0, 1.0, 1.0]))[list(FACEMESH_MIRROR)]
+    S = 0.5 * (M + _similarity(Y, M))
+    # the symmetry plane's normal: the main direction of the mirror pairs' differences; seen
+    # along the plane's direction nearest the camera's
+    n = np.linalg.svd(S - S[list(FACEMESH_MIRROR)], full_matrices=False)[2][0]
+    up = np.cross([0.0, 0.0, 1.0], n)
+    up /= np.linalg.norm(up)
+    return Delaunay(np.column_stack([S @ n, S @ up])).simplices
+
+
+def _similarity(X: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """``X`` moved by the similarity transform (rotation, scale) nearest to ``ref`` (both centred)."""
+    U, sv, Vt = np.linalg.svd(ref.T @ X)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    return (sv @ np.diag(D)) / (X**2).sum() * X @ R.T
+
+
+def locate(target: np.ndarray, P: np.ndarray, z: np.ndarray,
+           tris: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The triangle of ``tris`` holding ``target (2,)`` among the photo's points ``P (n,2)``, the
+    nearest to the camera (smallest depth ``z``) where several overlap (a turned face folds its
+    projection), else the one it is least outside of: its 3 indices and barycentric coordinates."""
+    A, B, C = P[tris[:, 0]], P[tris[:, 1]], P[tris[:, 2]]
+    e1, e2, q = B - A, C - A, target - A
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    ok = np.abs(det) > 1e-12
+    det = np.where(ok, det, 1.0)
+    b1 = (q[:, 0] * e2[:, 1] - q[:, 1] * e2[:, 0]) / det
+    b2 = (e1[:, 0] * q[:, 1] - e1[:, 1] * q[:, 0]) / det
+    bary = np.column_stack([1.0 - b1 - b2, b1, b2])
+    worst = np.where(ok, bary.min(1), -np.inf)
+    inside = np.flatnonzero(worst >= -1e-9)
+    k = inside[np.argmin(z[tris[inside]].mean(1))] if inside.size else int(np.argmax(worst))
+    return tris[k], bary[k]
+
+
+def blends(target: np.ndarray, P: np.ndarray, z: np.ndarray | None = None,
+           tris: np.ndarray | None = None) -> np.ndarray:
+    """``(68,468)``: the blend of FaceMesh points ``P`` that reproduces each ``target`` point:
+    barycentric coordinates in the fixed triangulation ``tris`` (``reference_triangles``), or,
+    without it, in the Delaunay triangulation of this photo's points."""
     W = np.zeros((68, P.shape[0]))
-    tri = Delaunay(P)
+    tri = Delaunay(P) if tris is None else None
     for i in range(17, 68):
+        if tris is not None:
+            idx, b = locate(target[i], P, z, tris)
+            W[i, idx] = b
+            continue
         s = int(tri.find_simplex(target[i]))
         if s < 0:
             raise SystemExit(f"ibug {i + 1}: its model point lies outside the FaceMesh points")
@@ -111,14 +172,22 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--photos", default=",".join(PHOTOS))
     ap.add_argument("--leave-one-out", action="store_true")
+    ap.add_argument("--triangulation", choices=("fixed", "photo"), default="fixed",
+                    help="barycentric blends in one triangulation of a frontal mean face (fixed) or "
+                         "in each photo's own Delaunay triangulation (photo)")
     args = ap.parse_args(argv)
     data = os.environ.get("IGL_FACE_DATA")
     if not data:
         print("set IGL_FACE_DATA to the shared data folder", file=sys.stderr)
         return 2
     names = args.photos.split(",")
-    got = {n: photo_data(n, data) for n in names}
-    Ws = {n: blends(fitted, P) for n, (ann, fitted, P) in got.items()}
+    full = {n: photo_data(n, data) for n in names}
+    tris = None
+    if args.triangulation == "fixed":
+        tris = reference_triangles([np.column_stack([f[2], f[3]]) for f in full.values()],
+                                   [f[4] for f in full.values()])
+    got = {n: f[:3] for n, f in full.items()}
+    Ws = {n: blends(f[1], f[2], f[3], tris) for n, f in full.items()}
     W = average(list(Ws.values()))
     # reliability: inverse variance of each point's blend against the fitted model point
     res = np.array([np.linalg.norm(W @ P - fitted, axis=1) / np.linalg.norm(ann[36] - ann[45])
