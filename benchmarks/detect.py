@@ -1,23 +1,28 @@
 """Landmark detection benchmark: accuracy on the shared photos, faceless photos, robust fitting, speed.
 
     IGL_FACE_DATA=../shared/data python benchmarks/detect.py [--detector mediapipe] [--repeat 20]
-        [--seeds 10]
+        [--seeds 10] [--stat median|min]
 
 Tables (errors are mean distances divided by the annotations' outer eye-corner distance):
 
 1. detection: per shared photo, the error of the 68 mapped points against the annotations, overall,
-   for the 51 inner points and per group (jaw, brows, nose, eyes, mouth).
+   for the 51 inner points and per group (jaw, brows, nose, eyes, mouth). The 468 -> 68 table was
+   derived from these same photos, so these are in-sample errors; ``derive_facemesh_mapping.py
+   --leave-one-out`` prints each photo's errors under a table derived from the other two.
 2. fitting: per photo, the landmark error (the fitted model's projected landmarks against the
-   annotations) of a fit to the annotations and of a fit to the detected landmarks (confidence
-   weights, Huber loss), and their ratio.
+   annotations, over the points both fits give) of a fit to the annotations and of a fit to the
+   detected landmarks (confidence weights, Huber loss), and their ratio (the issue's goal: <= 1.3);
+   the ratio for each loss with the weights and for unweighted least squares; the inner points'
+   errors alone.
 3. faceless photos (a flat colour, noise, a shaded mesh rendering, the photos' own background):
    the number of faces found.
 4. robust loss: 10% of the annotations (7 points) moved 30 px in random directions, ``--seeds``
    draws per photo; the fit's landmark error against the clean annotations, per loss.
 5. speed: one 1280x1024 photo, one face (image_0010.png): the detector stage (letterbox,
-   BlazeFace, decoding, suppression) and the mesh stage (crops, FaceMesh, back-projection), medians
-   of ``--repeat`` runs after a warm-up, against the baseline of the same run: the bare LiteRT
-   invocations of the same models on the same tensors (``invoke`` only).
+   BlazeFace, decoding, suppression) and the mesh stage (crops, FaceMesh, the mirrored crop,
+   back-projection), medians (or minima, ``--stat min``) of ``--repeat`` runs after a warm-up,
+   against the baseline of the same run: the bare LiteRT invocations of the same models on the
+   same tensors (``invoke`` only).
 """
 
 from __future__ import annotations
@@ -75,15 +80,34 @@ def accuracy(det: object, photos: dict) -> dict:
 
 
 def fitting(found: dict, photos: dict) -> None:
-    print("\n2. fit landmark error vs annotations: fit to annotations, fit to detected landmarks")
-    print(f"{'photo':16s} {'annotated':>9s} {'detected':>9s} {'ratio':>6s}")
+    print("\n2. fit landmark error vs annotations: a fit to the annotations, fits to the detected "
+          "landmarks (the\n   detector's confidences as weights with each loss, and unweighted least "
+          "squares), each as the\n   ratio detected / annotated; both fits are measured against the "
+          "annotations over the same points\n   (every landmark the fit gives a model vertex: the inner "
+          "ones and the outline side the yaw shows)")
+    variants = {"w+squared": ("squared", True), "w+huber": ("huber", True),
+                "w+tukey": ("tukey", True), "squared": ("squared", False)}
+    print(f"{'photo':16s} {'annotated':>9s} {'detected':>9s} {'ratio':>6s} | "
+          + " ".join(f"{v:>9s}" for v in variants) + f" | {'inner ann':>9s} {'inner det':>9s}")
     for n, d in found.items():
         img, ann = photos[n]
         size = image_size(img)
         ra = ig.fit(ann, size)
-        rd = ig.fit(d.ibug68(), size, weights=d.ibug68_confidence(), loss="huber")
-        ea, ed = np.nanmean(_err(ra.projected, ann)), np.nanmean(_err(rd.projected, ann))
-        print(f"{n:16s} {ea:9.4f} {ed:9.4f} {ed / ea:6.2f}")
+        fits = {v: ig.fit(d.ibug68(), size, loss=loss,
+                          weights=d.ibug68_confidence() if w else None)
+                for v, (loss, w) in variants.items()}
+        ea = _err(ra.projected, ann)
+        common = np.isfinite(ea)
+        for r in fits.values():
+            common &= np.isfinite(r.projected[:, 0])
+        ed = {v: _err(r.projected, ann)[common].mean() for v, r in fits.items()}
+        e0 = ea[common].mean()
+        inner = common.copy()
+        inner[:17] = False
+        ei_a, ei_d = ea[inner].mean(), _err(fits["w+huber"].projected, ann)[inner].mean()
+        print(f"{n:16s} {e0:9.4f} {ed['w+huber']:9.4f} {ed['w+huber'] / e0:6.2f} | "
+              + " ".join(f"{ed[v] / e0:9.2f}" for v in variants)
+              + f" | {ei_a:9.4f} {ei_d:9.4f}")
 
 
 def faceless(det: object, photos: dict) -> None:
@@ -116,12 +140,12 @@ def robust(photos: dict, seeds: int) -> None:
         print(f"{n:16s} {clean:7.4f} " + " ".join(f"{np.mean(errs[x]):8.4f}" for x in losses))
 
 
-def speed(det: object, photos: dict, repeat: int) -> None:
+def speed(det: object, photos: dict, repeat: int, stat: str = "median") -> None:
     from igl_face_plugins import detect_mediapipe as mp
 
     img, _ = photos["image_0010.png"]
     rgb = image_for_detection(img)
-    print(f"\n5. speed, {img.shape[1]}x{img.shape[0]} photo, one face: median of {repeat} runs, ms")
+    print(f"\n5. speed, {img.shape[1]}x{img.shape[0]} photo, one face: {stat} of {repeat} runs, ms")
     det.detect(img)
     spec = mp.SHORT_RANGE
     box, kp, score = det.find_faces(rgb, spec)[0]
@@ -133,7 +157,7 @@ def speed(det: object, photos: dict, repeat: int) -> None:
             t0 = time.perf_counter()
             fn()
             ts.append(time.perf_counter() - t0)
-        return 1e3 * statistics.median(ts)
+        return 1e3 * (min(ts) if stat == "min" else statistics.median(ts))
 
     blaze = det._model(spec["file"])
     mesh = det._model(mp.MESH_FILE)
@@ -143,7 +167,7 @@ def speed(det: object, photos: dict, repeat: int) -> None:
     t_mesh = t(lambda: det._mesh_detection(rgb, box, kp, score))
     t_all = t(lambda: det.detect(img))
     b_det = t(lambda: blaze(x128))
-    passes = 1 + det.crop_passes
+    passes = 1 + det.crop_passes + (1 if det.flip else 0)  # the mirrored crop: one more run
     b_mesh = t(lambda: [mesh(x192) for _ in range(passes)])
     print(f"{'stage':28s} {'ours':>7s} {'invoke only':>11s} {'overhead':>8s}")
     print(f"{'detection (BlazeFace)':28s} {t_det:7.2f} {b_det:11.2f} {t_det - b_det:8.2f}")
@@ -156,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--detector", default="mediapipe")
     ap.add_argument("--repeat", type=int, default=20)
     ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--stat", choices=("median", "min"), default="median",
+                    help="timing statistic (min: least disturbed by other processes)")
     args = ap.parse_args(argv)
     data = os.environ.get("IGL_FACE_DATA")
     if not data:
@@ -175,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
     faceless(det, photos)
     robust(photos, args.seeds)
     if args.detector == "mediapipe":
-        speed(det, photos, args.repeat)
+        speed(det, photos, args.repeat, args.stat)
     return 0
 
 
