@@ -167,7 +167,13 @@ def speed(det: object, photos: dict, repeat: int, stat: str = "median") -> None:
     t_mesh = t(lambda: det._mesh_detection(rgb, box, kp, score))
     t_all = t(lambda: det.detect(img))
     b_det = t(lambda: blaze(x128))
-    passes = 1 + det.crop_passes + (1 if det.flip else 0)  # the mirrored crop: one more run
+    # the passes this photo takes (they stop when the crop settles), the mirrored crop one more run
+    runs = []
+    face_mesh = det.face_mesh
+    det.face_mesh = lambda rgb, A, flip=False: (runs.append(1 + flip), face_mesh(rgb, A, flip))[1]
+    det._mesh_detection(rgb, box, kp, score)
+    del det.face_mesh
+    passes = sum(runs)
     b_mesh = t(lambda: [mesh(x192) for _ in range(passes)])
     print(f"{'stage':28s} {'ours':>7s} {'invoke only':>11s} {'overhead':>8s}")
     print(f"{'detection (BlazeFace)':28s} {t_det:7.2f} {b_det:11.2f} {t_det - b_det:8.2f}")

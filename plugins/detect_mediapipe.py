@@ -219,9 +219,9 @@ def letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
 
     Returns ``square (size,size,3) uint8`` and ``A (2,3)``, the affine map from the square's
     pixel coordinates to the photo's (both with the top-left-corner origin): ``p = A @ [u, v, 1]``.
-    Downscaling averages pixel areas, so that small inputs do not alias. (Shrinking by an integer
-    factor first, ``area_downscale``, is three times faster on a 1280x1024 photo, but the detector's
-    box moves by a fraction of a pixel and the FaceMesh -> ibug-68 table was derived with this one.)
+    Downscaling averages pixel areas, so that small inputs do not alias. (``find_faces`` shrinks
+    the photo by an integer factor first, ``area_downscale``: five times faster on a 1280x1024
+    photo; the box moves by a fraction of a pixel, which the crop passes make no matter.)
     """
     h, w = image.shape[:2]
     k = size / max(w, h)
@@ -366,8 +366,10 @@ class MediaPipe(Detector):
         "nms_threshold": Param(float, "intersection over union above which detections merge",
                                low=0.0, high=1.0),
         "min_presence": Param(float, "FaceMesh face-presence threshold", low=0.0, high=1.0),
-        "crop_passes": Param(int, "FaceMesh passes after the first, each on the region of the previous "
-                             "pass's points", low=0, high=10),
+        "crop_passes": Param(int, "at most this many FaceMesh passes after the first, each on the "
+                             "region of the previous pass's points", low=0, high=10),
+        "crop_tolerance": Param(float, "the passes stop when the crop moves by less than this fraction "
+                                "of its side", low=0.0, high=1.0),
         "flip": Param(bool, "average the last FaceMesh pass with that of the mirrored crop"),
         "max_faces": Param(int, "at most this many faces, largest first (None: all)", low=1,
                            optional=True),
@@ -384,7 +386,8 @@ class MediaPipe(Detector):
         min_score: float = 0.5,
         nms_threshold: float = 0.3,
         min_presence: float = 0.5,
-        crop_passes: int = 2,
+        crop_passes: int = 6,
+        crop_tolerance: float = 0.005,
         flip: bool = True,
         max_faces: int | None = None,
         threads: int = 1,
@@ -395,6 +398,7 @@ class MediaPipe(Detector):
         self.nms_threshold = nms_threshold
         self.min_presence = min_presence
         self.crop_passes = crop_passes
+        self.crop_tolerance = crop_tolerance
         self.flip = flip
         self.max_faces = max_faces
         self.threads = threads
@@ -425,7 +429,10 @@ class MediaPipe(Detector):
         """BlazeFace on an RGB uint8 photo: ``[(box (4,), keypoints (6,2), score)]`` in photo pixels."""
         n = spec["input_size"]
         model = self._model(spec["file"])
-        square, A = letterbox(rgb, n)
+        # shrink by the largest integer factor first (OpenCV's fast pixel-area path), then letterbox
+        f = max(1, max(rgb.shape[:2]) // n)
+        square, A = letterbox(area_downscale(rgb, f), n)
+        A = A * f
         x = square.astype(np.float32) * np.float32(1 / 127.5) - np.float32(1.0)
         raw, logits = model(x)
         anchors = _anchors(n, spec["strides"], spec["interpolated"])
@@ -498,18 +505,34 @@ class MediaPipe(Detector):
         angle = math.atan2(eyes[1, 1] - eyes[0, 1], eyes[1, 0] - eyes[0, 0])
         centre = 0.5 * (box[:2] + box[2:])
         side = CROP_SCALE * float(max(box[2] - box[0], box[3] - box[1]))
-        # the mirrored crop runs on the last pass only (the earlier ones only place the crop)
-        P, presence = self.face_mesh(rgb, face_crop(centre, side, angle),
-                                     self.flip and self.crop_passes == 0)
+        # Each pass takes its crop from the previous pass's points, until the crop moves by less
+        # than ``crop_tolerance`` of its side (or ``crop_passes`` passes); the mirrored crop runs
+        # on the last pass only. The presence is judged on the last pass: the detector's box can
+        # give a first crop poor enough for a real face to score below the threshold.
+        A = face_crop(centre, side, angle)
+        P, presence = self.face_mesh(rgb, A, self.flip and self.crop_passes == 0)
         for k in range(self.crop_passes):
-            if presence < self.min_presence:
+            if not np.isfinite(P).all():
+                return None
+            B = _crop_from_points(P[:, :2])
+            last = k == self.crop_passes - 1 or crop_change(A, B) < self.crop_tolerance
+            P, presence = self.face_mesh(rgb, B, self.flip and last)
+            A = B
+            if last:
                 break
-            P, presence = self.face_mesh(rgb, _crop_from_points(P[:, :2]),
-                                         self.flip and k == self.crop_passes - 1)
         if presence < self.min_presence:
             return None
         return Detection(box=box, score=score, landmarks=P[:, :2], scheme=self.scheme,
                          confidence=np.full(P.shape[0], presence), depth=P[:, 2], keypoints=kp)
+
+
+def crop_change(A: np.ndarray, B: np.ndarray) -> float:
+    """How far crop ``B`` is from crop ``A`` (both ``face_crop`` maps), relative to ``A``'s side:
+    the larger of the centres' distance over the side and the sides' relative difference."""
+    ka, kb = math.hypot(A[0, 0], A[1, 0]), math.hypot(B[0, 0], B[1, 0])
+    half = np.array([MESH_INPUT / 2.0, MESH_INPUT / 2.0])
+    shift = float(np.linalg.norm(apply_affine(A, half) - apply_affine(B, half))) / (ka * MESH_INPUT)
+    return max(shift, abs(kb / ka - 1.0))
 
 
 def _crop_from_points(xy: np.ndarray) -> np.ndarray:

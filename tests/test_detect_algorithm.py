@@ -14,6 +14,7 @@ from igl_face_plugins.detect_mediapipe import (
     anchor_centres,
     apply_affine,
     box_iou,
+    crop_change,
     decode_boxes,
     face_crop,
     letterbox,
@@ -261,3 +262,11 @@ def test_facemesh_mirror_is_an_involution_pairing_left_and_right():
     oval = list(FACEMESH_OVAL)
     mirrored = [int(m[i]) for i in oval]
     assert mirrored == [oval[0], *oval[:0:-1]]
+
+
+def test_crop_change_measures_shift_and_scale_against_the_side():
+    A = face_crop(np.array([100.0, 80.0]), 50.0, 0.3)
+    assert crop_change(A, A) == pytest.approx(0.0, abs=1e-12)
+    assert crop_change(A, face_crop(np.array([105.0, 80.0]), 50.0, 0.3)) == pytest.approx(0.1)
+    assert crop_change(A, face_crop(np.array([100.0, 80.0]), 60.0, 0.3)) == pytest.approx(0.2)
+    assert crop_change(A, face_crop(np.array([100.0, 80.0]), 50.0, 1.0)) == pytest.approx(0.0, abs=1e-9)

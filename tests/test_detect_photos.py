@@ -335,3 +335,20 @@ def test_refined_crop_holds_the_face(available, name):
     uv = np.column_stack([ann, np.ones(68)]) @ np.linalg.inv(M)[:2].T / mp.MESH_INPUT
     assert (uv > 0.1).all() and (uv < 0.9).all(), (uv.min(0), uv.max(0))
     assert (np.ptp(uv, axis=0) > 0.4).any()
+
+
+@pytest.mark.parametrize("name", PHOTOS)
+def test_a_shift_of_a_few_pixels_moves_the_landmarks_with_it(available, name):
+    """The photo moved by 1-2 pixels gives the same landmarks, moved (the crop passes run until the
+    crop settles and the face presence is judged on the last one: einstein.jpg moved 2 pixels to
+    the right scored 0.37 on its first crop, and settling took up to six passes)."""
+    img, ann = _photo(name)
+    rgb = image_for_detection(img)
+    eye = float(np.linalg.norm(ann[36] - ann[45]))
+    base = detect_faces(rgb)[0].ibug68()
+    for dy, dx in ((0, 2), (1, 0), (2, 2)):
+        moved = np.pad(rgb, ((dy, 0), (dx, 0), (0, 0)), mode="edge")
+        found = detect_faces(moved)
+        assert len(found) == 1, (dy, dx)
+        d = np.linalg.norm(found[0].ibug68() - [dx, dy] - base, axis=1) / eye
+        assert d.mean() < 0.05, (dy, dx, d.mean())
