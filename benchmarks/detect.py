@@ -9,6 +9,7 @@ Tables (errors are mean distances divided by the annotations' outer eye-corner d
    for the 51 inner points and per group (jaw, brows, nose, eyes, mouth). The 468 -> 68 table was
    derived from these same photos, so these are in-sample errors; ``derive_facemesh_mapping.py
    --leave-one-out`` prints each photo's errors under a table derived from the other two.
+1b. the same, on each photo moved by 0-2 pixels (6 copies): mean and worst error, and spread.
 2. fitting: per photo, the landmark error (the fitted model's projected landmarks against the
    annotations, over the points both fits give) of a fit to the annotations and of a fit to the
    detected landmarks (confidence weights, Huber loss), and their ratio (the issue's goal: <= 1.3);
@@ -77,6 +78,34 @@ def accuracy(det: object, photos: dict) -> dict:
         print(f"{n:16s} {len(faces):5d} {e.mean():7.4f} {e[17:].mean():7.4f} "
               + " ".join(f"{e[list(ix)].mean():6.4f}" for ix in GROUPS.values()))
     return found
+
+
+SHIFTS = ((0, 0), (1, 0), (2, 0), (0, 2), (1, 2), (2, 2))
+
+
+def shifted(det: object, photos: dict) -> None:
+    print("\n1b. the same photos moved by 0-2 pixels (padding the top and left edges; 6 copies): "
+          "the error\n    of the landmarks moved back, mean and worst over the copies, and their "
+          "spread (mean distance\n    to the copies' mean); a pipeline sensitive to its first crop "
+          "shows it here")
+    print(f"{'photo':16s} {'found':>5s} {'all mean':>8s} {'all max':>8s} {'in mean':>8s} {'in max':>8s} "
+          f"{'spread':>7s}")
+    for n, (img, ann) in photos.items():
+        rgb = image_for_detection(img)
+        eye = float(np.linalg.norm(ann[36] - ann[45]))
+        got = []
+        for dy, dx in SHIFTS:
+            faces = det.detect(np.pad(rgb, ((dy, 0), (dx, 0), (0, 0)), mode="edge"))
+            if faces:
+                got.append(faces[0].ibug68() - [dx, dy])
+        if not got:
+            print(f"{n:16s} {0:5d}")
+            continue
+        e = np.array([_err(L, ann) for L in got])
+        L = np.array(got)
+        spread = float(np.linalg.norm(L - L.mean(0), axis=2).mean()) / eye
+        print(f"{n:16s} {len(got):5d} {e.mean(1).mean():8.4f} {e.mean(1).max():8.4f} "
+              f"{e[:, 17:].mean(1).mean():8.4f} {e[:, 17:].mean(1).max():8.4f} {spread:7.4f}")
 
 
 def fitting(found: dict, photos: dict) -> None:
@@ -203,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
     det.detect(photos["image_0010.png"][0])
     print(f"first detect() in this process (loads the models): {1e3 * (time.perf_counter() - t0):.1f} ms\n")
     found = accuracy(det, photos)
+    shifted(det, photos)
     fitting(found, photos)
     faceless(det, photos)
     robust(photos, args.seeds)
