@@ -19,10 +19,13 @@ MediaPipe's face-detection and face-landmark graphs):
    its longer side, turned so that the line between the eye keypoints is horizontal
    (``face_crop``). That region is resampled to 192x192, RGB in [0, 1]; the model returns 468
    points ``(x, y, z)`` in crop pixels and a face-presence logit. The points are mapped back into
-   the photo through the crop's transform. With ``refine_crop`` the region is taken a second time
-   from the first pass's points (the eye corners for the angle, their bounding box for the size),
-   as the face-mesh graph does from one video frame to the next, which centres the face better
-   than the detector's box.
+   the photo through the crop's transform. The region is then taken again from the previous
+   pass's points (the eye corners for the angle, their bounding box for the size), as the
+   face-mesh graph does from one video frame to the next, until it settles (``crop_tolerance``,
+   at most ``crop_passes`` times): the settled region centres the face better than the
+   detector's box and makes the result independent of it. With ``flip`` the last pass also runs
+   on the mirrored crop, whose points, mirrored back and renumbered by ``FACEMESH_MIRROR`` (the
+   left-right pairs of the canonical face model), are averaged with the direct ones.
 
 Pixel coordinates follow the project's convention: x to the right, y down, the origin at the
 top-left corner of the top-left pixel (a pixel's centre is at ``(j + 0.5, i + 0.5)``).
@@ -350,7 +353,9 @@ class MediaPipe(Detector):
     min_score : BlazeFace score threshold (0.5, as MediaPipe)
     nms_threshold : intersection over union above which detections are merged (0.3)
     min_presence : FaceMesh face-presence threshold; detections below it are dropped (0.5)
-    crop_passes : FaceMesh passes after the first, each on the region of the previous pass's points
+    crop_passes : at most this many FaceMesh passes after the first, each on the region of the
+        previous pass's points
+    crop_tolerance : the passes stop once the region moves by less than this fraction of its side
     flip : average the last pass with that of the mirrored crop (one more FaceMesh run)
     max_faces : at most this many faces, largest first (None: every face)
     threads : LiteRT threads (1: the machine's cores are shared)
@@ -451,14 +456,16 @@ class MediaPipe(Detector):
         """FaceMesh on the crop ``A`` (``face_crop``): ``(468,3)`` photo pixels (z in x's unit,
         smaller nearer the camera) and the face-presence score.
 
-        The model's points are read as crop coordinates in the project's convention (the centre of
-        crop pixel ``i`` at ``i + 1/2``). MediaPipe's graph reads them as pixel-index coordinates
-        (centre at ``i``), half a crop pixel up and to the left of this reading; on the three shared
-        photos that reading measured worse against the annotations on every photo (whose own
-        convention, ``.pts`` read as they are, is the project's), and the mirror test below cannot
-        tell the two apart from a bias of the model. With ``flip`` the mirrored crop runs too; its
-        points, mirrored back (``size - u``) and renumbered by ``FACEMESH_MIRROR``, are averaged
-        with the direct ones (test-time augmentation: left-right errors of the model cancel).
+        The model's points are crop pixel-index coordinates (the centre of crop pixel ``i`` at
+        ``i``), as MediaPipe's graph reads them (its crop maps the region's corners to pixel
+        indices ``0`` and ``size`` and its back-projection divides the points by ``size``): ``u +
+        1/2`` in the project's crop coordinates. The mirror test agrees (a point and its mirrored
+        prediction sum to about ``size - 1``, not ``size``), and with the passes settled this
+        reading measured better on all three shared photos, the eyes most (the corner reading
+        put them 0.004-0.010 eye-corner distances further off). With ``flip`` the mirrored crop
+        runs too; its points, mirrored back (``size - 1 - u``) and renumbered by
+        ``FACEMESH_MIRROR``, are averaged with the direct ones (test-time augmentation: left-right
+        errors of the model cancel).
         """
         model = self._model(MESH_FILE)
         crop = warp_crop(rgb, A, MESH_INPUT)
@@ -469,10 +476,10 @@ class MediaPipe(Detector):
         if flip:
             pts_f, flag_f = model(np.ascontiguousarray(x[:, ::-1]))
             F = pts_f.reshape(-1, 3).astype(np.float64)[_MIRROR]
-            F[:, 0] = MESH_INPUT - F[:, 0]
+            F[:, 0] = (MESH_INPUT - 1) - F[:, 0]
             P = 0.5 * (P + F)
             presence = 0.5 * (presence + float(sigmoid_scores(flag_f)[0]))
-        xy = apply_affine(A, P[:, :2])
+        xy = apply_affine(A, P[:, :2] + 0.5)
         z = P[:, 2] * math.hypot(A[0, 0], A[1, 0])
         return np.column_stack([xy, z]), presence
 
