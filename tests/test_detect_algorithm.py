@@ -26,11 +26,14 @@ from igl_face_plugins.detect_mediapipe import (
 from igl_face.errors import ImageError, LandmarkError
 from igl_face.image.detection import (
     DETECTOR_MODEL_FILES,
+    FACEMESH_JAW_ENDS,
+    FACEMESH_JAW_LOOP,
     FACEMESH_OVAL,
     FACEMESH_TO_IBUG68,
     SCHEMES,
     Detection,
     image_for_detection,
+    jaw_blends,
     to_ibug68,
     to_ibug68_confidence,
 )
@@ -202,12 +205,18 @@ def test_mapping_applies_the_blends():
     rng = np.random.default_rng(0)
     P = rng.uniform(0, 500, (468, 2))
     L = to_ibug68(P, "facemesh468")
-    for i in (0, 8, 30, 36, 48, 67):
+    for i in (17, 30, 36, 48, 67):
         want = sum(w * P[j] for j, w in FACEMESH_TO_IBUG68[i])
         np.testing.assert_allclose(L[i], want / sum(w for _, w in FACEMESH_TO_IBUG68[i]))
-    # affine maps commute with blends: the mapping does not depend on where the face is
+    np.testing.assert_allclose(L[:17], jaw_blends(P, FACEMESH_JAW_LOOP, FACEMESH_JAW_ENDS) @ P)
+    # the mapping does not depend on where the face is, how large or how turned in the photo
+    # (similarities keep arc-length ratios); the inner blends commute with any affine map
+    c, s = math.cos(0.4), math.sin(0.4)
+    S = 1.7 * np.array([[c, -s], [s, c]])
+    np.testing.assert_allclose(to_ibug68(P @ S.T + [5, -7], "facemesh468"), L @ S.T + [5, -7])
     M = np.array([[0.8, -0.3], [0.4, 1.1]])
-    np.testing.assert_allclose(to_ibug68(P @ M.T + [5, -7], "facemesh468"), L @ M.T + [5, -7])
+    np.testing.assert_allclose(to_ibug68(P @ M.T + [5, -7], "facemesh468")[17:],
+                               L[17:] @ M.T + [5, -7])
     np.testing.assert_array_equal(to_ibug68(L, "ibug68"), L)
     c = to_ibug68_confidence(np.full(468, 0.8), "facemesh468")
     np.testing.assert_allclose(c, 0.8 * SCHEMES["facemesh468"].reliability)
@@ -270,3 +279,36 @@ def test_crop_change_measures_shift_and_scale_against_the_side():
     assert crop_change(A, face_crop(np.array([105.0, 80.0]), 50.0, 0.3)) == pytest.approx(0.1)
     assert crop_change(A, face_crop(np.array([100.0, 80.0]), 60.0, 0.3)) == pytest.approx(0.2)
     assert crop_change(A, face_crop(np.array([100.0, 80.0]), 50.0, 1.0)) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_jaw_points_are_spaced_evenly_along_the_outline():
+    """ibug 1, 9 and 17 at their places along the loop, the others evenly between by arc length;
+    a side seen foreshortened (a turned face's far side) takes the shorter steps."""
+    loop = list(FACEMESH_JAW_LOOP)
+    n = len(loop)
+    # the loop on a half circle, its points unevenly spaced along it
+    u = np.linspace(0.0, 1.0, n) ** 1.3
+    th = np.pi * (1.0 - u)
+    P = np.zeros((468, 2))
+    P[loop] = np.column_stack([100 * np.cos(th), 100 * np.sin(th)])
+    ends = (1.5, 12.0, 23.25)
+    W = jaw_blends(P, loop, ends)
+    assert W.shape == (17, 468) and (W >= 0).all()
+    np.testing.assert_allclose(W.sum(1), 1.0)
+    assert all(np.count_nonzero(w) <= 2 for w in W) and set(np.flatnonzero(W.sum(0))) <= set(loop)
+    J = W @ P
+    np.testing.assert_allclose(J[0], 0.5 * (P[loop[1]] + P[loop[2]]))
+    np.testing.assert_allclose(J[8], P[loop[12]])
+    np.testing.assert_allclose(J[16], 0.75 * P[loop[23]] + 0.25 * P[loop[24]])
+    # even steps along the circle (the chords between points on one circle: equal angles)
+    ang = np.arctan2(J[:, 1], J[:, 0])
+    steps = -np.diff(ang)
+    np.testing.assert_allclose(steps[:8], steps[0], rtol=2e-2)
+    np.testing.assert_allclose(steps[8:], steps[8], rtol=2e-2)
+    # squash the right side (x < 0) to a third: its steps shrink, the other side's do not
+    Q = P.copy()
+    Q[:, 0] = np.where(Q[:, 0] < 0, Q[:, 0] / 3, Q[:, 0])
+    K = jaw_blends(Q, loop, ends) @ Q
+    d_left = np.linalg.norm(np.diff(K[8:], axis=0), axis=1).mean()
+    d_right = np.linalg.norm(np.diff(K[:9], axis=0), axis=1).mean()
+    assert d_right < 0.8 * d_left

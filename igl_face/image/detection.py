@@ -16,8 +16,11 @@ photo, is written as the blend of the FaceMesh triangle that contains it; the bl
 photos are averaged. The triangles are the same on every photo (the Delaunay triangulation of a
 frontal, mirror-symmetric mean of the photos' FaceMesh points), so that a blend means the same
 on a frontal and a turned face. The jaw (ibug 1-17)
-is the face's silhouette in a photo, which no fixed FaceMesh point follows: its points are blends
-of the two nearest points of FaceMesh's face oval instead, found the same way.
+is the face's outline in a photo, which no fixed FaceMesh point follows: as the annotation
+protocol spaces the jaw points evenly along the outline, ibug 1, 9 and 17 sit at fixed places
+along FaceMesh's face oval (``FACEMESH_JAW_ENDS``: the fitted model's points' nearest places on
+the oval, averaged over the photos) and the others evenly between them by arc length through the
+photo's own points (``jaw_blends``), so that a turned face's far side takes the shorter steps.
 """
 
 from __future__ import annotations
@@ -91,7 +94,7 @@ class Detection:
     def ibug68_confidence(self) -> np.ndarray:
         """``(68,) float64``: each ibug point's confidence: the blend of its points' confidences
         times the mapping's own reliability for that point (``SCHEMES``)."""
-        return to_ibug68_confidence(self.confidence, self.scheme)
+        return to_ibug68_confidence(self.confidence, self.scheme, self.landmarks)
 
     def to_dict(self, native: bool = False) -> dict[str, Any]:
         """A JSON-ready description: box, score, ibug-68 points and confidences (and, with
@@ -173,26 +176,35 @@ FACEMESH_OVAL = (10, 338, 297, 332, 284, 251, 389, 356, 454, 323, 361, 288, 397,
 """FaceMesh's face oval, a closed loop of point indices from the top of the forehead (10) over the
 face's left side (image right), the chin (152) and back up its right side."""
 
+_J0, _J1 = FACEMESH_OVAL.index(389), FACEMESH_OVAL.index(162)
+FACEMESH_JAW_LOOP: tuple[int, ...] = FACEMESH_OVAL[_J0 : _J1 + 1][::-1]
+"""The face oval below the forehead, from the subject's right temple (162, image left) down over
+the chin (152) and up to the left temple (389): the curve the ibug jaw points (1-17) lie on."""
+
+# Written by benchmarks/derive_facemesh_mapping.py: where ibug 1, 9 and 17 lie along
+# FACEMESH_JAW_LOOP (loop index plus the fraction of the way to the next point).
+FACEMESH_JAW_ENDS: tuple[float, float, float] = (1.526, 12.128, 23.245)
+
 # The table below is written by benchmarks/derive_facemesh_mapping.py (see the module docstring).
 # Per ibug point (0-based order): ((FaceMesh index, weight), ...), weights summing to 1.
 FACEMESH_TO_IBUG68: tuple[tuple[tuple[int, float], ...], ...] = (
-    ((234, 1.0000),),  # ibug 1
-    ((93, 0.7658), (234, 0.2342),),  # ibug 2
-    ((58, 0.4466), (132, 0.5534),),  # ibug 3
-    ((58, 0.5413), (132, 0.0653), (136, 0.0527), (172, 0.3408),),  # ibug 4
-    ((136, 0.3372), (172, 0.6628),),  # ibug 5
-    ((136, 0.4727), (150, 0.5273),),  # ibug 6
-    ((149, 0.5383), (150, 0.0527), (176, 0.4090),),  # ibug 7
-    ((148, 0.6786), (152, 0.0735), (176, 0.2480),),  # ibug 8
+    ((127, 0.4743), (234, 0.5257),),  # ibug 1
+    ((93, 0.7579), (234, 0.2421),),  # ibug 2
+    ((93, 0.1141), (132, 0.8859),),  # ibug 3
+    ((58, 0.9052), (132, 0.0948),),  # ibug 4
+    ((136, 0.0500), (172, 0.9500),),  # ibug 5
+    ((136, 0.5746), (150, 0.4254),),  # ibug 6
+    ((149, 0.9890), (176, 0.0110),),  # ibug 7
+    ((148, 0.7057), (176, 0.2943),),  # ibug 8
     ((152, 0.8720), (377, 0.1280),),  # ibug 9
-    ((377, 0.2680), (378, 0.5124), (400, 0.2197),),  # ibug 10
-    ((365, 0.1456), (378, 0.0442), (379, 0.4941), (400, 0.3162),),  # ibug 11
-    ((288, 0.2008), (365, 0.0778), (379, 0.2781), (397, 0.4433),),  # ibug 12
-    ((288, 0.3928), (361, 0.1432), (365, 0.2592), (397, 0.2048),),  # ibug 13
-    ((288, 0.4441), (323, 0.1531), (361, 0.2943), (397, 0.1085),),  # ibug 14
-    ((288, 0.0288), (323, 0.4395), (361, 0.3831), (454, 0.1486),),  # ibug 15
-    ((323, 0.2545), (454, 0.7455),),  # ibug 16
-    ((454, 1.0000),),  # ibug 17
+    ((377, 0.3141), (400, 0.6859),),  # ibug 10
+    ((378, 0.5010), (379, 0.4990),),  # ibug 11
+    ((365, 0.9502), (397, 0.0498),),  # ibug 12
+    ((288, 0.4181), (397, 0.5819),),  # ibug 13
+    ((288, 0.4475), (361, 0.5525),),  # ibug 14
+    ((323, 0.6753), (361, 0.3247),),  # ibug 15
+    ((323, 0.0787), (454, 0.9213),),  # ibug 16
+    ((356, 0.7552), (389, 0.2448),),  # ibug 17
     ((46, 0.5181), (70, 0.0570), (113, 0.2657), (124, 0.0205), (225, 0.0839), (226, 0.0548),),  # ibug 18
     ((52, 0.1244), (53, 0.5169), (105, 0.0859), (224, 0.0861), (225, 0.1867),),  # ibug 19
     ((52, 0.5858), (65, 0.1362), (66, 0.1710), (223, 0.0604), (224, 0.0466),),  # ibug 20
@@ -253,8 +265,8 @@ FACEMESH_TO_IBUG68: tuple[tuple[tuple[int, float], ...], ...] = (
 )
 
 FACEMESH_IBUG68_RELIABILITY: tuple[float, ...] = (
-    0.100, 0.135, 0.139, 0.100, 0.115, 0.100, 0.145, 0.147, 0.468, 0.100, 0.100, 0.100, 0.100,
-    0.100, 0.100, 0.100, 0.100, 0.204, 0.326, 0.518, 0.554, 0.358, 0.241, 0.292, 0.385, 0.356,
+    0.100, 0.135, 0.100, 0.100, 0.132, 0.100, 0.113, 0.132, 0.468, 0.100, 0.100, 0.100, 0.100,
+    0.100, 0.141, 0.224, 0.387, 0.204, 0.326, 0.518, 0.554, 0.358, 0.241, 0.292, 0.385, 0.356,
     0.325, 1.000, 0.960, 0.846, 0.913, 0.221, 0.720, 0.988, 1.000, 1.000, 0.345, 1.000, 1.000,
     1.000, 1.000, 0.796, 0.226, 0.763, 1.000, 0.921, 1.000, 1.000, 1.000, 1.000, 1.000, 0.772,
     0.842, 0.828, 0.947, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000,
@@ -281,19 +293,58 @@ class Scheme:
     """A landmark scheme: its number of points and its blend matrix to ibug-68.
 
     ``to_ibug68 (68,n) float64``: ibug point ``i`` is ``to_ibug68[i] @ points``; None for ibug-68
-    itself. ``reliability (68,)``: the mapping's per-point reliability in (0, 1].
+    itself. ``reliability (68,)``: the mapping's per-point reliability in (0, 1]. ``jaw``: None, or
+    ``(loop, ends)``, the scheme's points the jaw line lies on and where ibug 1, 9 and 17 lie along
+    them: then the jaw's rows depend on the points (``jaw_blends``), and ``to_ibug68``'s jaw rows
+    are only those of a frontal mean face.
     """
 
     name: str
     n_points: int
     to_ibug68: np.ndarray | None
     reliability: np.ndarray
+    jaw: tuple[tuple[int, ...], tuple[float, float, float]] | None = None
+
+    def blends(self, points: np.ndarray | None = None) -> np.ndarray | None:
+        """``(68,n)``: the blend matrix for these ``points (n,2)`` (the jaw rows fitted to them)."""
+        if self.to_ibug68 is None or self.jaw is None or points is None:
+            return self.to_ibug68
+        W = self.to_ibug68.copy()
+        W[:17] = jaw_blends(points, *self.jaw)
+        return W
+
+
+def jaw_blends(points: np.ndarray, loop: Sequence[int], ends: Sequence[float]) -> np.ndarray:
+    """``(17,n) float64``: the ibug jaw points (1-17) as blends of two neighbouring ``loop`` points.
+
+    The annotation protocol spaces the jaw points evenly along the face's outline: ibug 1, 9 (the
+    chin) and 17 lie at fixed places along the loop (``ends``: loop index plus fraction), ibug 2-8
+    evenly between 1 and 9 and ibug 10-16 between 9 and 17, by arc length of the loop through the
+    photo's ``points (n,2)``, so that a turned face's near side takes longer steps than its far
+    side, as it does in a photo.
+    """
+    P = np.asarray(points, np.float64)
+    idx = np.asarray(loop, np.intp)
+    Q = P[idx]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(Q, axis=0), axis=1))])
+    k = np.arange(len(idx), dtype=np.float64)
+    a, c, b = np.interp(np.asarray(ends, np.float64), k, s)
+    want = np.concatenate([np.linspace(a, c, 9), np.linspace(c, b, 9)[1:]])
+    f = np.interp(want, s, k) if s[-1] > 0 else np.interp(want, [0.0, 1.0], [ends[0], ends[0]])
+    j = np.clip(np.floor(f).astype(np.intp), 0, len(idx) - 2)
+    t = f - j
+    W = np.zeros((17, P.shape[0]))
+    rows = np.arange(17)
+    np.add.at(W, (rows, idx[j]), 1.0 - t)
+    np.add.at(W, (rows, idx[j + 1]), t)
+    return W
 
 
 SCHEMES: dict[str, Scheme] = {
     "ibug68": Scheme("ibug68", 68, None, np.ones(68)),
     "facemesh468": Scheme("facemesh468", 468, _blend_matrix(FACEMESH_TO_IBUG68, 468),
-                          np.asarray(FACEMESH_IBUG68_RELIABILITY, np.float64)),
+                          np.asarray(FACEMESH_IBUG68_RELIABILITY, np.float64),
+                          (FACEMESH_JAW_LOOP, FACEMESH_JAW_ENDS)),
 }
 """Landmark schemes by name."""
 
@@ -310,16 +361,24 @@ def to_ibug68(points: np.ndarray, scheme: str) -> np.ndarray:
     P = np.asarray(points, np.float64)
     if P.shape != (s.n_points, 2):
         raise LandmarkError(f"{scheme}: expected ({s.n_points},2) points, got shape {P.shape}")
-    return P.copy() if s.to_ibug68 is None else s.to_ibug68 @ P
+    return P.copy() if s.to_ibug68 is None else s.blends(P) @ P
 
 
-def to_ibug68_confidence(confidence: np.ndarray, scheme: str) -> np.ndarray:
-    """``(68,) float64``: ibug-68 confidences of per-point ``confidence (n,)`` in ``scheme``."""
+def to_ibug68_confidence(confidence: np.ndarray, scheme: str,
+                         points: np.ndarray | None = None) -> np.ndarray:
+    """``(68,) float64``: ibug-68 confidences of per-point ``confidence (n,)`` in ``scheme`` (the
+    blends of the points', times the mapping's reliability); ``points (n,2)`` place the jaw's
+    blends where the scheme's depend on them (else those of a frontal mean face)."""
     s = _scheme(scheme)
     c = np.asarray(confidence, np.float64).reshape(-1)
     if c.shape != (s.n_points,):
         raise LandmarkError(f"{scheme}: expected {s.n_points} confidences, got {c.size}")
-    return c.copy() if s.to_ibug68 is None else np.clip((s.to_ibug68 @ c) * s.reliability, 0.0, 1.0)
+    if s.to_ibug68 is None:
+        return c.copy()
+    P = None if points is None else np.asarray(points, np.float64)
+    if P is not None and P.shape != (s.n_points, 2):
+        raise LandmarkError(f"{scheme}: expected ({s.n_points},2) points, got shape {P.shape}")
+    return np.clip((s.blends(P) @ c) * s.reliability, 0.0, 1.0)
 
 
 # ---- using a detector ------------------------------------------------------------------------
@@ -376,6 +435,8 @@ def detect_landmarks(
 
 __all__ = [
     "DETECTOR_MODEL_FILES",
+    "FACEMESH_JAW_ENDS",
+    "FACEMESH_JAW_LOOP",
     "FACEMESH_OVAL",
     "FACEMESH_TO_IBUG68",
     "SCHEMES",
@@ -387,6 +448,7 @@ __all__ = [
     "detect_landmarks",
     "detector_model_dir",
     "image_for_detection",
+    "jaw_blends",
     "to_ibug68",
     "to_ibug68_confidence",
 ]
