@@ -35,7 +35,7 @@ def mirror_permutation(V: np.ndarray, tol: float = 1e-4) -> np.ndarray:
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1:
-        print(__doc__.strip().splitlines()[2].strip(), file=sys.stderr)
+        print("usage: python benchmarks/derive_facemesh_mirror.py canonical_face_model.obj", file=sys.stderr)
         return 2
     try:
         with open(args[0], encoding="utf-8") as f:
