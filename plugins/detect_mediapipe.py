@@ -298,7 +298,12 @@ def _interpreter(path: str, threads: int) -> Any:
     Interpreter = _litert()
     p = Path(path)
     want = DETECTOR_MODEL_FILES[p.name]
-    if _sha256(p) != want:
+    try:
+        got = _sha256(p)
+    except OSError as exc:
+        raise ModelError(f"{path}: cannot read the model file ({exc.strerror}); "
+                         "run igl-face fetch-model detector") from None
+    if got != want:
         raise ModelError(f"{path}: SHA-256 mismatch (expected {want}); the model file is corrupted or "
                          "not the pinned one: run igl-face fetch-model detector")
     try:
@@ -409,12 +414,6 @@ class MediaPipe(Detector):
         self.threads = threads
         self.model_dir = model_dir
 
-    def __getstate__(self) -> dict[str, Any]:
-        """Pickled (to another process) without the loaded models, which that process loads anew."""
-        state = dict(self.__dict__)
-        state.pop("_models", None)
-        return state
-
     # -- availability and models --
     @classmethod
     def unavailable(cls) -> str | None:
@@ -429,18 +428,18 @@ class MediaPipe(Detector):
 
     def _model(self, file: str) -> _Model:
         # Looking the folder up costs a few file-system calls; a detection runs the models up to
-        # nine times, so a found model is kept while the folder setting and IGL_FACE_DATA stay.
-        key = (file, self.model_dir, os.environ.get("IGL_FACE_DATA"), int(self.threads))
-        models = self.__dict__.setdefault("_models", {})
-        if key in models:
-            return models[key]
-        folder = Path(self.model_dir) if self.model_dir else detector_model_dir()
-        if folder is None or not (folder / file).is_file():
-            where = os.fspath(folder / file) if folder else f"detector/{file}"
-            raise ModelError(f"{where}: the detector's model file is missing; "
-                             "run igl-face fetch-model detector (or set IGL_FACE_DATA)")
-        models[key] = _Model(folder / file, int(self.threads))
-        return models[key]
+        # nine times, so a found file is remembered while the folder setting and IGL_FACE_DATA
+        # stay (the interpreter itself is loaded once per process, ``_interpreter``).
+        key = (file, self.model_dir, os.environ.get("IGL_FACE_DATA"))
+        found = self.__dict__.setdefault("_found", {})
+        if key not in found:
+            folder = Path(self.model_dir) if self.model_dir else detector_model_dir()
+            if folder is None or not (folder / file).is_file():
+                where = os.fspath(folder / file) if folder else f"detector/{file}"
+                raise ModelError(f"{where}: the detector's model file is missing; "
+                                 "run igl-face fetch-model detector (or set IGL_FACE_DATA)")
+            found[key] = folder / file
+        return _Model(found[key], int(self.threads))
 
     # -- the two stages --
     def find_faces(self, rgb: np.ndarray, spec: dict) -> list[tuple[np.ndarray, np.ndarray, float]]:
