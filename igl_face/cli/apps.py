@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from igl_face.cli.detect import DEFAULT_DETECTOR, add_detector_option, photo_landmarks
+from igl_face.cli.detect import DEFAULT_DETECTOR, add_detector_option, add_loss_option
 from igl_face.cli.options import number
 from igl_face.cli.params import plugin_params
 from igl_face.errors import HandleError, IglFaceError, PluginError
@@ -54,6 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="without --source-landmarks: the K-th largest face of the source (default: largest)")
     p.add_argument("--target-face", type=int, default=None, metavar="K",
                    help="without --target-landmarks: the K-th largest face of the target (default: largest)")
+    add_loss_option(p)
     p.set_defaults(func=run_swap_mouth)
 
     e = sub.add_parser(
@@ -77,16 +78,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--preview", metavar="PATH", help="also write original, edited and handles side by side")
     e.add_argument("--model", default="sfm", help="morphable model name or .npz file (default: sfm)")
     add_detector_option(e)
+    add_loss_option(e)
     e.set_defaults(func=run_edit)
 
 
 def _load_inputs(image: str, landmarks: str | None, detector: str = DEFAULT_DETECTOR,
-                 face: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The photo and its landmarks: read from ``landmarks``, or detected when it is None."""
+                 face: int | None = None) -> tuple[np.ndarray, Any]:
+    """The photo and its ``PhotoLandmarks``: read from ``landmarks``, or detected when it is None."""
+    from igl_face.fitting.photo_landmarks import photo_landmarks
     from igl_face.image import read_image
 
     img = read_image(image)
-    return img, photo_landmarks(img, image, landmarks, detector, face)[0]
+    return img, photo_landmarks(img, image, landmarks, detector, face)
+
+
+def _fit(img: np.ndarray, pl: Any, model: Any, loss: str | None, what: str) -> Any:
+    """The fit of a photo's landmarks with their options (detected: confidence-weighted, robust)."""
+    from igl_face.apps.photo import fit_photo
+
+    return fit_photo(img, pl.landmarks, model, what, **pl.fit_options(loss))
+
+
+def _landmarks_note(pl: Any, path: str | None) -> str:
+    return f"detected ({pl.detector})" if pl.detected else display_path(path)
 
 
 def side_file(out: str | os.PathLike[str]) -> Path:
@@ -102,12 +116,16 @@ def run_swap_mouth(args: argparse.Namespace) -> int:
     inputs = [p for p in (args.source, args.source_landmarks, args.target, args.target_landmarks) if p]
     outs = [args.out, side_file(args.out)] + ([args.preview] if args.preview else [])
     check_outputs(outs, inputs, extensions={args.out: IMAGE_EXTENSIONS, args.preview: IMAGE_EXTENSIONS})
-    src, src_lm = _load_inputs(args.source, args.source_landmarks, args.detector, args.source_face)
-    tgt, tgt_lm = _load_inputs(args.target, args.target_landmarks, args.detector, args.target_face)
+    src, src_pl = _load_inputs(args.source, args.source_landmarks, args.detector, args.source_face)
+    tgt, tgt_pl = _load_inputs(args.target, args.target_landmarks, args.detector, args.target_face)
     model = load_model(args.model)
-    res = swap_mouth(src, src_lm, tgt, tgt_lm, model=model, carry_expression=not args.no_expression,
-                     blend=args.blend, margin=args.margin)
+    res = swap_mouth(src, src_pl.landmarks, tgt, tgt_pl.landmarks, carry_expression=not args.no_expression,
+                     blend=args.blend, margin=args.margin,
+                     source_fit=_fit(src, src_pl, model, args.loss, "source landmarks"),
+                     target_fit=_fit(tgt, tgt_pl, model, args.loss, "target landmarks"))
     info = {"source": display_path(args.source), "target": display_path(args.target),
+            "source_landmarks": _landmarks_note(src_pl, args.source_landmarks),
+            "target_landmarks": _landmarks_note(tgt_pl, args.target_landmarks),
             "output": display_path(args.out), **res.info}
     with StagedOutputs() as stage:  # the photo, its description and the preview: all or none
         write_image(stage.path_for(args.out), res.image)
@@ -166,7 +184,6 @@ def method_outputs(out: str, methods: list[str]) -> dict[str, Path]:
 
 def run_edit(args: argparse.Namespace) -> int:
     from igl_face.apps.edit import edit_photo
-    from igl_face.apps.photo import fit_photo
     from igl_face.fitting.model_io import load_model
     from igl_face.image import write_image
     from igl_face.registry import registry
@@ -181,12 +198,13 @@ def run_edit(args: argparse.Namespace) -> int:
     all_outs = [*outs.values(), *([args.preview] if args.preview else [])]
     check_outputs(all_outs, [p for p in (args.image, args.landmarks) if p],
                   extensions={os.fspath(o): IMAGE_EXTENSIONS for o in all_outs})
-    img, lm = _load_inputs(args.image, args.landmarks, args.detector, args.face)
+    img, pl = _load_inputs(args.image, args.landmarks, args.detector, args.face)
+    lm = pl.landmarks
     from igl_face.apps.edit import check_drags_in_photo
 
     check_drags_in_photo(drags, img)
     model = load_model(args.model)
-    fit = fit_photo(img, lm, model)
+    fit = _fit(img, pl, model, args.loss, "landmarks")
     results = {}
     with StagedOutputs() as stage:  # every edited photo and the preview, or none
         for m in methods:

@@ -7,7 +7,12 @@
     igl-face batch-report RESULTS --out DIR [--worst N]
 
 INPUT is a folder (every .pts/.ljson file under it, its photo beside it) or a CSV/Parquet
-manifest (columns id, landmarks, image -- or width, height -- and optionally subject). RESULTS
+manifest (columns id, landmarks, image -- or width, height -- and optionally subject). A photo
+without a landmark file (in a folder; in a manifest, a row with an image and no landmarks) has
+its landmarks detected on the worker (--detector; the largest face), weighted by the detector's
+confidences and fitted with the Huber loss as `igl-face fit` does; a photo without a face is a
+row with status no-face. With --ship-landmarks the workers read no photo: a folder with photos
+to detect is refused, and such manifest rows are read-errors. RESULTS
 is a Parquet dataset, one row per input (schema in the README); rerunning the same command
 after an interruption resumes it. Faces that cannot be read or fitted are rows with their
 status and message; the command fails (exit 2) only for a bad input, option or model.
@@ -37,6 +42,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ship-landmarks", action="store_true",
                    help="the driver reads the landmark files and image headers and sends the arrays "
                         "(for workers without shared storage)")
+    p.add_argument("--detector", default="mediapipe",
+                   help="landmark detector plugin for the photos without a landmark file (default: "
+                        "mediapipe; recorded in the run: a resume must use the same)")
     p.add_argument("--model", default="sfm", help="model name or .npz path (default: sfm)")
     p.add_argument("--camera", default="scaled-orthographic", help="camera stage")
     p.add_argument("--contour", default="model-contour", help="contour stage")
@@ -71,7 +79,7 @@ def run_fit_batch(args: argparse.Namespace) -> int:
         identity=args.identity, refine=None if args.refine == "none" else args.refine,
         max_iterations=args.max_iterations, tolerance=args.tolerance, noise=args.noise,
         group_by_subject=args.group_by == "subject",
-        meshes=None if args.meshes is None else os.path.abspath(args.meshes),
+        meshes=None if args.meshes is None else os.path.abspath(args.meshes), detector=args.detector,
     )
     s = run_batch(args.input, args.out, config=cfg, chunk=args.chunk, scheduler=args.scheduler,
                   workers=args.workers, ship_landmarks=args.ship_landmarks)

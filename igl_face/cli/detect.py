@@ -13,8 +13,9 @@ first), or all in one JSON file. An existing output file is never replaced witho
 photo's ``.pts`` beside it is most likely its hand-made annotation). A photo without a face prints
 ``igl-face: IMG: no face found`` and exits with status 1, writing nothing.
 
-Also here: ``photo_landmarks``, which the ``fit``, ``fit-multi``, ``edit`` and ``swap-mouth``
-commands use to detect the landmarks of a photo given without ``--landmarks``.
+Also here: the ``--detector``, ``--face`` and ``--loss`` options of the commands that detect the
+landmarks of a photo given without ``--landmarks`` (``fit``, ``fit-multi``, ``edit``, ``swap-mouth``;
+the landmarks and their fit options: ``igl_face.fitting.photo_landmarks``).
 """
 
 from __future__ import annotations
@@ -61,23 +62,11 @@ def add_detector_option(p: argparse.ArgumentParser, face: bool = True) -> None:
                        help="without --landmarks: the K-th largest detected face (0-based; default: largest)")
 
 
-def photo_landmarks(
-    image: np.ndarray, image_path: str, landmarks_path: str | None, detector: str, face: int | None
-) -> tuple[np.ndarray, np.ndarray | None, bool]:
-    """``(landmarks (68,2), weights (68,) or None, detected)`` of a photo: read from
-    ``landmarks_path``, or detected when it is None (``weights``: the detector's confidences)."""
-    from igl_face.fitting.landmarks import check_landmarks_in_image, load_landmarks
-    from igl_face.image import image_size
-    from igl_face.image.detection import detect_landmarks
-
-    if landmarks_path is not None:
-        if face is not None:
-            raise IglFaceError(f"--face applies to detected landmarks, but {landmarks_path} is given")
-        lm = load_landmarks(landmarks_path)
-        check_landmarks_in_image(lm, image_size(image), name=os.fspath(landmarks_path))
-        return lm, None, False
-    lm, conf, _ = detect_landmarks(image, detector=detector, face=face, name=os.fspath(image_path))
-    return lm, conf, True
+def add_loss_option(p: argparse.ArgumentParser) -> None:
+    """``--loss``: the landmark loss of the fit (default: Huber for detected landmarks)."""
+    p.add_argument("--loss", choices=("squared", "huber", "tukey"), default=None,
+                   help="landmark loss (default: huber for detected landmarks, weighted by the detector's "
+                   "confidences; squared for given ones)")
 
 
 def _check_output(path: Path, args: argparse.Namespace) -> None:

@@ -71,11 +71,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--landmarks", action=action, metavar="PTS",
                        help="its 68 ibug landmarks (.pts, .ljson, .json, .csv); without it they are detected"
                        + (" (give it for every photo or for none)" if multi else ""))
-        from igl_face.cli.detect import add_detector_option
+        from igl_face.cli.detect import add_detector_option, add_loss_option
 
         add_detector_option(p)
-        p.add_argument("--loss", choices=("squared", "huber", "tukey"), default=None,
-                       help="landmark loss (default: huber for detected landmarks, squared for given ones)")
+        add_loss_option(p)
         p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
         p.add_argument("--model", default="sfm", help="model name or .npz path (default: sfm)")
         for kind in STAGE_KINDS:
@@ -168,11 +167,11 @@ def run_fit_compare(args: argparse.Namespace) -> int:
     if lms and len(lms) != len(images):
         raise IglFaceError(f"{len(images)} photos but {len(lms)} --landmarks: give one per --image, or none "
                            "to detect them")
-    out, imgs, marks, _, _ = _prepare(args, images, lms or None)
+    out, imgs, marks = _prepare(args, images, lms or None)
     _outputs(out, ["fit-compare.md", "fit-compare.json", "overlays.png"], [*images, *lms])
     model = _load_model(args.model)
-    photos = [Photo(os.path.splitext(os.path.basename(p))[0], i, m) for p, i, m in zip(images, imgs, marks,
-                                                                                         strict=True)]
+    photos = [Photo(os.path.splitext(os.path.basename(p))[0], i, m.landmarks, m.fit_options(), m.detected)
+              for p, i, m in zip(images, imgs, marks, strict=True)]
     res = compare_stages(photos, vary, model=model, repeats=args.repeats)
     with StagedOutputs(out) as stage:  # the three report files, or none
         write_stage_report(stage.dir(), photos, res)
@@ -234,14 +233,10 @@ def _options(args: argparse.Namespace, model: object, images: list[str] | None =
     return {**stages, "max_iterations": args.max_iterations, "tolerance": args.tolerance, "noise": args.noise}
 
 
-def _loss(args: argparse.Namespace, detected: bool) -> str:
-    return args.loss if args.loss is not None else ("huber" if detected else "squared")
-
-
 def _prepare(args: argparse.Namespace, images: list[str],
-             landmarks: list[str] | None) -> tuple[Path, list, list, list, bool]:
-    """``(out, images, landmarks, weights, detected)``; landmarks detected when none are given."""
-    from igl_face.cli.detect import photo_landmarks
+             landmarks: list[str] | None) -> tuple[Path, list, list]:
+    """``(out, images, PhotoLandmarks per image)``; landmarks detected when none are given."""
+    from igl_face.fitting.photo_landmarks import photo_landmarks
     from igl_face.image import read_image
 
     if landmarks is not None and len(images) != len(landmarks):
@@ -257,7 +252,15 @@ def _prepare(args: argparse.Namespace, images: list[str],
     given = landmarks if landmarks is not None else [None] * len(images)
     got = [photo_landmarks(img, p, lp, args.detector, args.face)
            for p, img, lp in zip(images, imgs, given, strict=True)]
-    return out, imgs, [g[0] for g in got], [g[1] for g in got], landmarks is None
+    return out, imgs, got
+
+
+def _source(pl: object, landmarks_path: str | None) -> dict:
+    """fit.json's record of where a photo's landmarks came from."""
+    if not pl.detected:
+        return {"landmarks_path": _text_path(landmarks_path)}
+    return {"landmarks_path": None, "landmarks_detector": pl.detector,
+            "landmark_weights": pl.weights.tolist()}
 
 
 def _outputs(out: Path, names: list[str], inputs: list[str]) -> list[Path]:
@@ -284,17 +287,14 @@ def run_fit(args: argparse.Namespace) -> int:
     from igl_face.mesh import save_mesh
 
     given = None if args.landmarks is None else [args.landmarks]
-    out, (img,), (lm,), (w,), detected = _prepare(args, [args.image], given)
+    out, (img,), (pl,) = _prepare(args, [args.image], given)
     model = _load_model(args.model)
     _check_texture_args(args, model)
     opts = _options(args, model, [args.image])
     names = ["mesh.obj", "fit.json", "overlay.png", *(TEXTURE_FILES if args.texture else ())]
     mesh_p, json_p, over_p, *_ = _outputs(out, names, [args.image, *(given or [])])
-    r = fit(lm, image_size(img), model=model, weights=w, loss=_loss(args, detected), **opts)
-    d = {"image_path": _text_path(args.image),
-         "landmarks_path": None if detected else _text_path(args.landmarks),
-         **({"landmarks_detector": args.detector, "landmark_weights": w.tolist()} if detected else {}),
-         **r.to_dict()}
+    r = fit(pl.landmarks, image_size(img), model=model, **pl.fit_options(args.loss), **opts)
+    d = {"image_path": _text_path(args.image), **_source(pl, args.landmarks), **r.to_dict()}
     extra = ""
     with StagedOutputs(out) as stage:  # every file or none, moved into out at the end
         sd = stage.dir()
@@ -310,7 +310,7 @@ def run_fit(args: argparse.Namespace) -> int:
         else:
             save_mesh(r.mesh, sd / mesh_p.name)
         write_text(sd / json_p.name, json.dumps(d, indent=1))
-        write_image(sd / over_p.name, draw_fit(img, r, full=args.full, detected=detected))
+        write_image(sd / over_p.name, draw_fit(img, r, full=args.full, detected=pl.detected))
     state = "converged" if r.converged else "not converged"
     print(f"fit {display_path(args.image)}: {r.iterations} iterations ({state}), "
           f"rms residual {r.rms_residual_px:.2f} px, {1e3 * r.timings['total']:.1f} ms{extra} "
@@ -344,7 +344,7 @@ def run_multi(args: argparse.Namespace) -> int:
     from igl_face.fitting.api import fit_multi
     from igl_face.image import image_size
 
-    out, imgs, lms, ws, detected = _prepare(args, args.image, args.landmarks)
+    out, imgs, pls = _prepare(args, args.image, args.landmarks)
     n = len(imgs)
     model = _load_model(args.model)
     _check_texture_args(args, model)
@@ -354,16 +354,17 @@ def run_multi(args: argparse.Namespace) -> int:
     if args.texture:
         names += [*TEXTURE_FILES, *(f"texture_{k}.png" for k in range(n))]
     paths = _outputs(out, names, [*args.image, *(args.landmarks or [])])
-    r = fit_multi(lms, [image_size(i) for i in imgs], model=model, weights_list=ws,
-                  loss=_loss(args, detected), **opts)
+    from igl_face.fitting.photo_landmarks import joint_fit_options
+
+    r = fit_multi([p.landmarks for p in pls], [image_size(i) for i in imgs], model=model,
+                  **joint_fit_options(pls, args.loss), **opts)
     from igl_face.progress import progress
 
     d = r.to_dict()
     for k, v in enumerate(d["views"]):
         v["image_path"] = _text_path(args.image[k])
-        v["landmarks_path"] = None if detected else _text_path(args.landmarks[k])
-        if detected:
-            v["landmarks_detector"] = args.detector
+        v.update(_source(pls[k], None if args.landmarks is None else args.landmarks[k]))
+    detected = [p.detected for p in pls]
     extra = ""
     stage = StagedOutputs(out, owns=("mesh_*.obj", "overlay_*.png", "texture_*.png"))
     with stage:  # every file or none; an earlier run's files of more photos are removed
@@ -377,7 +378,7 @@ def run_multi(args: argparse.Namespace) -> int:
 
 
 def _write_multi(args: argparse.Namespace, r: object, d: dict, imgs: list, model: object, paths: list[Path],
-                 out: Path, detected: bool, progress: object) -> str:
+                 out: Path, detected: list[bool], progress: object) -> str:
     """Write fit-multi's files into the staging folder ``out``; the texture note for the summary."""
     from igl_face.image import write_image
     from igl_face.image.overlay import draw_fit
@@ -407,5 +408,5 @@ def _write_multi(args: argparse.Namespace, r: object, d: dict, imgs: list, model
     views = zip(imgs, r.views, strict=True)
     for k, (img, v) in enumerate(progress(views, total=n, desc="writing views", quiet=args.quiet)):
         save_mesh(v.mesh, paths[2 + k])
-        write_image(paths[2 + n + k], draw_fit(img, v, full=args.full, detected=detected))
+        write_image(paths[2 + n + k], draw_fit(img, v, full=args.full, detected=detected[k]))
     return extra

@@ -26,7 +26,7 @@ import itertools
 import statistics
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -39,11 +39,15 @@ STAGE_KINDS = ("camera", "contour", "expression", "identity", "refine")
 
 @dataclass(frozen=True)
 class Photo:
-    """One photo: a name, the image ``(h,w[,c])`` array and its ``(68,2)`` landmarks."""
+    """One photo: a name, the image ``(h,w[,c])`` array and its ``(68,2)`` landmarks, with the
+    ``weights``/``loss`` options of their fits (``PhotoLandmarks.fit_options``) and whether they
+    were ``detected`` (drawn so in the overlays)."""
 
     name: str
     image: np.ndarray
     landmarks: np.ndarray
+    fit_options: Mapping[str, Any] = field(default_factory=dict)
+    detected: bool = False
 
 
 def combinations(vary: Mapping[str, Sequence[str]]) -> list[dict[str, str]]:
@@ -141,11 +145,11 @@ def compare_stages(
         rows = []
         for ph in photos:
             size = image_size(ph.image)
-            fit(ph.landmarks, size, model=m, **stages)  # warm-up, not counted
+            fit(ph.landmarks, size, model=m, **ph.fit_options, **stages)  # warm-up, not counted
             times, r = [], None
             for _ in range(max(1, repeats)):
                 t0 = time.perf_counter()
-                r = fit(ph.landmarks, size, model=m, **stages)
+                r = fit(ph.landmarks, size, model=m, **ph.fit_options, **stages)
                 times.append(time.perf_counter() - t0)
             rows.append(
                 {"photo": ph.name, **measure_fit(r), "seconds": statistics.median(times), "result": r}
@@ -257,7 +261,7 @@ def draw_overlay_grid(path: Any, photos: Sequence[Photo], res: Mapping[str, Any]
     for i, ph in enumerate(photos):
         for j, c in enumerate(combos):
             row = res["fits"][c][i]
-            img = draw_fit(ph.image, row["result"])
+            img = draw_fit(ph.image, row["result"], detected=ph.detected)
             s = cell / max(img.shape[:2])
             img = cv2.resize(
                 img,
