@@ -111,6 +111,9 @@ def run_batch(input_path: str, out: str, *, config: JobConfig, chunk: int = 1000
         raise IglFaceError(f"--workers must be a positive integer, got {workers!r}")
     source = InputSource(input_path)
     model = _check_config(config)
+    from igl_face.batch.detect import check_chunk, check_input, ship_refusal
+
+    check_input(source, config.detector, ship_landmarks)
     _warm()
     # the results are made from the model: they carry its terms of use (the SFM's: non-commercial)
     run = {"input": source.fingerprint, "chunk": chunk, "config": asdict(config),
@@ -153,8 +156,11 @@ def run_batch(input_path: str, out: str, *, config: JobConfig, chunk: int = 1000
             task = ChunkTask(idx, rows, config)
             if ship_landmarks:  # the workers then read no file at all
                 task.landmarks, task.errors = read_landmarks(rows["landmarks"])
+                ship_refusal(rows, task.errors)  # photos without landmarks: not read
                 sizes = image_sizes(rows, task.errors)
                 rows["width"], rows["height"] = sizes[:, 0].tolist(), sizes[:, 1].tolist()
+            else:
+                check_chunk(rows, config.detector)
             fut = client.submit(fit_chunk, task, key=f"igl-face-chunk-{idx:06d}-{os.getpid()}-{t0}",
                                 pure=False)
             inflight[fut] = idx

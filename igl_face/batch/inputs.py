@@ -2,7 +2,10 @@
 
 A *folder*: every ``.pts``/``.ljson`` file under it (sorted, hidden entries skipped), each with its
 photo beside it (same name, an image extension) for the image size; the id is the landmark
-file's path relative to the folder, without the extension, and the subject its folder.
+file's path relative to the folder, without the extension, and the subject its folder. Every photo
+without a landmark file of its name beside it is a row too, with no landmark file: the worker
+detects its landmarks (``igl_face.batch.detect``); its id is its path without the extension (with
+it, when photos of one name have several extensions).
 
 A *manifest*: one row per face with columns ``id, landmarks, image`` or ``id, landmarks, width,
 height`` (``image`` may be given too), and optionally ``subject``. Relative paths are relative to
@@ -31,6 +34,11 @@ Rows = dict[str, list[Any]]
 """A chunk of input rows, column-wise: ``COLUMNS`` -> one value per row (None where not given)."""
 
 
+def needs_detection(rows: Rows) -> list[bool]:
+    """Per row: it has a photo but no landmark file, so its landmarks are to be detected."""
+    return [lm is None and img is not None for lm, img in zip(rows["landmarks"], rows["image"], strict=True)]
+
+
 class InputSource:
     """A batch input (folder, CSV or Parquet manifest), validated when opened.
 
@@ -49,10 +57,12 @@ class InputSource:
         self.root = p.resolve() if p.is_dir() else p.resolve().parent
         if p.is_dir():
             self.kind = "folder"
-            self._files = _landmark_files(p)
+            self._files = _folder_entries(p)
             self.total: int | None = len(self._files)
+            self.detect = sum(1 for _, lm, _ in self._files if lm is None)
             self.fingerprint = {"kind": "folder", "path": os.fspath(p.resolve()), "files": self.total}
             return
+        self.detect = None  # not known before reading: manifest rows without landmarks are detected
         ext = p.suffix.lower()
         if ext in (".csv", ".txt", ".tsv"):
             self.kind = "csv"
@@ -138,11 +148,11 @@ class InputSource:
         step = 65536
         for lo in range(0, len(self._files), step):
             rows: Rows = {c: [] for c in COLUMNS}
-            for f in self._files[lo : lo + step]:
-                rel = f.relative_to(self.root)
-                rows["id"].append(rel.with_suffix("").as_posix())
-                rows["landmarks"].append(os.fspath(f))
-                rows["image"].append(_image_beside(f))
+            for rid, lm, img in self._files[lo : lo + step]:
+                rel = Path(rid)
+                rows["id"].append(rid)
+                rows["landmarks"].append(None if lm is None else os.fspath(lm))
+                rows["image"].append(None if img is None else os.fspath(img))
                 rows["width"].append(None)
                 rows["height"].append(None)
                 rows["subject"].append(rel.parent.as_posix())
@@ -187,20 +197,36 @@ def _reason(exc: BaseException) -> str:
     return text[0] if text else type(exc).__name__
 
 
-def _landmark_files(root: Path) -> list[Path]:
+def _folder_entries(root: Path) -> list[tuple[str, Path | None, Path | None]]:
+    """``(id, landmark file or None, photo or None)`` for every landmark file under ``root``
+    (with its photo beside it, if any) and every photo without a landmark file of its name, in
+    sorted order (hidden entries skipped)."""
     out = []
     for d, dirs, files in os.walk(root):
         dirs[:] = sorted(x for x in dirs if not x.startswith("."))
-        for f in sorted(files):
-            if not f.startswith(".") and os.path.splitext(f)[1].lower() in LANDMARK_EXTENSIONS:
-                out.append(Path(d) / f)
+        names = [f for f in files if not f.startswith(".")]
+        present = set(names)
+        split = [os.path.splitext(f) for f in names]
+        stems_lm = {stem for stem, ext in split if ext.lower() in LANDMARK_EXTENSIONS}
+        photos: dict[str, list[str]] = {}
+        for f in names:
+            stem, ext = os.path.splitext(f)
+            if ext.lower() in IMAGE_EXTENSIONS and stem not in stems_lm:
+                photos.setdefault(stem, []).append(f)
+        rel_dir = Path(d).relative_to(root)
+        for f in sorted(names):
+            stem, ext = os.path.splitext(f)
+            if ext.lower() in LANDMARK_EXTENSIONS:
+                out.append(((rel_dir / stem).as_posix(), Path(d) / f, _image_beside(Path(d), stem, present)))
+            elif stem in photos:
+                rid = (rel_dir / (stem if len(photos[stem]) == 1 else f)).as_posix()
+                out.append((rid, None, Path(d) / f))
     return out
 
 
-def _image_beside(landmarks: Path) -> str | None:
+def _image_beside(folder: Path, stem: str, present: set[str]) -> Path | None:
     for ext in IMAGE_EXTENSIONS:
         for e in (ext, ext.upper()):
-            p = landmarks.with_suffix(e)
-            if p.exists():
-                return os.fspath(p)
+            if stem + e in present:
+                return folder / (stem + e)
     return None

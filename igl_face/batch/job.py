@@ -38,6 +38,7 @@ class JobConfig:
     noise: float | None = None
     group_by_subject: bool = False
     meshes: str | None = None
+    detector: str = "mediapipe"
 
     def fit_options(self) -> dict[str, Any]:
         return {"camera": self.camera, "contour": self.contour, "expression": self.expression,
@@ -148,38 +149,47 @@ def fit_chunk(task: ChunkTask) -> Any:
     cfg = task.config
     model = load_model(cfg.model)
     rows = task.rows
+    from igl_face.batch.detect import NO_FACE, Detections, detect_rows, fit_detected
+
     if task.landmarks is None:
         L, err = read_landmarks(rows["landmarks"])
+        found = detect_rows(rows, cfg.detector, L, err)  # photos without landmark files
     else:
         L, err = task.landmarks, list(task.errors)
+        found = Detections.none(len(rows["id"]))
     S = image_sizes(rows, err)
     read = np.array([e is None for e in err], bool)
     if cfg.group_by_subject:
-        res = _fit_subjects(model, cfg, L, S, rows, read)
+        res = _fit_subjects(model, cfg, L, S, rows, read, found)
     else:
         from igl_face.fitting.batch_fit import fit_batch
 
-        res = fit_batch(L, S, model=model, names=[str(i) for i in rows["id"]], **cfg.fit_options())
+        det = found.detected
+        Lb = np.where(det[:, None, None], np.nan, L) if det.any() else L  # fitted alone, below
+        res = fit_batch(Lb, S, model=model, names=[str(i) for i in rows["id"]], **cfg.fit_options())
+        res = fit_detected(res, model, cfg, S, rows, found)
     status = np.where(read, res.status, "read-error").astype(object)
+    status[found.no_face] = NO_FACE
     message = np.where(read, res.message, np.array([e or "" for e in err], object)).astype(object)
     mesh_files = _write_meshes(cfg, res, rows, status) if cfg.meshes else None
     seconds = (time.perf_counter() - t0) / max(len(rows["id"]), 1)
-    return result_table(res, rows, status, message, cfg, seconds, mesh_files, chunk=task.index)
+    return result_table(res, rows, status, message, cfg, seconds, mesh_files, chunk=task.index,
+                        detections=found)
 
 
 def _fit_subjects(model: Any, cfg: JobConfig, L: np.ndarray, S: np.ndarray, rows: Rows,
-                  read: np.ndarray) -> Any:
-    """``fit_multi`` per subject (each one's valid photos together), as a ``BatchFitResult``."""
+                  read: np.ndarray, found: Any) -> Any:
+    """``fit_multi`` per subject (each one's valid photos together), as a ``BatchFitResult``;
+    detected landmarks weighted by their confidences, with a robust loss (``joint_fit_options``)."""
     from igl_face.fitting.api import fit_multi, initial_state
     from igl_face.fitting.batch_fit import fit_batch
+    from igl_face.fitting.photo_landmarks import PhotoLandmarks, joint_fit_options
 
     # validate every photo and keep the layout of fit_batch's arrays: fit_batch with one
     # iteration gives the statuses of invalid faces; the joint fits then replace the rest
     base = fit_batch(L, S, model=model, names=[str(i) for i in rows["id"]],
                      **{**cfg.fit_options(), "max_iterations": 1})
-    arrays = {k: np.array(v, copy=True) for k, v in base.__dict__.items() if isinstance(v, np.ndarray)}
-    arrays["status"] = arrays["status"].astype(object)  # messages of any length
-    arrays["message"] = arrays["message"].astype(object)
+    arrays = _result_arrays(base)
     subjects: dict[str, list[int]] = {}
     for i, s in enumerate(rows["subject"]):
         subjects.setdefault(str(s), []).append(i)
@@ -196,7 +206,9 @@ def _fit_subjects(model: Any, cfg: JobConfig, L: np.ndarray, S: np.ndarray, rows
         if not good:
             continue
         try:
-            m = fit_multi([L[i] for i in good], [tuple(S[i]) for i in good], model=model, **cfg.fit_options())
+            views = [found.views[i] or PhotoLandmarks(L[i]) for i in good]
+            m = fit_multi([v.landmarks for v in views], [tuple(S[i]) for i in good], model=model,
+                          **joint_fit_options(views), **cfg.fit_options())
         except IglFaceError as exc:
             for i in good:
                 arrays["status"][i], arrays["message"][i] = "failed", str(exc)
@@ -206,9 +218,24 @@ def _fit_subjects(model: Any, cfg: JobConfig, L: np.ndarray, S: np.ndarray, rows
     return type(base)(**{**base.__dict__, **arrays})
 
 
+def _result_arrays(res: Any) -> dict[str, np.ndarray]:
+    """Writable copies of a ``BatchFitResult``'s arrays, for ``_store`` (messages of any length)."""
+    arrays = {k: np.array(v, copy=True) for k, v in res.__dict__.items() if isinstance(v, np.ndarray)}
+    arrays["status"] = arrays["status"].astype(object)
+    arrays["message"] = arrays["message"].astype(object)
+    return arrays
+
+
 def _store(arrays: dict[str, np.ndarray], i: int, r: Any) -> None:
-    """Put ``FitResult`` ``r`` into row ``i`` of ``BatchFitResult`` arrays."""
+    """Put ``FitResult`` ``r`` into row ``i`` of ``BatchFitResult`` arrays (its landmarks, and its
+    camera model where it is not a ``Camera``: ``cameras``)."""
+    from igl_face.fitting.camera import Camera
+
     cam = r.camera
+    if "cameras" in arrays or not isinstance(cam, Camera):
+        cams = arrays.setdefault("cameras", np.full(len(arrays["status"]), None, object))
+        cams[i] = None if isinstance(cam, Camera) else cam
+    arrays["landmarks"][i] = r.landmarks
     arrays["identity"][i], arrays["expression"][i] = r.identity, r.expression
     arrays["scale"][i] = cam.depth_scale
     arrays["rotation"][i] = getattr(cam, "rotation", np.full((3, 3), np.nan))

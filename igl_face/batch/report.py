@@ -4,7 +4,7 @@
 counts by status, residual percentiles), ``residuals.png`` (histogram of the rms landmark
 residual of the fitted faces), ``worst.csv`` (the worst fits and every face that was not fitted,
 with their files and messages) and ``overlays/`` (the worst fits drawn on their photos, where the
-photos exist: input landmarks green, fitted projections red, the projected mesh blue).
+photos exist, drawn as ``igl-face fit`` draws them: detected landmarks marked as detected).
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def batch_report(results: str | os.PathLike[str], out: str | os.PathLike[str], *
     listed = list(order) + [i for i in bad if i not in set(order)]
     _worst_csv(outp / "worst.csv", d, listed)
     _histogram(outp / "residuals.png", rms[fitted])
-    n_over = _overlays(results, outp / "overlays", d, order)
+    n_over = _overlays(results, outp / "overlays", d, order[fitted[order]])
     summary["overlays"] = n_over
     write_text(outp / "summary.json", json.dumps(summary, indent=1))
     lines = [f"# Batch report: {os.fspath(results)}", "", f"{summary['rows']} faces", "",
@@ -100,6 +100,7 @@ def _overlays(results: str | os.PathLike[str], folder: Path, d: dict, idx: np.nd
     have = [i for i in idx if d["image_file"][i] and Path(d["image_file"][i]).is_file()]
     if not have:
         return 0
+    from igl_face.batch.schema import camera_from_struct
     from igl_face.fitting.result import FitResult
     from igl_face.image import read_image, write_image
     from igl_face.image.overlay import draw_fit
@@ -111,8 +112,8 @@ def _overlays(results: str | os.PathLike[str], folder: Path, d: dict, idx: np.nd
     n = 0
     for rank, i in enumerate(have):
         cols = ("model_source", "identity", "expression", "landmarks", "projected", cam_col, "iterations",
-                "converged", "width", "height")
-        row = {c: full[c][int(i)].as_py() for c in cols}
+                "converged", "width", "height", "landmarks_detected")
+        row = {c: full[c][int(i)].as_py() if c in full.column_names else None for c in cols}
         try:
             img = read_image(d["image_file"][i])
             name = row["model_source"]
@@ -120,26 +121,18 @@ def _overlays(results: str | os.PathLike[str], folder: Path, d: dict, idx: np.nd
                 from igl_face.fitting.model_io import load_model
 
                 models[name] = load_model(name)
+            lm = np.array(row["landmarks"], np.float64).reshape(68, 2)
+            proj = np.array(row["projected"], np.float64).reshape(68, 2)
             result = FitResult(
                 model=models[name], identity=np.array(row["identity"], np.float64),
-                expression=np.array(row["expression"], np.float64), camera=_camera(row[cam_col]),
-                landmarks=np.array(row["landmarks"], np.float64).reshape(68, 2),
-                correspondences=np.full(68, -1),
-                projected=np.array(row["projected"], np.float64).reshape(68, 2),
-                residuals=np.full(68, np.nan), iterations=row["iterations"], converged=row["converged"],
-                history=(), image_size=(row["width"], row["height"]))
+                expression=np.array(row["expression"], np.float64), camera=camera_from_struct(row[cam_col]),
+                landmarks=lm, correspondences=np.full(68, -1), projected=proj,
+                residuals=np.linalg.norm(proj - lm, axis=1), iterations=row["iterations"],
+                converged=row["converged"], history=(), image_size=(row["width"], row["height"]))
             safe = re.sub(r"[^A-Za-z0-9._-]+", "_", str(d["id"][i]))[:80]
-            write_image(folder / f"{rank:03d}_{safe}.png", draw_fit(img, result))
+            write_image(folder / f"{rank:03d}_{safe}.png",
+                        draw_fit(img, result, detected=bool(row["landmarks_detected"])))
             n += 1
         except IglFaceError:
             continue  # an unreadable photo or model: the face stays listed in worst.csv
     return n
-
-
-def _camera(c: dict) -> Any:
-    from igl_face.fitting.batch_algebra import rotation_from_quaternion
-    from igl_face.fitting.camera import Camera
-
-    R = rotation_from_quaternion(np.array(c["quaternion"], np.float64)[None])[0]
-    A = None if c.get("matrix") is None else np.array(c["matrix"], np.float64).reshape(2, 3)
-    return Camera(c["scale"], R, c["translation"], affine=A)

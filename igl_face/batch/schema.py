@@ -4,12 +4,13 @@
 column                 Arrow type                                  meaning
 =====================  ==========================================  =========================================
 id                     string                                      the input's id (manifest) or relative path
-landmarks_file         string                                      the landmark file
+landmarks_file         string (null)                               the landmark file (null: detected)
 image_file             string (null)                               the photo (null: width/height given)
+landmarks_detected     bool                                        the landmarks were detected in the photo
 subject                string (null)                               the subject (manifest column or folder)
 width, height          int32                                       image size in pixels (0 when unknown)
 status                 string                                      ok, not-converged, invalid, failed,
-                                                                   read-error
+                                                                   read-error, no-face
 message                string                                      why, for every status but ok
 model                  string                                      the model's name
 model_source           string                                      the model as given: a loader name or a
@@ -26,6 +27,8 @@ seconds                float32                                     the chunk's t
                                                                    writing) per face
 landmarks              fixed_size_list<float32>[136] (null)        input landmarks x0, y0, x1, ... (NaN:
                                                                    missing)
+landmark_weights       fixed_size_list<float32>[68] (null)         detected: the detector's confidences,
+                                                                   the fit's weights (null: given)
 projected              fixed_size_list<float32>[136] (null)        the fitted model's landmark projections
 mesh_file              string (null)                               with ``--meshes``: the face's PLY mesh
 chunk                  int32                                       the chunk the row was fitted in
@@ -37,6 +40,13 @@ has ``quaternion`` (fixed_size_list<float64>[4], w x y z, w >= 0: the model-to-c
 pixels) and ``yaw``, ``pitch``, ``roll`` (float64 degrees); a point ``p`` projects to
 ``scale * diag(1,-1) @ (R @ p)[:2] + translation``. ``camera_affine`` adds ``matrix``
 (fixed_size_list<float64>[6], the 2x3 matrix row by row; ``x = matrix @ p + translation``).
+``camera_perspective`` adds the pinhole camera (``igl_face.fitting.perspective.PerspectiveCamera``):
+``offset`` (fixed_size_list<float64>[3], ``(tx, ty, tz)`` model units), ``focal_px`` (float64),
+``principal_point`` (fixed_size_list<float64>[2] pixels) and ``focal_estimated`` (bool: under
+its prior, not given); ``q = R @ p``, ``D = tz - q_z``, ``x = cx + f (q_x + tx) / D``,
+``y = cy - f (q_y + ty) / D``; ``scale`` and ``translation`` there are its scaled orthographic
+view at the model origin (``f / tz``, the origin's image). ``camera_from_struct`` reads any of
+them back into the camera model.
 """
 
 from __future__ import annotations
@@ -73,9 +83,58 @@ def camera_column_name(camera_plugin: str) -> str:
     return "camera_" + camera_plugin.replace("-", "_")
 
 
+def _is_perspective(res: Any) -> bool:
+    from igl_face.fitting.perspective import PerspectiveCamera
+
+    stage = res.stages.get("camera")
+    if stage is not None:
+        return "perspective" in getattr(stage, "capabilities", ())
+    return res.cameras is not None and any(isinstance(c, PerspectiveCamera) for c in res.cameras)
+
+
+def _perspective_fields(res: Any, ok: np.ndarray) -> list[tuple[str, Any]]:
+    """The pinhole camera's own fields (none for other cameras)."""
+    import pyarrow as pa
+
+    from igl_face.fitting.perspective import PerspectiveCamera
+
+    if not _is_perspective(res):
+        return []
+    n = len(ok)
+    offset, principal = np.zeros((n, 3)), np.zeros((n, 2))
+    focal, estimated = np.full(n, np.nan), np.zeros(n, bool)
+    have = ok.copy()
+    for i in np.flatnonzero(ok):
+        c = None if res.cameras is None else res.cameras[i]
+        if not isinstance(c, PerspectiveCamera):
+            have[i] = False
+            continue
+        offset[i], principal[i], focal[i] = c.offset, c.principal, c.focal
+        estimated[i] = c.focal_prior is not None
+    return [("offset", _fsl(offset, 3, have, np.float64)), ("focal_px", pa.array(focal, mask=~have)),
+            ("principal_point", _fsl(principal, 2, have, np.float64)),
+            ("focal_estimated", pa.array(estimated, mask=~have))]
+
+
+def camera_from_struct(c: dict[str, Any]) -> Any:
+    """The camera model of a row's ``camera_<plugin>`` struct (as ``to_pylist`` gives it): a
+    ``PerspectiveCamera`` where it has ``focal_px``, else a ``Camera`` (affine with ``matrix``)."""
+    from igl_face.fitting.batch_algebra import rotation_from_quaternion
+    from igl_face.fitting.camera import Camera
+
+    R = rotation_from_quaternion(np.array(c["quaternion"], np.float64)[None])[0]
+    if c.get("focal_px") is not None:
+        from igl_face.fitting.perspective import PerspectiveCamera
+
+        return PerspectiveCamera(R, c["offset"], c["focal_px"], c["principal_point"])
+    A = None if c.get("matrix") is None else np.array(c["matrix"], np.float64).reshape(2, 3)
+    return Camera(c["scale"], R, c["translation"], affine=A)
+
+
 def result_table(res: Any, rows: Rows, status: np.ndarray, message: np.ndarray, cfg: Any, seconds: float,
-                 mesh_files: list[str | None] | None, chunk: int = -1) -> Any:
-    """One chunk's rows as a ``pyarrow.Table``: ``res`` a ``BatchFitResult`` over the rows."""
+                 mesh_files: list[str | None] | None, chunk: int = -1, detections: Any = None) -> Any:
+    """One chunk's rows as a ``pyarrow.Table``: ``res`` a ``BatchFitResult`` over the rows;
+    ``detections`` (``igl_face.batch.detect.Detections``) says which rows' landmarks were detected."""
     import pyarrow as pa
 
     n = len(rows["id"])
@@ -91,6 +150,7 @@ def result_table(res: Any, rows: Rows, status: np.ndarray, message: np.ndarray, 
     cam_name = res.stages["camera"].name if res.stages.get("camera") is not None else cfg.camera
     if res.affine is not None:
         cam_fields.append(("matrix", _fsl(np.nan_to_num(res.affine).reshape(n, 6), 6, ok, np.float64)))
+    cam_fields += _perspective_fields(res, ok)
     camera = pa.StructArray.from_arrays([v for _, v in cam_fields], names=[k for k, _ in cam_fields],
                                         mask=pa.array(~ok))
     stages = stages_json(res, cfg)
@@ -99,6 +159,7 @@ def result_table(res: Any, rows: Rows, status: np.ndarray, message: np.ndarray, 
         "id": pa.array([str(v) for v in rows["id"]], pa.string()),
         "landmarks_file": pa.array(rows["landmarks"], pa.string()),
         "image_file": pa.array(rows["image"], pa.string()),
+        "landmarks_detected": pa.array(np.zeros(n, bool) if detections is None else detections.detected),
         "subject": pa.array([None if s is None else str(s) for s in rows["subject"]], pa.string()),
         "width": pa.array(res.image_sizes[:, 0].astype(np.int32)),
         "height": pa.array(res.image_sizes[:, 1].astype(np.int32)),
@@ -116,6 +177,9 @@ def result_table(res: Any, rows: Rows, status: np.ndarray, message: np.ndarray, 
         "seconds": pa.array(np.full(n, seconds, np.float32)),
         "landmarks": _fsl(res.landmarks.reshape(n, 136), 136, np.isfinite(res.landmarks).any(axis=(1, 2)),
                           np.float32),
+        "landmark_weights": _fsl(np.full((n, 68), np.nan) if detections is None else detections.weights, 68,
+                                 np.zeros(n, bool) if detections is None else detections.detected,
+                                 np.float32),
         "projected": _fsl(res.projected.reshape(n, 136), 136, ok, np.float32),
         "mesh_file": pa.array(mesh_files if mesh_files is not None else [None] * n, pa.string()),
         "chunk": pa.array(np.full(n, chunk, np.int32)),
