@@ -295,3 +295,9 @@ def test_perspective_rows_read_back_to_fits_camera(tmp_path):
             np.testing.assert_allclose(c.offset, want.offset, rtol=1e-5, atol=1e-3)
             np.testing.assert_allclose(c.project(P), want.project(P), atol=1e-3)
             assert r["camera_perspective"]["scale"] == pytest.approx(want.scale, rel=1e-5)
+    # the README's table documents every column and camera field
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8")
+    table = read_results(tmp_path / "res0")
+    fields = [f.name for f in table.schema.field("camera_perspective").type]
+    missing = [c for c in [*table.column_names, *fields] if f"`{c}`" not in readme]
+    assert not missing, f"README's Parquet schema lacks {missing}"

@@ -6,6 +6,7 @@ manifest, in chunks, each chunk one Dask task that runs the vectorised ``igl_fac
 - ``inputs``: the input (folder, CSV or Parquet manifest) read in chunks, never whole
 - ``headers``: image sizes from PNG/JPEG/PPM/BMP headers, without decoding the photo
 - ``job``: one chunk on a worker: read, fit (``fit_batch``, or ``fit_multi`` per subject), meshes
+- ``detect``: on the worker, the landmarks of photos without landmark files (detector plugin)
 - ``schema``: the result table's columns (one row per input)
 - ``output``: the results folder: Parquet parts written atomically, the run manifest, resume
 - ``engine``: the driver: a local cluster or ``--scheduler``, bounded tasks in flight, progress

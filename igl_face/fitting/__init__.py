@@ -7,6 +7,7 @@
 - ``result``: ``FitResult``, ``MultiFitResult``; ``driver``: ``Fitter`` (orders the stages, stops)
 - ``model``: ``MorphableModel``, ``ModelInstance``, ``ModelLoader``; ``model_io``: load, cache, fetch
 - ``camera``: the fitted camera and its estimation primitives; ``landmarks``: ibug-68, readers
+- ``photo_landmarks``: a photo's landmarks, given or detected, and the fit options they call for
 - ``state``: ``FitState``, ``FitCache``; ``stages``: the stage base classes (one per kind)
 - ``outline``: the model vertices that can lie on the projected outline
 - ``solvers``: the bounded least-squares (active set) and small SPD solves
