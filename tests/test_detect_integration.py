@@ -236,6 +236,21 @@ def test_fit_batch_ship_landmarks_and_manifest_rows_to_detect(photo_folder, tmp_
     assert "--ship-landmarks" in rows["found"]["message"]
 
 
+def test_fit_batch_without_the_detector_runtime_is_one_line(tmp_path, capsys, monkeypatch):
+    """Photos to detect but no runtime: refused before any work, naming what to install; a folder
+    of landmark files alone does not need the detector."""
+    d = tmp_path / "in"
+    d.mkdir()
+    cv2.imwrite(str(d / "a.png"), np.full((64, 80, 3), 90, np.uint8))
+    cls = registry.get("detector", "mediapipe")
+    monkeypatch.setattr(cls, "unavailable", classmethod(lambda c: "the LiteRT runtime is missing: "
+                                                        'pip install "igl-face[detect]"'))
+    assert _run("fit-batch", d, "--out", tmp_path / "res", "--workers", 1) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "igl-face[detect]" in err and "--detector mediapipe" in err
+    assert not (tmp_path / "res").exists()
+
+
 def test_detector_made_once_per_worker_process(photo_folder):
     """Chunks on one worker process share the detector and its models (loaded once)."""
     from igl_face_plugins import detect_mediapipe as mp

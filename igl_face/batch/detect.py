@@ -12,7 +12,6 @@ fit, so vectorising those fits would gain little.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -102,9 +101,8 @@ def check_input(source: Any, detector: str, ship_landmarks: bool) -> None:
     check_detector(detector)
 
 
-@functools.lru_cache(maxsize=8)
 def check_detector(name: str) -> None:
-    """Refuse a detector that cannot run here (its runtime or models missing); checked once."""
+    """Refuse a detector that cannot run here (its runtime or models missing)."""
     from igl_face.registry import registry
 
     why = registry.get("detector", name).unavailable()
