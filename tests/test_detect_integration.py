@@ -189,6 +189,23 @@ def test_fit_batch_detects_photos_without_landmark_files(photo_folder, tmp_path)
         assert again[k]["identity"] == r["identity"]
 
 
+def test_fit_batch_by_subject_weights_the_detected_photos(photo_folder, tmp_path):
+    """A subject of a given and a detected photo: one joint fit, the detected one weighted by its
+    confidences, with the Huber loss (as fit-multi fits them)."""
+    out = tmp_path / "res"
+    assert _run("fit-batch", photo_folder, "--out", out, "--group-by", "subject", "--workers", 1) == 0
+    rows = _rows(out, 5)
+    ann = load_landmarks(photo_folder / "image_0010.pts")
+    a = read_image(photo_folder / "image_0010.png")
+    b = read_image(photo_folder / "einstein.jpg")
+    lm, conf, _ = detect_landmarks(b)
+    want = ig.fit_multi([ann, lm], [image_size(a), image_size(b)], weights_list=[None, conf], loss="huber")
+    for rid in ("image_0010", "einstein"):
+        assert rows[rid]["status"] in ("ok", "not-converged") and rows[rid]["subject"] == "."
+        np.testing.assert_allclose(rows[rid]["identity"], want.identity, rtol=1e-4, atol=1e-4)
+    assert rows["einstein"]["landmarks_detected"] and rows["flat"]["status"] == "no-face"
+
+
 class _OtherDetector(Detector):
     name = "other-test-detector"
 
