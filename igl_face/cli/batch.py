@@ -3,7 +3,7 @@
 ::
 
     igl-face fit-batch INPUT --out RESULTS [--chunk N] [--scheduler ADDRESS] [--workers N]
-                       [--meshes DIR] [--group-by subject] [--ship-landmarks]
+                       [--meshes DIR] [--group-by subject] [--ship-landmarks] [--detector NAME]
     igl-face batch-report RESULTS --out DIR [--worst N]
 
 INPUT is a folder (every .pts/.ljson file under it, its photo beside it) or a CSV/Parquet
@@ -12,8 +12,8 @@ without a landmark file (in a folder; in a manifest, a row with an image and no 
 its landmarks detected on the worker (--detector; the largest face), weighted by the detector's
 confidences and fitted with the Huber loss as `igl-face fit` does; a photo without a face is a
 row with status no-face. With --ship-landmarks the workers read no photo: a folder with photos
-to detect is refused, and such manifest rows are read-errors. RESULTS
-is a Parquet dataset, one row per input (schema in the README); rerunning the same command
+to detect is refused, and such manifest rows are read-errors.
+RESULTS is a Parquet dataset, one row per input (schema in the README); rerunning the same command
 after an interruption resumes it. Faces that cannot be read or fitted are rows with their
 status and message; the command fails (exit 2) only for a bad input, option or model.
 By default a local Dask cluster with one single-threaded worker per core runs the chunks;
