@@ -53,7 +53,8 @@ class InputSource:
         p = Path(path)
         self.path = os.fspath(path)
         if not p.exists():
-            raise IglFaceError(f"{self.path}: input not found (a folder of landmark files or a manifest)")
+            raise IglFaceError(f"{self.path}: input not found (a folder of landmark files and photos, "
+                               "or a manifest)")
         self.root = p.resolve() if p.is_dir() else p.resolve().parent
         if p.is_dir():
             self.kind = "folder"

@@ -29,7 +29,8 @@ import argparse
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fit-batch", help="fit every face of a folder or manifest (Dask, Parquet out)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("input", metavar="INPUT", help="folder of landmark files, or a .csv/.parquet manifest")
+    p.add_argument("input", metavar="INPUT",
+                   help="folder of landmark files and/or photos, or a .csv/.parquet manifest")
     p.add_argument("--out", required=True, metavar="RESULTS", help="results folder (Parquet dataset)")
     p.add_argument("--chunk", type=int, default=1000, metavar="N", help="faces per task (default 1000)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
