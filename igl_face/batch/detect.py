@@ -139,6 +139,7 @@ def fit_detected(res: Any, model: Any, cfg: Any, S: np.ndarray, rows: Rows, foun
     arrays = _result_arrays(res)
     for i in idx:
         v = found.views[i]
+        arrays["landmarks"][i] = v.landmarks  # kept in the row even if its fit fails
         try:
             r = fit(v.landmarks, tuple(int(s) for s in S[i]), model=model, **v.fit_options(),
                     **cfg.fit_options())
