@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from igl_face.batch.inputs import Rows, needs_detection
-from igl_face.errors import IglFaceError
+from igl_face.errors import IglFaceError, ImageError
 from igl_face.fitting.photo_landmarks import PhotoLandmarks
 
 NO_FACE = "no-face"
@@ -56,7 +56,7 @@ def detect_rows(rows: Rows, detector: str, L: np.ndarray, err: list[str | None])
     """Detect the landmarks of the rows with a photo and no landmark file into ``L (n,68,2)``
     (in place), clearing their ``err`` entries or setting them to the photo's problem; the
     decoded photo's size goes into the row's ``width``/``height``. Raises only for the detector
-    itself (unknown, or its runtime or models missing): a problem of the whole job."""
+    itself (unknown, its runtime or models missing or corrupt): a problem of the whole job."""
     n = len(rows["id"])
     found = Detections.none(n)
     todo = np.flatnonzero(needs_detection(rows))
@@ -70,8 +70,8 @@ def detect_rows(rows: Rows, detector: str, L: np.ndarray, err: list[str | None])
         path = rows["image"][i]
         try:
             img = read_image(path)
-            faces = det.detect(img)
-        except IglFaceError as exc:
+            faces = det.detect(img)  # an ImageError is this photo's; a ModelError, the job's
+        except ImageError as exc:
             err[i] = str(exc)
             continue
         rows["width"][i], rows["height"][i] = int(img.shape[1]), int(img.shape[0])
