@@ -139,6 +139,7 @@ def photo_folder(available, tmp_path):
     shutil.copy(src / "takeo.ppm", d / "sub")
     cv2.imwrite(str(d / "flat.png"), np.full((240, 320, 3), 128, np.uint8))
     (d / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\nnot an image")
+    cv2.imwrite(str(d / "tiny.png"), np.zeros((4, 4, 3), np.uint8))  # decodes, too small to detect in
     return d
 
 
@@ -151,10 +152,12 @@ def _rows(out: Path, n: int) -> dict:
 def test_fit_batch_detects_photos_without_landmark_files(photo_folder, tmp_path):
     out = tmp_path / "res"
     assert _run("fit-batch", photo_folder, "--out", out, "--chunk", 2, "--workers", 1) == 0
-    rows = _rows(out, 5)
+    rows = _rows(out, 6)
     assert {k: r["status"] for k, r in rows.items()} == {
-        "image_0010": "ok", "einstein": "ok", "sub/takeo": "ok", "flat": "no-face", "broken": "read-error"}
+        "image_0010": "ok", "einstein": "ok", "sub/takeo": "ok", "flat": "no-face", "broken": "read-error",
+        "tiny": "read-error"}
     assert "no face detected" in rows["flat"]["message"] and "broken.png" in rows["broken"]["message"]
+    assert "too small" in rows["tiny"]["message"]
     given = rows["image_0010"]
     assert not given["landmarks_detected"] and given["landmark_weights"] is None
     assert given["landmarks_file"].endswith("image_0010.pts")
@@ -178,11 +181,11 @@ def test_fit_batch_detects_photos_without_landmark_files(photo_folder, tmp_path)
 
     # resume: a lost part is fitted again, the others kept; exactly one row per input
     parts = sorted(out.glob("part-*.parquet"))
-    assert len(parts) == 3
+    assert len(parts) == 3  # 6 rows, chunks of 2
     kept = parts[0].stat().st_mtime_ns
     parts[1].unlink()
     assert _run("fit-batch", photo_folder, "--out", out, "--chunk", 2, "--workers", 1) == 0
-    again = _rows(out, 5)
+    again = _rows(out, 6)
     assert parts[0].stat().st_mtime_ns == kept
     for k, r in rows.items():
         assert again[k]["status"] == r["status"]
@@ -194,7 +197,7 @@ def test_fit_batch_by_subject_weights_the_detected_photos(photo_folder, tmp_path
     confidences, with the Huber loss (as fit-multi fits them)."""
     out = tmp_path / "res"
     assert _run("fit-batch", photo_folder, "--out", out, "--group-by", "subject", "--workers", 1) == 0
-    rows = _rows(out, 5)
+    rows = _rows(out, 6)
     ann = load_landmarks(photo_folder / "image_0010.pts")
     a = read_image(photo_folder / "image_0010.png")
     b = read_image(photo_folder / "einstein.jpg")
@@ -216,7 +219,7 @@ class _OtherDetector(Detector):
 def test_fit_batch_resume_with_another_detector_is_refused(photo_folder, tmp_path, capsys, monkeypatch):
     out = tmp_path / "res"
     (photo_folder / "sub" / "takeo.ppm").unlink()
-    for f in ("image_0010.png", "image_0010.pts", "flat.png", "broken.png"):
+    for f in ("image_0010.png", "image_0010.pts", "flat.png", "broken.png", "tiny.png"):
         (photo_folder / f).unlink()
     assert _run("fit-batch", photo_folder, "--out", out, "--workers", 1) == 0
     _rows(out, 1)
