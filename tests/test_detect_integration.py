@@ -257,15 +257,16 @@ def test_fit_batch_ship_landmarks_and_manifest_rows_to_detect(photo_folder, tmp_
 
 
 def test_fit_batch_without_the_detector_runtime_is_one_line(tmp_path, capsys, monkeypatch):
-    """Photos to detect but no runtime: refused before any work, naming what to install; a folder
-    of landmark files alone does not need the detector."""
+    """Photos to detect but no runtime: refused before any work, naming what to install."""
     d = tmp_path / "in"
     d.mkdir()
     cv2.imwrite(str(d / "a.png"), np.full((64, 80, 3), 90, np.uint8))
     cls = registry.get("detector", "mediapipe")
     monkeypatch.setattr(cls, "unavailable", classmethod(lambda c: "the LiteRT runtime is missing: "
                                                         'pip install "igl-face[detect]"'))
-    assert _run("fit-batch", d, "--out", tmp_path / "res", "--workers", 1) == 2
+    mp = tmp_path / "m.npz"
+    registry.get("model", "npz").save(check_model(), mp)
+    assert _run("fit-batch", d, "--out", tmp_path / "res", "--workers", 1, "--model", mp) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "igl-face[detect]" in err and "--detector mediapipe" in err
     assert not (tmp_path / "res").exists()
