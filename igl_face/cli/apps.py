@@ -7,7 +7,7 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -16,6 +16,9 @@ from igl_face.cli.options import number
 from igl_face.cli.params import plugin_params
 from igl_face.errors import HandleError, IglFaceError, PluginError
 from igl_face.files import IMAGE_EXTENSIONS, StagedOutputs, check_outputs, display_path, write_text
+
+if TYPE_CHECKING:
+    from igl_face.fitting.photo_landmarks import PhotoLandmarks
 
 
 def _edit_epilog() -> str:
@@ -83,7 +86,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _load_inputs(image: str, landmarks: str | None, detector: str = DEFAULT_DETECTOR,
-                 face: int | None = None) -> tuple[np.ndarray, Any]:
+                 face: int | None = None) -> tuple[np.ndarray, PhotoLandmarks]:
     """The photo and its ``PhotoLandmarks``: read from ``landmarks``, or detected when it is None."""
     from igl_face.fitting.photo_landmarks import photo_landmarks
     from igl_face.image import read_image
@@ -92,14 +95,14 @@ def _load_inputs(image: str, landmarks: str | None, detector: str = DEFAULT_DETE
     return img, photo_landmarks(img, image, landmarks, detector, face)
 
 
-def _fit(img: np.ndarray, pl: Any, model: Any, loss: str | None, what: str) -> Any:
+def _fit(img: np.ndarray, pl: PhotoLandmarks, model: Any, loss: str | None, what: str) -> Any:
     """The fit of a photo's landmarks with their options (detected: confidence-weighted, robust)."""
     from igl_face.apps.photo import fit_photo
 
     return fit_photo(img, pl.landmarks, model, what, **pl.fit_options(loss))
 
 
-def _landmarks_note(pl: Any, path: str | None) -> str:
+def _landmarks_note(pl: PhotoLandmarks, path: str | None) -> str:
     return f"detected ({pl.detector})" if pl.detected else display_path(path)
 
 

@@ -29,11 +29,15 @@ import argparse
 import json
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from igl_face.checks import MAX_ITERATIONS
 from igl_face.cli.options import count, number
 from igl_face.errors import IglFaceError
 from igl_face.files import StagedOutputs, check_outputs, check_writable_folder, display_path, write_text
+
+if TYPE_CHECKING:
+    from igl_face.fitting.photo_landmarks import PhotoLandmarks
 
 STAGE_KINDS = ("camera", "contour", "expression", "identity", "refine")
 
@@ -234,7 +238,7 @@ def _options(args: argparse.Namespace, model: object, images: list[str] | None =
 
 
 def _prepare(args: argparse.Namespace, images: list[str],
-             landmarks: list[str] | None) -> tuple[Path, list, list]:
+             landmarks: list[str] | None) -> tuple[Path, list, list[PhotoLandmarks]]:
     """``(out, images, PhotoLandmarks per image)``; landmarks detected when none are given."""
     from igl_face.fitting.photo_landmarks import photo_landmarks
     from igl_face.image import read_image
@@ -255,7 +259,7 @@ def _prepare(args: argparse.Namespace, images: list[str],
     return out, imgs, got
 
 
-def _source(pl: object, landmarks_path: str | None) -> dict:
+def _source(pl: PhotoLandmarks, landmarks_path: str | None) -> dict:
     """fit.json's record of where a photo's landmarks came from."""
     if not pl.detected:
         return {"landmarks_path": _text_path(landmarks_path)}
