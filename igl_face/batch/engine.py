@@ -58,8 +58,10 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
         multiprocessing.get_context("forkserver").set_forkserver_preload(list(WARM_MODULES))
         settings["distributed.worker.multiprocessing-method"] = "forkserver"
     with dask.config.set(settings):
+        # The scheduler's HTTP routes (health, metrics; no dashboard without bokeh) on a free
+        # loopback port: None would mean 8787, and a warning whenever another job holds it.
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, scheduler_port=0, silence_logs=logging.ERROR,
+                               dashboard_address="127.0.0.1:0", scheduler_port=0, silence_logs=logging.ERROR,
                                memory_limit=0)
     client = Client(cluster)
     try:

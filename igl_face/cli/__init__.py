@@ -12,7 +12,9 @@ import contextlib
 import importlib
 import os
 import sys
+import warnings
 from collections.abc import Sequence
+from typing import Any
 
 from igl_face.errors import IglFaceError
 
@@ -69,11 +71,19 @@ COMPILED = {"deform", "compare", "edit", "swap-mouth", "fit", "fit-multi", "demo
 """Commands that run the compiled kernels (their first run in a fresh cache compiles them)."""
 
 
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: Any = None, line: str | None = None) -> None:
+    from igl_face.files import display_path
+
+    print(f"igl-face: warning: {display_path(str(message))}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``igl-face`` console script."""
     from igl_face.files import Terminated, display_path, install_signal_handlers
 
     install_signal_handlers()
+    warnings.showwarning = _show_warning  # one line each, as errors are
     with contextlib.suppress(AttributeError, ValueError):  # a name that is not UTF-8 never crashes print
         sys.stdout.reconfigure(errors="backslashreplace")  # type: ignore[union-attr]
     parser = build_parser()

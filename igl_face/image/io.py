@@ -9,7 +9,13 @@ input's size and colour mode. A 16-bit image written to a format that holds 8 bi
 
 from __future__ import annotations
 
+import contextlib
 import os
+import re
+import sys
+import tempfile
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -33,12 +39,16 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
         data = np.fromfile(p, dtype=np.uint8)
     except OSError as exc:
         raise ImageError(f"{label}: cannot read: {exc.strerror or exc}") from None
-    try:
-        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    except cv2.error:
-        img = None
+    with _native_stderr() as messages:
+        try:
+            img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+        except cv2.error:
+            img = None
     if img is None:
-        raise ImageError(f"{label}: not a readable image (unknown format or corrupted)")
+        why = f": {messages[0]}" if messages else ""
+        raise ImageError(f"{label}: not a readable image (unknown format or corrupted{why})")
+    if messages:  # libjpeg decodes a damaged file and says so: tell the user once, in one line
+        warnings.warn(f"{label}: damaged image, decoded anyway ({messages[0]})", stacklevel=2)
     img = _to_integer_depth(img, label)
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[:, :, 0]
@@ -47,6 +57,33 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
     elif img.ndim == 3 and img.shape[2] == 4:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGBA)
     return np.ascontiguousarray(img)
+
+
+_OPENCV_LOG_PREFIX = re.compile(r"^\[\s*[A-Z]+:[^\]]*\]\s+global\s+\S+\s+\S+\s+")
+
+
+@contextlib.contextmanager
+def _native_stderr() -> Iterator[list[str]]:
+    """Collect what native decoders (libpng, libjpeg, OpenCV's log) print on file descriptor 2
+    while the block runs, so that a damaged photo gives one message of ours, not their lines."""
+    messages: list[str] = []
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):  # no descriptor 2 (an embedding host): leave it
+        yield messages
+        return
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield messages
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            text = tmp.read().decode("utf-8", errors="replace")
+            messages.extend(_OPENCV_LOG_PREFIX.sub("", line).strip() for line in text.splitlines()
+                            if line.strip())
 
 
 def _to_integer_depth(img: np.ndarray, label: str) -> np.ndarray:
