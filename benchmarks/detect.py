@@ -23,7 +23,8 @@ Tables (errors are mean distances divided by the annotations' outer eye-corner d
    BlazeFace, decoding, suppression) and the mesh stage (crops, FaceMesh, the mirrored crop,
    back-projection), medians (or minima, ``--stat min``) of ``--repeat`` runs after a warm-up,
    against the baseline of the same run: the bare LiteRT invocations of the same models on the
-   same tensors (``invoke`` only).
+   same tensors (``invoke`` only); and detect()'s CPU time (``time.process_time``), which other
+   processes on a loaded machine do not inflate as they do the wall-clock times.
 """
 
 from __future__ import annotations
@@ -204,10 +205,18 @@ def speed(det: object, photos: dict, repeat: int, stat: str = "median") -> None:
     del det.face_mesh
     passes = sum(runs)
     b_mesh = t(lambda: [mesh(x192) for _ in range(passes)])
+    cpu = []
+    for _ in range(repeat):
+        c0 = time.process_time()
+        det.detect(img)
+        cpu.append(time.process_time() - c0)
+    c_all = 1e3 * (min(cpu) if stat == "min" else statistics.median(cpu))
     print(f"{'stage':28s} {'ours':>7s} {'invoke only':>11s} {'overhead':>8s}")
     print(f"{'detection (BlazeFace)':28s} {t_det:7.2f} {b_det:11.2f} {t_det - b_det:8.2f}")
     print(f"{f'mesh (FaceMesh x{passes})':28s} {t_mesh:7.2f} {b_mesh:11.2f} {t_mesh - b_mesh:8.2f}")
     print(f"{'detect() total':28s} {t_all:7.2f} {b_det + b_mesh:11.2f} {t_all - b_det - b_mesh:8.2f}")
+    print(f"{'detect() CPU time':28s} {c_all:7.2f}   (the process's own time: what the detection costs "
+          "when it has a core, whatever else runs)")
 
 
 def main(argv: list[str] | None = None) -> int:
