@@ -58,8 +58,10 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
         multiprocessing.get_context("forkserver").set_forkserver_preload(list(WARM_MODULES))
         settings["distributed.worker.multiprocessing-method"] = "forkserver"
     with dask.config.set(settings):
+        # The scheduler's HTTP routes (health, metrics; no dashboard without bokeh) on a free
+        # loopback port: None would mean 8787, and a warning whenever another job holds it.
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, scheduler_port=0, silence_logs=logging.ERROR,
+                               dashboard_address="127.0.0.1:0", scheduler_port=0, silence_logs=logging.ERROR,
                                memory_limit=0)
     client = Client(cluster)
     try:
@@ -111,6 +113,9 @@ def run_batch(input_path: str, out: str, *, config: JobConfig, chunk: int = 1000
         raise IglFaceError(f"--workers must be a positive integer, got {workers!r}")
     source = InputSource(input_path)
     model = _check_config(config)
+    from igl_face.batch.detect import check_chunk, check_input, ship_refusal
+
+    check_input(source, config.detector, ship_landmarks)
     _warm()
     # the results are made from the model: they carry its terms of use (the SFM's: non-commercial)
     run = {"input": source.fingerprint, "chunk": chunk, "config": asdict(config),
@@ -153,8 +158,11 @@ def run_batch(input_path: str, out: str, *, config: JobConfig, chunk: int = 1000
             task = ChunkTask(idx, rows, config)
             if ship_landmarks:  # the workers then read no file at all
                 task.landmarks, task.errors = read_landmarks(rows["landmarks"])
+                ship_refusal(rows, task.errors)  # photos without landmarks: not read
                 sizes = image_sizes(rows, task.errors)
                 rows["width"], rows["height"] = sizes[:, 0].tolist(), sizes[:, 1].tolist()
+            else:
+                check_chunk(rows, config.detector)
             fut = client.submit(fit_chunk, task, key=f"igl-face-chunk-{idx:06d}-{os.getpid()}-{t0}",
                                 pure=False)
             inflight[fut] = idx
