@@ -41,6 +41,7 @@ import numpy as np
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.arap import ARAP_ENERGIES, arap_energy_terms, arap_scatter, covariances
+from igl_face.deform.chunks import settle
 from igl_face.deform.deformer import check_initial
 from igl_face.deform.handles import Handles
 from igl_face.deform.laplacian import cotangent_weights, cotmatrix, laplacian_form, locality_order
@@ -51,7 +52,6 @@ from igl_face.deform.rotations import (
     fit_rotations_sparse,
     fit_rotations_svd,
     scatter_rotations,
-    settle,
 )
 from igl_face.errors import PluginError
 from igl_face.mesh import Mesh

@@ -453,14 +453,14 @@ def test_rotation_fit_is_optimal_and_valid_on_degenerate_matrices():
 
 def test_parallel_kernels_agree_with_serial(knight, monkeypatch):
     """The threaded kernels (used on large meshes with enough cores) give the serial results."""
-    from igl_face.deform import laplacian, rotations
+    from igl_face.deform import chunks, laplacian, rotations
 
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
     h = ig.Handles.from_vertices(b, T)
     serial = plain(iterations=4).prepare(mesh, h).solve(T)
-    monkeypatch.setattr(rotations, "PARALLEL_THRESHOLD", 1)
-    monkeypatch.setattr(rotations, "PARALLEL_MIN_THREADS", 1)
+    monkeypatch.setattr(chunks, "PARALLEL_THRESHOLD", 1)
+    monkeypatch.setattr(chunks, "PARALLEL_MIN_THREADS", 1)
     assert rotations.use_parallel(2)
     parallel = plain(iterations=4).prepare(mesh, h).solve(T)
     assert rel(parallel, serial, mesh) < 1e-12
@@ -474,12 +474,12 @@ def test_parallel_kernels_agree_with_serial(knight, monkeypatch):
 @pytest.mark.parametrize("acceleration", ["none", "lbfgs"])
 def test_chunked_kernels_give_the_same_bits_shared_or_not(knight, monkeypatch, acceleration):
     """Chunked kernels (two cores): serial or shared with a helper thread, the same result bit for bit."""
-    from igl_face.deform import rotations
+    from igl_face.deform import chunks, rotations
 
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
     h = ig.Handles.from_vertices(b, T)
-    monkeypatch.setattr(rotations, "CHUNKED_THRESHOLD", 1)
+    monkeypatch.setattr(chunks, "CHUNKED_THRESHOLD", 1)
     monkeypatch.setattr(rotations, "chunked_workers", lambda rows: 1)
     results = []
     for shared in (False, True):
@@ -503,14 +503,14 @@ def test_chunked_kernels_do_not_start_numbas_threading_layer():
         "import warnings; warnings.simplefilter('error')\n"
         "import numpy as np, igl_face as ig\n"
         "from numba.np.ufunc import parallel\n"
-        "from igl_face.deform import rotations\n"
+        "from igl_face.deform import chunks\n"
         "from igl_face_plugins.deform_arap import Arap\n"
         "from igl_face.mesh.samples import sample\n"
-        "rotations.CHUNKED_THRESHOLD = 1\n"
+        "chunks.CHUNKED_THRESHOLD = 1\n"
         "mesh, h = sample('bar')\n"
         "T = h.points(mesh.V) + 0.1\n"
         "Arap(acceleration='none', iterations=3).prepare(mesh, h).solve(T)\n"
-        "assert rotations.chunked_workers(10) >= 0\n"
+        "assert chunks.chunked_workers(10) >= 0\n"
         "assert not parallel._is_initialized, 'numba threading layer started'\n"
     )
     env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_THREADING_LAYER")}
@@ -525,9 +525,9 @@ def test_chunked_run_takes_over_a_stalled_helpers_chunk(monkeypatch):
     import threading
     import time
 
-    from igl_face.deform import rotations
+    from igl_face.deform import chunks
 
-    monkeypatch.setattr(rotations.POLICY, "choose", lambda name: True)
+    monkeypatch.setattr(chunks.POLICY, "choose", lambda name: True)
     caller = threading.get_ident()
     release = threading.Event()
     stalled: list[tuple[int, int]] = []
@@ -543,15 +543,15 @@ def test_chunked_run_takes_over_a_stalled_helpers_chunk(monkeypatch):
 
     x = np.random.default_rng(0).normal(size=1000)
     out = np.zeros(1000)
-    bounds = np.linspace(0, 1000, rotations.CHUNKS + 1).astype(np.int64)
+    bounds = np.linspace(0, 1000, chunks.CHUNKS + 1).astype(np.int64)
     expected = (float(sum(float(x[a:b].sum()) for a, b in itertools.pairwise(bounds))), 1000.0)
-    got = rotations.run_chunked(kernel, 1000, (x, out), 1, "stall-test", out, lazy=True)
+    got = chunks.run_chunked(kernel, 1000, (x, out), 1, "stall-test", out, lazy=True)
     assert stalled, "the helper took no chunk"
     assert got == expected and np.array_equal(out, 2.0 * x)
-    assert rotations._STRAGGLERS  # the helper is still in its chunk
+    assert chunks._STRAGGLERS  # the helper is still in its chunk
     release.set()
-    rotations.settle()
-    assert not rotations._STRAGGLERS and np.array_equal(out, 2.0 * x)
+    chunks.settle()
+    assert not chunks._STRAGGLERS and np.array_equal(out, 2.0 * x)
 
 
 @pytest.mark.parametrize("acceleration", ["none", "lbfgs"])
@@ -573,7 +573,7 @@ def test_result_does_not_depend_on_the_vertex_numbering(knight, acceleration):
 
 
 def test_chunk_policy_uses_the_faster_way_and_probes():
-    from igl_face.deform.rotations import PROBE_EVERY, ChunkPolicy
+    from igl_face.deform.chunks import PROBE_EVERY, ChunkPolicy
 
     pol = ChunkPolicy()
     first = [pol.choose("k") for _ in range(2)]

@@ -39,9 +39,10 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
+from igl_face.deform.chunks import use_parallel
 from igl_face.deform.laplacian import _adjacency, _coo_to_csr, _find, cotangent_weights, vertex_adjacency
 from igl_face.deform.metrics import _check_pair
-from igl_face.deform.rotations import fit_rotations, use_parallel
+from igl_face.deform.rotations import fit_rotations
 from igl_face.errors import IglFaceError
 
 ARAP_ENERGIES = ("spokes", "spokes-and-rims", "elements")

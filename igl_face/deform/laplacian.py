@@ -12,7 +12,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from igl_face.deform.rotations import use_parallel
+from igl_face.deform.chunks import use_parallel
 from igl_face.errors import DeformError
 from igl_face.mesh import Mesh
 
