@@ -193,7 +193,11 @@ def _check_int(name: str, value: object, most: int) -> None:
 
 
 class PreparedArap(PreparedDeformation):
-    """ARAP bound to one mesh and handle set: scatter matrices built, system factorised."""
+    """ARAP bound to one mesh and handle set: scatter matrices built, system factorised.
+
+    Its state is in a locality order of the vertices (``laplacian.locality_order``: ``_V0`` is
+    ``mesh.V[_perm]``); ``solve`` takes and returns the mesh's own order.
+    """
 
     def __init__(self, params: Arap, mesh: Mesh, handles: Handles) -> None:
         self.mesh = mesh
