@@ -5,7 +5,7 @@ naming the file. An input must be a regular file (a symlink to one is fine; ``/d
 a socket or a folder are refused before any read) no larger than ``max_input_bytes()`` (4 GiB by
 default; ``IGL_FACE_MAX_INPUT_BYTES`` sets it, e.g. ``IGL_FACE_MAX_INPUT_BYTES=100M``), so that a
 mistaken path fails at once instead of reading forever. ``load_json`` parses JSON with the same
-care: a document nested too deeply is an error, not a ``RecursionError``.
+care (and ``load_toml`` TOML): a document nested too deeply is an error, not a ``RecursionError``.
 
 Outputs are written to a temporary file in the same folder, then ``os.replace``d: a crash or an
 error half-way leaves no half-written output, and an output path that names one of the command's
@@ -59,22 +59,52 @@ def parse_size(text: str) -> int:
     return int(value)
 
 
-def max_input_bytes() -> int:
-    """The largest input file accepted: ``IGL_FACE_MAX_INPUT_BYTES`` (e.g. ``100M``), else 4 GiB."""
+def max_input_bytes(document: bool = False) -> int:
+    """The largest input file accepted: ``IGL_FACE_MAX_INPUT_BYTES`` (e.g. ``100M``), else 4 GiB,
+    or for a ``document`` (landmarks, handles, a JSON or TOML file: text read whole) 256 MiB."""
     env = os.environ.get(ENV_MAX_INPUT)
     if not env:
-        return DEFAULT_MAX_INPUT
+        return DEFAULT_MAX_DOCUMENT if document else DEFAULT_MAX_INPUT
     try:
         return parse_size(env)
     except ValueError as exc:
         raise IglFaceError(f"{ENV_MAX_INPUT}: {exc}") from None
 
 
-def check_input_file(path: str | os.PathLike[str], error: type[IglFaceError] = IglFaceError) -> int:
-    """Raise ``error`` unless ``path`` is a readable regular file within the size limit; its size.
+DEFAULT_MAX_DOCUMENT = 256 << 20
+"""Text documents (landmarks, handles, JSON, TOML) larger than this (256 MiB) are refused unless
+``IGL_FACE_MAX_INPUT_BYTES`` is set."""
+
+BLANK_PROBE = 1 << 16
+"""A file larger than this whose first ``BLANK_PROBE`` bytes are all zero is refused unread."""
+
+ENV_MAX_PIXELS = "IGL_FACE_MAX_IMAGE_PIXELS"
+DEFAULT_MAX_PIXELS = 1 << 28
+"""Images of more pixels than this (268 million, 16384 x 16384) are refused unless
+``IGL_FACE_MAX_IMAGE_PIXELS`` allows them: a small compressed file can decode to gigabytes."""
+
+
+def max_image_pixels() -> int:
+    """The most pixels an input image may have: ``IGL_FACE_MAX_IMAGE_PIXELS`` (a count such as
+    ``400M``, suffixes as ``parse_size``), else 2**28."""
+    env = os.environ.get(ENV_MAX_PIXELS)
+    if not env:
+        return DEFAULT_MAX_PIXELS
+    try:
+        return parse_size(env)
+    except ValueError as exc:
+        raise IglFaceError(f"{ENV_MAX_PIXELS}: {exc}") from None
+
+
+def check_input_file(path: str | os.PathLike[str], error: type[IglFaceError] = IglFaceError, *,
+                     document: bool = False) -> int:
+    """Raise ``error`` unless ``path`` is a readable regular file within the size limit
+    (``max_input_bytes(document)``); its size.
 
     Symlinks are followed. Devices (``/dev/zero``), FIFOs, sockets and folders are refused
-    without opening them, so that a mistaken path never blocks or reads without end.
+    without opening them, so that a mistaken path never blocks or reads without end. A file whose
+    first 64 KiB are all zero bytes (a sparse file made by ``truncate -s 2G``, a blank disk image)
+    is no format igl-face reads; it is refused after reading those bytes only.
     """
     if path is None or not isinstance(path, (str, os.PathLike)):
         raise error(f"expected a file path, got {type(path).__name__}")
@@ -92,17 +122,29 @@ def check_input_file(path: str | os.PathLike[str], error: type[IglFaceError] = I
                 "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else
                 "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
         raise error(f"{p}: cannot read: it is {kind}, not a regular file")
-    limit = max_input_bytes()
+    limit = max_input_bytes(document)
     if st.st_size > limit:
-        raise error(f"{p}: {st.st_size} bytes is larger than the input limit of {limit} bytes "
+        small = document and not os.environ.get(ENV_MAX_INPUT)
+        what = "the limit for a document" if small else "the input limit"
+        raise error(f"{p}: {st.st_size} bytes is larger than {what} of {limit} bytes "
                     f"(set {ENV_MAX_INPUT} to allow more)")
+    if st.st_size > BLANK_PROBE:
+        try:
+            with open(path, "rb") as fh:
+                head = fh.read(BLANK_PROBE)
+        except OSError as exc:
+            raise error(f"{p}: cannot read: {exc.strerror or exc}") from None
+        if len(head) == BLANK_PROBE and not head.strip(b"\0"):
+            raise error(f"{p}: its first {BLANK_PROBE} bytes are all zero ({st.st_size} bytes in all: a "
+                        "sparse or blank file), not a file igl-face reads")
     return int(st.st_size)
 
 
-def read_input(path: str | os.PathLike[str], error: type[IglFaceError] = IglFaceError) -> bytes:
+def read_input(path: str | os.PathLike[str], error: type[IglFaceError] = IglFaceError, *,
+               document: bool = False) -> bytes:
     """The bytes of the file at ``path``; a missing, unreadable, irregular or oversized file raises
-    ``error`` naming it (see ``check_input_file``)."""
-    size = check_input_file(path, error)
+    ``error`` naming it (see ``check_input_file``; ``document``: the smaller limit of text read whole)."""
+    size = check_input_file(path, error, document=document)
     p = display_path(path)
     try:
         with open(path, "rb") as fh:
@@ -111,19 +153,38 @@ def read_input(path: str | os.PathLike[str], error: type[IglFaceError] = IglFace
         raise error(f"{p}: cannot read: {exc.strerror or exc}") from None
     except MemoryError:
         raise error(f"{p}: not enough memory to read {size} bytes") from None
-    if len(data) > size and len(data) > max_input_bytes():
+    if len(data) > size and len(data) > max_input_bytes(document):
         raise error(f"{p}: grew beyond the input limit while being read")
     return data
 
 
 def load_json(text: str | bytes, source: str, error: type[IglFaceError] = IglFaceError, **kw: Any) -> Any:
-    """``json.loads(text)``; malformed or too deeply nested JSON raises ``error`` naming ``source``."""
+    """``json.loads(text)``; malformed or too deeply nested JSON, or an integer longer than Python
+    converts (``sys.get_int_max_str_digits``), raises ``error`` naming ``source``."""
     try:
         return json.loads(text, **kw)
     except RecursionError:
         raise error(f"{source}: JSON nested too deeply") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except json.JSONDecodeError as exc:
         raise error(f"{source}: not valid JSON: {exc}") from None
+    except ValueError as exc:  # an integer of thousands of digits, a decoding error
+        raise error(f"{source}: not valid JSON: {exc}") from None
+
+
+def load_toml(text: str | bytes, source: str, error: type[IglFaceError] = IglFaceError) -> dict[str, Any]:
+    """``tomllib.loads(text)``; text that is not UTF-8, malformed or too deeply nested TOML raises
+    ``error`` naming ``source``."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+    try:
+        s = text.decode("utf-8") if isinstance(text, bytes) else text
+        return tomllib.loads(s)
+    except RecursionError:
+        raise error(f"{source}: not TOML: nested too deeply") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError, ValueError) as exc:
+        raise error(f"{source}: not TOML: {exc}") from None
 
 
 def read_document(path: str | os.PathLike[str], fmt: str, versions: tuple[int, ...], what: str,
@@ -131,7 +192,7 @@ def read_document(path: str | os.PathLike[str], fmt: str, versions: tuple[int, .
     """A JSON file igl-face wrote: an object whose ``format`` is ``fmt`` and ``version`` one of
     ``versions``; anything else raises ``error`` naming the file (``what``: "a fit file", ...)."""
     p = os.fspath(path)
-    doc = load_json(read_input(p, error), p, error)
+    doc = load_json(read_input(p, error, document=True), p, error)
     if not isinstance(doc, dict) or doc.get("format") != fmt:
         raise error(f"{p}: not {what} (format {fmt!r} expected)")
     if doc.get("version") not in versions:
@@ -235,6 +296,24 @@ def check_outputs(outputs: Sequence[str | os.PathLike[str]],
         if not create_folders and not parent.is_dir():
             raise IglFaceError(f"{label}: cannot write: folder {display_path(parent)} does not exist")
         check_writable_folder(parent, label)
+
+
+def check_output_folder(folder: str | os.PathLike[str], inputs: Sequence[str | os.PathLike[str] | None],
+                        label: str | None = None) -> None:
+    """Raise ``IglFaceError`` if the output folder ``folder`` is one of ``inputs`` (an input folder)
+    or the folder holding one of them: a command's report files must not land among its inputs,
+    where they could replace one or be taken for one (symlinks are followed)."""
+    who = label or display_path(folder)
+    o = Path(folder).expanduser().resolve()
+    for i in inputs:
+        if i is None:
+            continue
+        p = Path(i).expanduser().resolve()
+        if o == p or (o.is_dir() and p.exists() and os.path.samefile(o, p)):
+            raise IglFaceError(f"{who}: is an input; choose another output folder")
+        if o == p.parent:
+            raise IglFaceError(f"{who}: holds the input {display_path(i)}; choose another output folder "
+                               "(outputs are never written among the inputs)")
 
 
 def check_writable_folder(folder: str | os.PathLike[str], label: str | None = None) -> None:

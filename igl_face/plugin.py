@@ -155,7 +155,7 @@ def parse_untyped(text: str) -> Any:
     s = text.strip()
     try:
         return json.loads(s)
-    except ValueError:
+    except (ValueError, RecursionError):
         return s
 
 

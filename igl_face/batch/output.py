@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from igl_face.errors import IglFaceError
-from igl_face.files import atomic_path, write_text
+from igl_face.files import atomic_path, check_writable_folder, load_json, read_input, write_text
 
 RUN_FILE = "_run.json"
 FORMAT = "igl-face-batch/1"
@@ -35,11 +35,13 @@ class ResultsFolder:
         if p.exists() and not p.is_dir():
             raise IglFaceError(f"--out {os.fspath(p)!r} exists and is not a folder")
         manifest = p / RUN_FILE
+        self._pending = False
         if manifest.exists():
-            try:
-                old = json.loads(manifest.read_text(encoding="utf-8"))
-            except (OSError, ValueError) as exc:
-                raise IglFaceError(f"{manifest}: unreadable run manifest ({exc}); use a new --out") from None
+            old = load_json(read_input(manifest, document=True),
+                            f"{manifest}: unreadable run manifest (use a new --out)")
+            if not isinstance(old, dict):
+                raise IglFaceError(f"{manifest}: not a run manifest (a JSON object expected); "
+                                   "use a new --out")
             old_run = {k: v for k, v in old.items()
                        if k not in ("complete", "rows", "chunks", "last_invocation")}
             if old_run != self.run:
@@ -52,15 +54,26 @@ class ResultsFolder:
             if p.exists() and any(p.iterdir()):
                 raise IglFaceError(f"--out {os.fspath(p)!r} is a non-empty folder that is not a batch's "
                                    "results; refusing to write into it")
-            p.mkdir(parents=True, exist_ok=True)
-            write_text(manifest, json.dumps({**self.run, "complete": False}, indent=1, sort_keys=True))
+            check_writable_folder(p, f"--out {os.fspath(p)!r}")
+            self._pending = True  # created with the first part: a run that fails before has no output
             self.resumed = False
-        for f in p.iterdir():  # temporary files of parts a killed run did not finish
-            if f.name.startswith(".part-"):
-                f.unlink(missing_ok=True)
+        if p.is_dir():
+            for f in p.iterdir():  # temporary files of parts a killed run did not finish
+                if f.name.startswith(".part-"):
+                    f.unlink(missing_ok=True)
+
+    def _create(self) -> None:
+        """Create the folder and its manifest (once, before the first file is written)."""
+        if self._pending:
+            self.path.mkdir(parents=True, exist_ok=True)
+            run = {**self.run, "complete": False}
+            write_text(self.path / RUN_FILE, json.dumps(run, indent=1, sort_keys=True))
+            self._pending = False
 
     def done(self) -> set[int]:
         """Indices of the chunks whose part file is complete."""
+        if not self.path.is_dir():
+            return set()
         return {int(m.group(1)) for f in self.path.iterdir() if (m := _PART.match(f.name))}
 
     def part_path(self, index: int) -> Path:
@@ -70,6 +83,7 @@ class ResultsFolder:
         """Write chunk ``index``'s rows atomically."""
         import pyarrow.parquet as pq
 
+        self._create()
         try:
             with atomic_path(self.part_path(index)) as tmp:
                 pq.write_table(table, tmp, compression="zstd")
@@ -78,6 +92,7 @@ class ResultsFolder:
 
     def finish(self, rows: int, chunks: int, summary: dict[str, Any] | None = None) -> None:
         """Record the run as complete (``summary``: what this last invocation measured)."""
+        self._create()
         d = {**self.run, "complete": True, "rows": rows, "chunks": chunks}
         if summary is not None:
             d["last_invocation"] = summary

@@ -54,7 +54,7 @@ def read(path: str | os.PathLike[str], V: np.ndarray, F: np.ndarray) -> Handles:
     ext = os.path.splitext(p)[1].lower()
     if ext not in (".json", ".dmat"):
         raise HandleError(f"{p}: unknown handle file format {ext or '(no extension)'!r}; use .json or .dmat")
-    data = read_input(p, HandleError)
+    data = read_input(p, HandleError, document=True)
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F)
     try:
@@ -106,7 +106,7 @@ def read_dmat(path: str | os.PathLike[str]) -> np.ndarray:
     """A libigl ASCII ``.dmat`` matrix: ``(rows, cols) float64`` (``(rows,)`` when it has one column)."""
     p = os.fspath(path)
     try:
-        text = read_input(p, HandleError).decode("utf-8")
+        text = read_input(p, HandleError, document=True).decode("utf-8")
     except UnicodeDecodeError:
         raise HandleError(f"{p}: not a text .dmat file") from None
     try:
@@ -161,6 +161,10 @@ def _read_json(text: str, V: np.ndarray, F: np.ndarray) -> Handles:
         raise HandleError("JSON nested too deeply (not a handle file)") from None
     except json.JSONDecodeError as exc:
         raise HandleError(f"not valid JSON: {exc.msg} at line {exc.lineno}") from None
+    except HandleError:
+        raise
+    except ValueError as exc:  # an integer of thousands of digits
+        raise HandleError(f"not valid JSON: {exc}") from None
     if not isinstance(doc, dict):
         raise HandleError("the JSON document must be an object with 'handles' or 'vertices'")
     if "format" in doc and doc["format"] != FORMAT:

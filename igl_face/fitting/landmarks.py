@@ -133,7 +133,7 @@ def load_landmarks(path: str | os.PathLike[str], n: int = N_IBUG68) -> np.ndarra
     if not os.path.lexists(path):
         raise LandmarkError(f"{name}: landmark file not found")
     try:
-        text = read_input(path, LandmarkError).decode("utf-8-sig")
+        text = read_input(path, LandmarkError, document=True).decode("utf-8-sig")
     except UnicodeDecodeError:
         raise LandmarkError(f"{name}: not a text file (binary or wrong encoding)") from None
     pts = readers[ext](text, name)
@@ -200,8 +200,8 @@ def _read_pts(text: str, name: str) -> np.ndarray:
         if not s or s.startswith("#"):
             continue
         toks = s.split()
-        if len(toks) < 2:
-            raise LandmarkError(f"{name}:{j + 1}: expected 'x y', got {s[:40]!r}")
+        if len(toks) != 2:
+            raise LandmarkError(f"{name}:{j + 1}: expected 'x y' (two numbers), got {s[:40]!r}")
         rows.append([_number(t, f"{name}:{j + 1}") for t in toks[:2]])
     else:
         raise LandmarkError(f"{name}: truncated .pts file: no closing '}}'")
@@ -346,13 +346,18 @@ def save_landmarks(path: str | os.PathLike[str], lm: np.ndarray) -> None:
     write_text(path, f"version: 1\nn_points: {a.shape[0]}\n{{\n{body}\n}}\n")
 
 
+FAR_OUTSIDE = 10.0
+"""A point farther than this many image sizes (the larger side) from the image centre is refused."""
+
+
 def check_landmarks_in_image(
     lm: np.ndarray, image_size: tuple[int, int] | np.ndarray, *, name: str = "landmarks"
 ) -> None:
     """Raise ``LandmarkError`` if most of the given points fall outside the image.
 
     ``image_size`` is ``(width, height)`` or an image array ``(h,w[,c])``. Points a little outside
-    (a face cut by the frame) are fine; landmarks of another image, or in another unit, are not.
+    (a face cut by the frame) are fine; landmarks of another image, or in another unit, are not,
+    and neither is any point more than ``FAR_OUTSIDE`` image sizes away (a corrupted value).
     """
     a = as_landmarks(lm, n=np.asarray(lm).shape[0] if np.ndim(lm) == 2 else N_IBUG68, name=name)
     if isinstance(image_size, np.ndarray) and image_size.ndim >= 2:
@@ -369,6 +374,14 @@ def check_landmarks_in_image(
             f"{name}: {ok.sum() - inside.sum()} of {ok.sum()} points fall outside the {w}x{h} image "
             f"(x in [{x.min():.0f}, {x.max():.0f}], y in [{y.min():.0f}, {y.max():.0f}]); "
             "are these the landmarks of this image?"
+        )
+    reach = FAR_OUTSIDE * max(w, h, 1)
+    far = np.flatnonzero(ok & (np.abs(np.nan_to_num(a) - [w / 2, h / 2]) > reach).any(axis=1))
+    if far.size:
+        i = int(far[0])
+        raise LandmarkError(
+            f"{name}: point(s) {(far + 1).tolist()[:10]} lie absurdly far outside the {w}x{h} image "
+            f"(point {i + 1} at ({a[i, 0]:.6g}, {a[i, 1]:.6g})); use NaN for a missing point"
         )
 
 

@@ -10,36 +10,26 @@ eos ships them for the Surrey Face Model and the Basel Face Models 2009 and 2017
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 import numpy as np
 
 from igl_face.errors import ModelError
-from igl_face.files import read_input
+from igl_face.files import load_json, load_toml, read_input
 from igl_face.fitting.landmarks import N_IBUG68
 
 
 def _read_bytes(path: str | os.PathLike[str], hint: str) -> bytes:
     if not Path(path).exists():
         raise ModelError(f"{os.fspath(path)}: file not found" + (f"; {hint}" if hint else ""))
-    return read_input(path, ModelError)
+    return read_input(path, ModelError, document=True)
 
 
 def read_landmark_mapping(path: str | os.PathLike[str], n_vertices: int, *,
                           hint: str = "") -> np.ndarray:
     """The ibug-68 to model-vertex mapping of an eos TOML file, ``(68,) int64`` (-1: unmapped)."""
-    import sys
-
-    if sys.version_info >= (3, 11):
-        import tomllib
-    else:  # pragma: no cover
-        import tomli as tomllib
-    try:
-        doc = tomllib.loads(_read_bytes(path, hint).decode("utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ModelError(f"{os.fspath(path)}: not a valid TOML landmark mapping: {exc}") from None
+    doc = load_toml(_read_bytes(path, hint), f"{os.fspath(path)}: not a valid landmark mapping", ModelError)
     table = doc.get("landmark_mappings")
     if not isinstance(table, dict) or not table:
         raise ModelError(f"{os.fspath(path)}: has no [landmark_mappings] table")
@@ -59,8 +49,8 @@ def read_landmark_mapping(path: str | os.PathLike[str], n_vertices: int, *,
 def read_model_contours(path: str | os.PathLike[str], n_vertices: int, *,
                         hint: str = "") -> tuple[np.ndarray, np.ndarray]:
     """The ``(right, left)`` contour candidate vertices, ``(c,) int64`` each, of an eos contour file."""
+    doc = load_json(_read_bytes(path, hint), f"{os.fspath(path)}: not an eos model contour file", ModelError)
     try:
-        doc = json.loads(_read_bytes(path, hint).decode("utf-8"))
         c = doc["model_contour"]
         sides = [np.asarray(c[k]) for k in ("right_contour", "left_contour")]
     except (UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:

@@ -9,14 +9,26 @@ input's size and colour mode. A 16-bit image written to a format that holds 8 bi
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
+import tempfile
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from igl_face.errors import ImageError
-from igl_face.files import IMAGE_EXTENSIONS, atomic_path, check_input_file, display_path
+from igl_face.files import (
+    ENV_MAX_PIXELS,
+    IMAGE_EXTENSIONS,
+    atomic_path,
+    check_input_file,
+    display_path,
+    max_image_pixels,
+)
 
 EIGHT_BIT_FORMATS = (".jpg", ".jpeg", ".bmp", ".webp")
 """Output formats OpenCV writes with 8 bits per channel only."""
@@ -29,16 +41,20 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
     check_input_file(path, ImageError)
     p = Path(path)
     label = display_path(path)
+    _check_pixels(p, label)
     try:
         data = np.fromfile(p, dtype=np.uint8)
     except OSError as exc:
         raise ImageError(f"{label}: cannot read: {exc.strerror or exc}") from None
-    try:
-        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    except cv2.error:
-        img = None
+    with _c_stderr_captured() as said:
+        try:
+            img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+        except cv2.error:
+            img = None
     if img is None:
-        raise ImageError(f"{label}: not a readable image (unknown format or corrupted)")
+        why = f": {said[0]}" if said and said[0] else ""
+        raise ImageError(f"{label}: not a readable image (unknown format or corrupted){why}")
+    _check_pixels(p, label, (img.shape[1], img.shape[0]))
     img = _to_integer_depth(img, label)
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[:, :, 0]
@@ -47,6 +63,58 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
     elif img.ndim == 3 and img.shape[2] == 4:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGBA)
     return np.ascontiguousarray(img)
+
+
+def _check_pixels(path: Path, label: str, size: tuple[int, int] | None = None) -> None:
+    """Refuse an image of more than ``max_image_pixels()`` pixels: by the size its header declares
+    (PNG, JPEG, Netpbm, BMP: before decoding it), else by ``size``, its decoded size."""
+    if size is None:
+        from igl_face.batch.headers import image_size_from_header
+
+        try:
+            size = image_size_from_header(path)
+        except ImageError:  # a format the header reader does not know, or a broken header: decoding tells
+            return
+    limit = max_image_pixels()
+    if size[0] * size[1] > limit:
+        raise ImageError(f"{label}: {size[0]}x{size[1]} pixels is more than the limit of {limit} pixels "
+                         f"(set {ENV_MAX_PIXELS} to allow more)")
+
+
+_STDERR_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _c_stderr_captured() -> Iterator[list[str]]:
+    """Hold what C code writes to file descriptor 2 meanwhile (libpng and libjpeg print their
+    complaints there, a second line beside igl-face's one error); yields a list that receives
+    the captured text's last line. Text that is not a codec's message is passed on to stderr."""
+    said: list[str] = []
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr at all
+        yield said
+        return
+    with _STDERR_LOCK, tempfile.TemporaryFile() as tmp:
+        try:
+            sys.stderr.flush()
+            os.dup2(tmp.fileno(), 2)
+            yield said
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            text = tmp.read().decode("utf-8", "replace")
+            lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+            codec = [ln for ln in lines if ln.lower().startswith(_CODEC_PREFIXES)]
+            said.append(codec[-1] if codec else "")
+            other = [ln for ln in lines if ln not in codec]
+            if other:
+                sys.stderr.write("\n".join(other) + "\n")
+
+
+_CODEC_PREFIXES = ("libpng", "corrupt jpeg", "premature end", "invalid sos", "bogus", "[ warn:", "[ error:",
+                   "libtiff", "tiff", "jpeg", "warning:")
 
 
 def _to_integer_depth(img: np.ndarray, label: str) -> np.ndarray:

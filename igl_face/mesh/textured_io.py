@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from igl_face.errors import ImageError, MeshError
-from igl_face.files import write_bytes, write_text
+from igl_face.files import load_json, write_bytes, write_text
 
 _TO_METRES = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 
@@ -166,7 +166,7 @@ def read_glb(path: str | os.PathLike[str]) -> tuple[dict, bytes]:
     n, kind = struct.unpack_from("<I4s", data, 12)
     if kind != b"JSON":
         raise MeshError(f"{os.fspath(path)}: the first chunk is not JSON")
-    doc = json.loads(data[20:20 + n])
+    doc = load_json(data[20:20 + n], f"{os.fspath(path)}: the glTF JSON chunk", MeshError)
     pos = 20 + n
     binary = b""
     if pos < len(data):
