@@ -64,7 +64,7 @@ def test_refuses_to_overwrite_inputs_and_reports_bad_files(photo, tmp_path, caps
     before = (tmp_path / "overlay.png").read_bytes()
     rc = main(["fit", "--image", str(tmp_path / "overlay.png"), "--landmarks", str(tmp_path / "face.pts"),
                "--out", str(tmp_path)])
-    assert rc == 2 and "refusing to overwrite" in capsys.readouterr().err
+    assert rc == 2 and "holds the input" in capsys.readouterr().err  # the photo's own folder
     assert (tmp_path / "overlay.png").read_bytes() == before
     assert not (tmp_path / "fit.json").exists()
     bad = tmp_path / "bad.pts"

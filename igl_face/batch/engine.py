@@ -60,7 +60,10 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
     with dask.config.set(settings):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                dashboard_address=None, scheduler_port=0, silence_logs=logging.ERROR,
-                               memory_limit=0)
+                               memory_limit=0,
+                               # no dashboard, and its HTTP server on a free port: the default 8787
+                               # taken (another cluster) is a warning on stderr
+                               scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
     client = Client(cluster)
     try:
         yield client

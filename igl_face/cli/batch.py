@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import argparse
 
+from igl_face.cli.options import count
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fit-batch", help="fit every face of a folder or manifest (Dask, Parquet out)",
@@ -53,7 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument("results", metavar="RESULTS", help="a fit-batch results folder")
     r.add_argument("--out", required=True, metavar="DIR", help="report folder (created if missing)")
-    r.add_argument("--worst", type=int, default=20, metavar="N", help="worst fits to list and draw")
+    r.add_argument("--worst", type=count(0), default=20, metavar="N", help="worst fits to list and draw")
     r.set_defaults(func=run_report)
 
 

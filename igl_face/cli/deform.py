@@ -32,8 +32,8 @@ import numpy as np
 from igl_face.cli.options import count, number
 from igl_face.cli.params import grouped_params, plugin_params
 from igl_face.deform.handles import Handles
-from igl_face.errors import HandleError, IglFaceError
-from igl_face.files import display_path, refuse_overwrite, write_text
+from igl_face.errors import HandleError, IglFaceError, MeshError
+from igl_face.files import check_input_file, check_output_folder, display_path, refuse_overwrite, write_text
 from igl_face.mesh import Mesh
 
 
@@ -114,7 +114,8 @@ def register_suite(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--colour", "--color", dest="colour", default="angle",
                    choices=["displacement", "arap", "area", "angle"], help="per-face colour of the pictures")
     s.add_argument("--workers", type=int, help="processes (default: the number of CPUs)")
-    s.add_argument("--max-faces", type=int, default=8000, help="decimate larger meshes for the pictures")
+    s.add_argument("--max-faces", type=count(4, 10_000_000), default=8000,
+                   help="decimate larger meshes for the pictures")
     s.set_defaults(func=run_suite_command)
 
 
@@ -129,6 +130,8 @@ def run_suite_command(args: argparse.Namespace) -> int:
         raise IglFaceError(f"suite file {args.suite!r} does not exist")
     refuse_overwrite(args.out, args.suite)
     suite = load_suite(args.suite)
+    case_files = [f for c in suite.cases for f in (c.mesh, c.handles) if f and os.path.exists(f)]
+    check_output_folder(args.out, [args.suite, *case_files], f"--out {display_path(args.out)}")
     mode = "check" if args.check else "write" if args.write_references else "report"
 
     def executor(n: int):  # noqa: ANN202
@@ -211,8 +214,7 @@ def load_case(spec: str, handles_path: str | None, moves: list[str]) -> tuple[Me
                 return translate_case(mesh, handles, moves, inputs, spec)
             mesh = load_model(name).mesh()
         else:
-            if not os.path.isfile(spec):
-                raise IglFaceError(f"mesh file {spec!r} does not exist")
+            check_input_file(spec, MeshError)
             mesh = _mesh_or_fit(spec)
             inputs.append(spec)
         if not handles_path:
@@ -333,6 +335,7 @@ def run_compare(args: argparse.Namespace) -> int:
     if out:
         for i in given:
             refuse_overwrite(out, i)
+        check_output_folder(out, [*given, args.check], f"--out {display_path(out)}")
     ref = load_reference(args.check) if args.check else None
     if args.write_reference:
         refuse_overwrite(args.write_reference, *given)

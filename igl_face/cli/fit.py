@@ -33,7 +33,14 @@ from pathlib import Path
 from igl_face.checks import MAX_ITERATIONS
 from igl_face.cli.options import count, number
 from igl_face.errors import IglFaceError
-from igl_face.files import StagedOutputs, check_outputs, check_writable_folder, display_path, write_text
+from igl_face.files import (
+    StagedOutputs,
+    check_output_folder,
+    check_outputs,
+    check_writable_folder,
+    display_path,
+    write_text,
+)
 
 STAGE_KINDS = ("camera", "contour", "expression", "identity", "refine")
 
@@ -262,6 +269,7 @@ def _prepare(args: argparse.Namespace, images: list[str],
 
 def _outputs(out: Path, names: list[str], inputs: list[str]) -> list[Path]:
     paths = [out / n for n in names]
+    check_output_folder(out, inputs, f"--out {display_path(out)}")
     check_outputs(paths, inputs, create_folders=True)  # the folder itself is created at the end
     return paths
 

@@ -65,16 +65,9 @@ class Suite:
 
 
 def _toml(path: Path) -> dict[str, Any]:
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # Python 3.10
-        import tomli as tomllib
-    from igl_face.files import read_input
+    from igl_face.files import load_toml, read_input
 
-    try:
-        return tomllib.loads(read_input(path).decode("utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise IglFaceError(f"suite {os.fspath(path)!r}: not TOML ({exc})") from None
+    return load_toml(read_input(path, document=True), f"suite {os.fspath(path)!r}")
 
 
 def _strings(v: Any, where: str) -> tuple[str, ...]:
@@ -152,6 +145,8 @@ def load_suite(path: str | os.PathLike[str]) -> Suite:
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise IglFaceError(f"{where}: case name(s) {', '.join(dup)} used twice; give each case a name")
+    for c in cases:
+        _check_case(c, where)
     refs = doc.get("references")
     rank_by = doc.get("rank_by", "angle")
     from igl_face.deform.compare import RANK_BY
@@ -159,6 +154,29 @@ def load_suite(path: str | os.PathLike[str]) -> Suite:
     if rank_by not in RANK_BY:
         raise IglFaceError(f"{where}: rank_by {rank_by!r}: expected one of {', '.join(RANK_BY)}")
     return Suite(p, cases, rank_by, base / refs if isinstance(refs, str) else None)
+
+
+def _check_case(case: SuiteCase, where: str) -> None:
+    """Refuse, before any work, a case whose name is not a plain file name (it names the case's
+    report folder and reference file: ``../x`` would write outside the output folder), whose mesh
+    or handle file cannot be read, or whose moves are malformed."""
+    from igl_face.cli.deform import parse_moves
+    from igl_face.errors import HandleError, MeshError
+    from igl_face.files import check_input_file
+
+    w = f"{where}: case {case.name!r}"
+    n = case.name
+    if not n.strip() or n in (".", "..") or any(ch in n for ch in "/\\\0") or n.startswith("."):
+        raise IglFaceError(f"{w}: a case name must be a plain file name (no '/', '\\', and not starting "
+                           "with '.'); it names the case's report folder")
+    if not case.mesh.startswith(("libigl:", "model:")):
+        check_input_file(case.mesh, MeshError)
+    if case.handles is not None:
+        check_input_file(case.handles, HandleError)
+    try:
+        parse_moves(list(case.move))
+    except HandleError as exc:
+        raise HandleError(f"{w}: {exc}") from None
 
 
 def check_suite_methods(suite: Suite) -> None:
