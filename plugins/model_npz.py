@@ -67,7 +67,7 @@ def read_model_npz(path: str | os.PathLike[str]) -> MorphableModel:
         raise ModelError(f"{p}: model file not found")
     check_input_file(p, ModelError)  # a FIFO or a device would block np.load; a huge file is refused
     try:
-        with np.load(p, allow_pickle=False) as z:
+        with open(p, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # closed when np.load fails too
             arrays = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise ModelError(f"{p}: model file not found") from None

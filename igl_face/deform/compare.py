@@ -170,7 +170,11 @@ def parse_method_list(text: str) -> list[MethodSpec]:
 
 def _specs(methods: Sequence[str | MethodSpec] | None,
            params: Mapping[str, Mapping[str, Any]]) -> list[MethodSpec]:
+    if isinstance(methods, (str, MethodSpec)):
+        methods = [methods]  # one method, not the letters of its name
     items = list(registry.names("deformer")) if methods is None else list(methods)
+    if not items:
+        raise PluginError("compare: methods is empty; give at least one deformer (or None for all)")
     specs = [m if isinstance(m, MethodSpec) else parse_method(m) for m in items]
     unknown = sorted(set(params) - {s.name for s in specs})
     if unknown:

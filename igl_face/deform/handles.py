@@ -119,6 +119,10 @@ class Handles:
     def at_rest(cls, V: np.ndarray, indices: object, groups: object | None = None) -> Handles:
         """Vertex handles whose targets are their rest positions in ``V``."""
         idx = np.asarray(indices)
+        if idx.ndim != 1 or idx.size == 0:
+            raise HandleError(f"handle indices must be a non-empty (k,) array, got shape {idx.shape}")
+        if not np.issubdtype(idx.dtype, np.integer):
+            raise HandleError(f"handle indices must be integers, got dtype {idx.dtype}")
         _check_range(idx, len(V))
         return cls.from_vertices(idx, np.asarray(V)[idx], groups=groups)
 
@@ -127,6 +131,8 @@ class Handles:
         """Read handles from JSON (``.json``) or a libigl selection file (``.dmat``)."""
         from igl_face.deform import handles_io
 
+        if not isinstance(path, (str, os.PathLike)):
+            raise HandleError(f"Handles.load: expected a file path, got {type(path).__name__}")
         return handles_io.read(os.fspath(path), V, F)
 
     def __repr__(self) -> str:

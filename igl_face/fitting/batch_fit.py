@@ -41,7 +41,11 @@ def initial_batch(landmarks: np.ndarray, image_sizes: Any, model: MorphableModel
                   names: Sequence[str] | None = None) -> tuple[BatchState, np.ndarray]:
     """The starting ``BatchState`` (mean shape, no camera) and ``(B,) object`` messages (None for
     a valid face): the checks of ``initial_state``, for every face at once."""
-    L = np.array(landmarks, dtype=np.float64)
+    try:
+        L = np.array(landmarks, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise LandmarkError("fit_batch: landmarks must be a (B,68,2) array of pixel coordinates, got "
+                            f"{type(landmarks).__name__}") from None
     if L.ndim != 3 or L.shape[1:] != (68, 2):
         raise LandmarkError(f"fit_batch: landmarks must be (B,68,2) pixels, got shape {L.shape}")
     B = L.shape[0]
@@ -61,7 +65,11 @@ def initial_batch(landmarks: np.ndarray, image_sizes: Any, model: MorphableModel
     if image_sizes is None:
         sizes = np.zeros((B, 2), np.int64)
     else:
-        S = np.array(image_sizes, dtype=np.float64)
+        try:
+            S = np.array(image_sizes, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise LandmarkError(f"fit_batch: image_sizes must be ({B},2) (width, height), got "
+                                f"{type(image_sizes).__name__}") from None
         if S.shape != (B, 2):
             raise LandmarkError(f"fit_batch: image_sizes must be ({B},2) (width, height), got {S.shape}")
         good = np.isfinite(S).all(1) & (S > 0).all(1) & (np.round(S) == S).all(1)

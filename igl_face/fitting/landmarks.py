@@ -328,6 +328,10 @@ def as_landmarks(obj: Any, n: int = N_IBUG68, *, name: str = "landmarks") -> np.
     """
     if isinstance(obj, (str, os.PathLike)):
         return load_landmarks(obj, n)
+    kind = getattr(obj, "dtype", None)
+    if kind is not None and np.dtype(kind).kind not in "biuf":  # complex, text, dates: no coordinates
+        raise LandmarkError(f"{name}: not an array of real numbers (dtype {np.dtype(kind)}; expected ({n},2) "
+                            "x, y coordinates)")
     try:
         a = np.array(obj, dtype=np.float64)
     except (TypeError, ValueError):

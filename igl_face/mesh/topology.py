@@ -14,6 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from igl_face.errors import MeshError
 from igl_face.mesh import Mesh
 
 
@@ -107,6 +108,8 @@ def mesh_info(mesh: Mesh) -> dict[str, Any]:
     ``zero_area_faces``, ``closed``, ``euler_characteristic``,
     ``genus`` (for a closed manifold with one component, else ``None``).
     """
+    if not isinstance(mesh, Mesh):
+        raise MeshError(f"mesh_info: mesh must be an igl_face.Mesh, got {type(mesh).__name__}")
     V, F = mesh.V, mesh.F
     n, m = len(V), len(F)
     is_degenerate = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
