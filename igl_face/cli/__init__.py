@@ -71,9 +71,40 @@ COMPILED = {"deform", "compare", "edit", "swap-mouth", "fit", "fit-multi", "demo
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``igl-face`` console script."""
-    from igl_face.files import Terminated, display_path, install_signal_handlers
+    from igl_face.files import Terminated, install_signal_handlers
 
     install_signal_handlers()
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # Ctrl-C while the commands' modules are imported
+        print("igl-face: interrupted", file=sys.stderr)
+        return 130
+    except Terminated:
+        print("igl-face: terminated", file=sys.stderr)
+        return 143
+    except Exception as exc:
+        # Ctrl-C inside an import can surface as another error (a RuntimeError from __set_name__)
+        # whose cause is the KeyboardInterrupt: still an interruption, not a crash
+        if _interrupted(exc):
+            print("igl-face: interrupted", file=sys.stderr)
+            return 130
+        raise
+
+
+def _interrupted(exc: BaseException) -> bool:
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    from igl_face.files import Terminated, display_path
+
     with contextlib.suppress(AttributeError, ValueError):  # a name that is not UTF-8 never crashes print
         sys.stdout.reconfigure(errors="backslashreplace")  # type: ignore[union-attr]
     parser = build_parser()
