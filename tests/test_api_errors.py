@@ -121,3 +121,45 @@ def test_disk_full_is_one_clear_error(bar, tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "out.obj: cannot write: No space left on device" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.obj"]
+
+
+def test_handles_and_mesh_api_wrong_types(bar):
+    """These were a TypeError, an IndexError and an AttributeError from inside numpy/os."""
+    from igl_face.errors import HandleError
+
+    with pytest.raises(HandleError, match=r"Handles\.load: expected a file path, got list"):
+        igl_face.Handles.load(["bar-handles.json"], bar.V, bar.F)
+    with pytest.raises(HandleError, match="handle indices must be integers"):
+        igl_face.Handles.at_rest(bar.V, np.array([1.5]))
+    with pytest.raises(MeshError, match=r"mesh_info: mesh must be an igl_face\.Mesh, got NoneType"):
+        igl_face.mesh_info(None)
+
+
+def test_compare_methods_argument(bar):
+    from igl_face.deform.compare import _specs
+
+    assert [s.name for s in _specs("biharmonic", {})] == ["biharmonic"]  # was 'b', 'i', ...: unknown
+    with pytest.raises(PluginError, match="methods is empty"):
+        _specs([], {})
+
+
+def test_fit_batch_non_numeric_input_is_a_landmark_error():
+    model = synthetic_model()
+    with pytest.raises(LandmarkError, match=r"fit_batch: landmarks must be a \(B,68,2\) array"):
+        igl_face.fit_batch("faces/", model=model)  # was: could not convert string to float
+    with pytest.raises(LandmarkError, match=r"fit_batch: image_sizes must be \(1,2\)"):
+        igl_face.fit_batch(np.zeros((1, 68, 2)), [["w", "h"]], model=model)
+
+
+def test_a_corrupted_npz_model_closes_its_file(tmp_path):
+    import warnings
+
+    p = tmp_path / "m.npz"
+    p.write_bytes(b"PK\x03\x04" + b"x" * 500)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ResourceWarning)
+        with pytest.raises(IglFaceError, match=r"not a readable \.npz model file"):
+            igl_face.load_model(p)
+        import gc
+
+        gc.collect()  # an unclosed file warns when collected

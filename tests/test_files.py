@@ -20,8 +20,10 @@ from igl_face.files import (
     TMP_PREFIX,
     StagedOutputs,
     check_input_file,
+    check_output_folder,
     is_temporary,
     load_json,
+    load_toml,
     max_input_bytes,
     parse_size,
     read_input,
@@ -68,6 +70,44 @@ def test_deep_json_is_an_error_not_a_recursion_error():
     with pytest.raises(IglFaceError, match=r"x\.json: JSON nested too deeply"):
         load_json("[" * 100_000 + "]" * 100_000, "x.json")
     assert load_json('{"a": [1, 2]}', "x.json") == {"a": [1, 2]}
+
+
+def test_json_and_toml_readers_never_raise_python_errors():
+    with pytest.raises(IglFaceError, match=r"x\.json: not valid JSON: Exceeds the limit"):
+        load_json('{"a": ' + "9" * 5000 + "}", "x.json")  # a ValueError from int()
+    with pytest.raises(IglFaceError, match=r"x\.toml: not TOML: nested too deeply"):
+        load_toml("a = " + "[" * 5000 + "]" * 5000, "x.toml")
+    with pytest.raises(IglFaceError, match=r"x\.toml: not TOML"):
+        load_toml(b"\xff\xfe", "x.toml")
+    assert load_toml("a = [1, 2]", "x.toml") == {"a": [1, 2]}
+
+
+def test_blank_and_oversized_documents_are_refused_unread(tmp_path, monkeypatch):
+    blank = tmp_path / "blank.obj"
+    with open(blank, "wb") as fh:
+        fh.truncate(1 << 20)  # a hole: no byte of it was ever written
+    with pytest.raises(MeshError, match=r"blank\.obj: its first 65536 bytes are all zero"):
+        read_input(blank, MeshError)
+    tail = tmp_path / "tail.obj"  # zeros after real data are the reader's business, not refused here
+    tail.write_bytes(b"v 0 0 0\n" + b"\0" * (1 << 17))
+    assert len(read_input(tail)) == 8 + (1 << 17)
+    monkeypatch.setattr("igl_face.files.DEFAULT_MAX_DOCUMENT", 1000)
+    doc = tmp_path / "h.json"
+    doc.write_text(" " * 2000)
+    with pytest.raises(IglFaceError, match=r"h\.json: 2000 bytes is larger than the limit for a document"):
+        read_input(doc, document=True)
+    assert len(read_input(doc)) == 2000  # not a document: the general limit
+    monkeypatch.setenv("IGL_FACE_MAX_INPUT_BYTES", "1M")  # set explicitly: it holds for documents too
+    assert len(read_input(doc, document=True)) == 2000
+
+
+def test_an_output_folder_holding_an_input_is_refused(tmp_path):
+    (tmp_path / "a.png").write_bytes(b"x")
+    (tmp_path / "link").symlink_to(tmp_path)
+    for out in (tmp_path, tmp_path / "link", tmp_path / "a.png"):
+        with pytest.raises(IglFaceError, match="choose another output folder"):
+            check_output_folder(out, [tmp_path / "a.png"])
+    check_output_folder(tmp_path / "out", [tmp_path / "a.png", None])
 
 
 # ---- staged outputs ----------------------------------------------------------------------------------

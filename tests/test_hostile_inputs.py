@@ -37,6 +37,7 @@ import numpy as np
 import pytest
 
 from igl_face.cli import main
+from igl_face.errors import IglFaceError
 from igl_face.fitting.model_io import clear_model_cache
 
 TIMEOUT = 60  # seconds per case: a case that takes longer hangs
@@ -404,3 +405,209 @@ def test_corpus_size():
     assert set(INPUT_KINDS) | set(OUTPUT_KINDS) | {"value"} <= kinds
     assert {c.command.name for c in CASES} == {c.name for c in COMMANDS}
     assert len(CASES) >= 300
+
+
+# ---- targeted cases: each one a bug found by a hostile pass ---------------------------------------
+def _one_error(argv: list[str], root: Path) -> str:
+    """Run ``argv``; assert the rules (exit 2, one error line, nothing new or changed under ``root``)
+    and return the error line."""
+    before = _snapshot(root)
+    code, _, err = run_cli(argv)
+    after = _snapshot(root)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("igl-face: error: "), (code, err)
+    assert after == before, sorted(set(after) ^ set(before))
+    return lines[0]
+
+
+@pytest.fixture
+def samples(tmp_path) -> Path:
+    from igl_face.mesh.samples import write_samples
+
+    d = tmp_path / "in"
+    d.mkdir()
+    write_samples(d)
+    return d
+
+
+def _suite(folder: Path, extra: str = "", name: str = "bar") -> Path:
+    p = folder / "suite.toml"
+    p.write_text(f'methods = ["biharmonic"]\n[[case]]\nname = "{name}"\nmesh = "bar.obj"\n'
+                 f'handles = "bar-handles.json"\n{extra}')
+    return p
+
+
+@pytest.mark.parametrize("kind", ["escaping-name", "dot-name", "device-mesh", "bad-move", "deep-toml",
+                                  "out-is-the-suite-folder", "max-faces"])
+def test_compare_suite_refuses_before_any_work(kind, samples, tmp_path):
+    """A case named ``../../x`` wrote its report outside --out; a deep TOML file was a
+    RecursionError; a device as a mesh, a bad move and a bad --max-faces failed case by case
+    (exit 1) after the work, or wrote into the suite's own folder."""
+    out = tmp_path / "out"
+    argv_extra: list[str] = []
+    if kind == "escaping-name":
+        suite = _suite(samples, name="../../escaped")
+    elif kind == "dot-name":
+        suite = _suite(samples, name="..")
+    elif kind == "device-mesh":
+        suite = _suite(samples)
+        suite.write_text(suite.read_text().replace('"bar.obj"', '"/dev/zero"'))
+    elif kind == "bad-move":
+        suite = _suite(samples, 'move = ["1=nan,0,0"]\n')
+    elif kind == "deep-toml":
+        suite = samples / "suite.toml"
+        suite.write_text("x = " + "[" * 5000 + "]" * 5000 + "\n")
+    elif kind == "out-is-the-suite-folder":
+        suite = _suite(samples)
+        out = samples
+    else:
+        suite = _suite(samples)
+        argv_extra = ["--max-faces", "-1"]
+    argv = ["compare-suite", str(suite), "--out", str(out), "--workers", "1", *argv_extra]
+    line = _one_error(argv, tmp_path)
+    assert {"escaping-name": "plain file name", "dot-name": "plain file name", "device-mesh": "device",
+            "bad-move": "--move", "deep-toml": "nested too deeply",
+            "out-is-the-suite-folder": "holds the input", "max-faces": "--max-faces"}[kind] in line
+
+
+def test_a_json_integer_of_thousands_of_digits_is_one_error(samples, tmp_path):
+    """Python refuses to convert an integer of more than 4300 digits: a ValueError traceback."""
+    h = samples / "bar-handles.json"
+    h.write_text(h.read_text().replace('"vertex": 0', '"vertex": ' + "9" * 5000, 1))
+    line = _one_error(["deform", str(samples / "bar.obj"), "--method", "biharmonic", "--handles", str(h),
+                       "--out", str(tmp_path / "d.obj")], tmp_path)
+    assert "bar-handles.json: not valid JSON" in line
+
+
+@pytest.mark.parametrize("name", ["bar.obj", "bar-handles.json"])
+def test_a_sparse_file_is_refused_unread(name, samples, tmp_path):
+    """``truncate -s 2G`` (under the 4 GiB input limit) was read whole: 11-45 s and 2-4 GB of memory."""
+    import time
+
+    big = samples / name
+    big.unlink()
+    with open(big, "wb") as fh:
+        fh.truncate(2 << 30)
+    t = time.perf_counter()
+    line = _one_error(["deform", str(samples / "bar.obj"), "--method", "biharmonic", "--handles",
+                       str(samples / "bar-handles.json"), "--out", str(tmp_path / "d.obj")], tmp_path)
+    assert time.perf_counter() - t < 20  # generous: reading it took 11 s or more, refusing takes ms
+    assert name in line and ("all zero" in line or "limit for a document" in line)
+
+
+def test_compare_refuses_an_out_folder_holding_its_inputs(samples, tmp_path):
+    line = _one_error(["compare", str(samples / "plane.obj"), "--handles",
+                       str(samples / "plane-handles.json"), "--out", str(samples), "--methods", "biharmonic"],
+                      tmp_path)
+    assert "holds the input" in line
+
+
+def _batch_manifest(folder: Path, text: str) -> Path:
+    p = folder / "manifest.csv"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("kind", ["list", "deep"])
+def test_fit_batch_refuses_a_broken_run_manifest(kind, inputs, tmp_path):
+    """A ``_run.json`` that is a JSON list was an AttributeError, a deep one a RecursionError."""
+    out = tmp_path / "results"
+    out.mkdir()
+    (out / "_run.json").write_text("[]" if kind == "list" else "[" * 100_000 + "]" * 100_000)
+    m = _batch_manifest(tmp_path, "id,landmarks,width,height\na,x.pts,100,100\n")
+    line = _one_error(["fit-batch", str(m), "--out", str(out), "--model", str(inputs / "model.npz"),
+                       "--workers", "1", "--quiet"], tmp_path)
+    assert "_run.json" in line
+
+
+def test_fit_batch_with_an_unreadable_manifest_leaves_no_results_folder(inputs, tmp_path):
+    """The results folder and its ``_run.json`` were created before the manifest's first rows were
+    read: a CSV error left a results folder behind. Meanwhile port 8787 is taken (another Dask
+    cluster's dashboard): that was a UserWarning on stderr."""
+    import socket
+
+    m = _batch_manifest(tmp_path, 'id,landmarks,image\n"a,x.pts\n')
+    held = socket.socket()
+    try:
+        with contextlib.suppress(OSError):  # taken already: just as good
+            held.bind(("127.0.0.1", 8787))
+            held.listen()
+        line = _one_error(["fit-batch", str(m), "--out", str(tmp_path / "results"), "--model",
+                           str(inputs / "model.npz"), "--workers", "1", "--quiet"], tmp_path)
+    finally:
+        held.close()
+    assert "manifest.csv: cannot read the manifest" in line
+
+
+def test_batch_report_worst_must_not_be_negative(tmp_path):
+    line = _one_error(["batch-report", str(tmp_path), "--out", str(tmp_path / "r"), "--worst", "-1"],
+                      tmp_path)
+    assert "--worst" in line
+
+
+def _png_header(w: int, h: int, body: bytes = b"") -> bytes:
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(body))
+            + chunk(b"IEND", b""))
+
+
+def test_an_image_of_too_many_pixels_is_refused_by_its_header(tmp_path, capfd):
+    """A 74-byte PNG declaring 30000x30000 pixels: refused before decoding (an 840 KB PNG of
+    17000x17000 decoded to 1.8 GB); the C library's own stderr message is no second line."""
+    from igl_face.errors import ImageError
+    from igl_face.image import read_image
+
+    p = tmp_path / "huge.png"
+    p.write_bytes(_png_header(30000, 30000, b"\0" * 1000))
+    with pytest.raises(ImageError, match=r"30000x30000 pixels is more than the limit"):
+        read_image(p)
+    small = tmp_path / "short.png"  # within the limit, but its data ends early: libpng complains
+    small.write_bytes(_png_header(2000, 2000, b"\0" * 1000))
+    with pytest.raises(ImageError, match="not a readable image") as e:
+        read_image(small)
+    assert "libpng" in str(e.value)  # its reason, in our one line
+    assert capfd.readouterr().err == ""
+
+
+def test_the_pixel_limit_is_configurable(tmp_path, monkeypatch):
+    import cv2
+
+    from igl_face.errors import ImageError
+    from igl_face.image import read_image
+
+    p = tmp_path / "a.png"
+    cv2.imwrite(str(p), np.zeros((40, 50, 3), np.uint8))
+    assert read_image(p).shape == (40, 50, 3)
+    monkeypatch.setenv("IGL_FACE_MAX_IMAGE_PIXELS", "1000")
+    with pytest.raises(ImageError, match=r"50x40 pixels is more than the limit of 1000"):
+        read_image(p)
+    monkeypatch.setenv("IGL_FACE_MAX_IMAGE_PIXELS", "many")
+    with pytest.raises(IglFaceError, match="IGL_FACE_MAX_IMAGE_PIXELS"):
+        read_image(p)
+
+
+
+
+
+def test_ctrl_c_while_importing_is_one_line(monkeypatch, capsys):
+    """Ctrl-C in the first second (the commands' modules being imported) was a traceback; inside
+    an import it can even come out as a RuntimeError whose context is the KeyboardInterrupt."""
+    import igl_face.cli as cli
+
+    def interrupted(*a, **k):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise RuntimeError("Error calling __set_name__") from exc
+
+    monkeypatch.setattr(cli, "build_parser", interrupted)
+    assert cli.main(["info", "x.obj"]) == 130
+    assert capsys.readouterr().err == "igl-face: interrupted\n"
+    monkeypatch.setattr(cli, "build_parser", lambda: (_ for _ in ()).throw(KeyboardInterrupt()))
+    assert cli.main(["info", "x.obj"]) == 130

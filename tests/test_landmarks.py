@@ -230,6 +230,7 @@ def test_as_landmarks_arrays(lm, tmp_path):
         (np.zeros((60, 2)), "60 points, expected 68"),
         ([["a", "b"]] * 68, "not an array of numbers"),
         ([[1, 2], [3]], "not an array of numbers"),
+        (np.zeros((68, 2), complex), "not an array of real numbers"),  # was a ComplexWarning, then fitted
     ],
 )
 def test_as_landmarks_errors(obj, match):
@@ -329,3 +330,24 @@ def test_fuzzed_files_never_crash(tmp_path):
             p.write_text("".join(t))
             with contextlib.suppress(LandmarkError):
                 assert load_landmarks(p).shape == (68, 2)
+
+
+def test_a_pts_row_of_three_numbers_is_refused(lm, tmp_path):
+    """``x y z`` rows (a 3D .pts file, a typo) were read as ``x y``, the third number dropped."""
+    p = write_pts(tmp_path / "a.pts", lm)
+    text = p.read_text().splitlines()
+    text[5] += " 7"
+    p.write_text("\n".join(text) + "\n")
+    with pytest.raises(LandmarkError, match=r"a\.pts:6: expected 'x y' \(two numbers\)"):
+        load_landmarks(p)
+
+
+def test_a_point_absurdly_far_from_the_image_is_refused(lm):
+    """One point at 1e300 (the others on the face) was fitted, then overflowed drawing the overlay."""
+    bad = lm.copy()
+    bad[5] = [1e300, 200.0]
+    with pytest.raises(LandmarkError, match=r"point\(s\) \[6\] lie absurdly far outside the 640x480 image"):
+        check_landmarks_in_image(bad, (640, 480))
+    near = lm.copy()
+    near[5] = [-900.0, 200.0]  # off the frame, but within a few image sizes: a cut face
+    check_landmarks_in_image(near, (640, 480))
