@@ -611,3 +611,15 @@ def test_ctrl_c_while_importing_is_one_line(monkeypatch, capsys):
     assert capsys.readouterr().err == "igl-face: interrupted\n"
     monkeypatch.setattr(cli, "build_parser", lambda: (_ for _ in ()).throw(KeyboardInterrupt()))
     assert cli.main(["info", "x.obj"]) == 130
+
+
+def test_fit_compare_repeats_are_bounded(tmp_path):
+    """``--repeats 1000000000`` ran (timed fits) for ever."""
+    from igl_face.fitting.stage_compare import compare_stages
+
+    line = _one_error(["fit-compare", "--image", "x.png", "--landmarks", "x.pts", "--vary",
+                       "contour=model-contour", "--repeats", "1000000000", "--out", str(tmp_path / "fc")],
+                      tmp_path)
+    assert "--repeats" in line
+    with pytest.raises(IglFaceError, match=r"repeats must be an integer in \[1, 1000\]"):
+        compare_stages([object()], {"contour": ["model-contour"]}, repeats=10**9)

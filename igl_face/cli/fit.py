@@ -41,6 +41,7 @@ from igl_face.files import (
     display_path,
     write_text,
 )
+from igl_face.fitting.stage_compare import MAX_REPEATS
 
 STAGE_KINDS = ("camera", "contour", "expression", "identity", "refine")
 
@@ -135,7 +136,8 @@ def register_fit_compare(sub: argparse._SubParsersAction) -> None:
 
     add_detector_option(p, face=False)
     p.set_defaults(face=None)
-    p.add_argument("--repeats", type=int, default=3, help="timed fits per combination and photo (median)")
+    p.add_argument("--repeats", type=count(1, MAX_REPEATS), default=3,
+                   help="timed fits per combination and photo (median; 1 to 1000)")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="folder for fit-compare.md/.json, overlays.png")
     p.set_defaults(func=run_fit_compare)

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from igl_face.checks import check_count
 from igl_face.errors import IglFaceError
 
 MEASURES = ("landmark_error_px", "landmark_error_iod", "outline_distance_px", "iterations", "seconds")
@@ -118,6 +119,10 @@ def measure_fit(result: Any) -> dict[str, float]:
     }
 
 
+MAX_REPEATS = 1000
+"""The most timed fits per combination and photo (``repeats``): more is a hang, not a measurement."""
+
+
 def compare_stages(
     photos: Sequence[Photo], vary: Mapping[str, Sequence[str]], *, model: Any = None, repeats: int = 3
 ) -> dict[str, Any]:
@@ -132,6 +137,7 @@ def compare_stages(
 
     if not photos:
         raise IglFaceError("fit-compare: no photo")
+    repeats = check_count(repeats, "fit-compare: repeats", lo=1, hi=MAX_REPEATS)
     m = load_model(model or "sfm") if model is None or isinstance(model, str) else model
     combos = combinations(vary)
     fits: dict[str, list[dict[str, Any]]] = {}
