@@ -351,3 +351,13 @@ def test_a_point_absurdly_far_from_the_image_is_refused(lm):
     near = lm.copy()
     near[5] = [-900.0, 200.0]  # off the frame, but within a few image sizes: a cut face
     check_landmarks_in_image(near, (640, 480))
+
+
+def test_a_csv_row_longer_than_its_header_is_refused(lm, tmp_path):
+    """Under an ``x,y`` header, a row ``1,2,3`` was read as (1, 2), its third value dropped."""
+    p = tmp_path / "a.csv"
+    p.write_text("x,y\n" + "\n".join(f"{x},{y}" for x, y in lm[:67]) + "\n1,2,3\n")
+    with pytest.raises(LandmarkError, match=r"a\.csv:69: expected 2 columns, got '1,2,3'"):
+        load_landmarks(p)
+    p.write_text("id,x,y,score\n" + "\n".join(f"{i},{x},{y},0.9" for i, (x, y) in enumerate(lm)) + "\n")
+    np.testing.assert_allclose(load_landmarks(p), lm)  # extra columns named by the header are fine

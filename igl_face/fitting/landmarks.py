@@ -308,12 +308,11 @@ def _read_csv(text: str, name: str) -> np.ndarray:
         elif len(low) != 2:
             raise LandmarkError(f"{name}:{lines[0][0]}: header {first} names no 'x' and 'y' columns")
         lines = lines[1:]
-    width = max(cols) + 1
     rows = []
     for k, ln in lines:
         toks = split(ln)
-        if len(toks) < width or (not header and len(toks) != 2):
-            raise LandmarkError(f"{name}:{k}: expected {'x,y' if not header else f'{width} columns'}, "
+        if len(toks) != (len(first) if header else 2):  # a row longer than the header: a shifted table
+            raise LandmarkError(f"{name}:{k}: expected {'x,y' if not header else f'{len(first)} columns'}, "
                                 f"got {ln.strip()[:40]!r}")
         rows.append([_number(toks[c], f"{name}:{k}") for c in cols])
     return np.array(rows, dtype=np.float64).reshape(-1, 2)
