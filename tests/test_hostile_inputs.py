@@ -623,3 +623,30 @@ def test_fit_compare_repeats_are_bounded(tmp_path):
     assert "--repeats" in line
     with pytest.raises(IglFaceError, match=r"repeats must be an integer in \[1, 1000\]"):
         compare_stages([object()], {"contour": ["model-contour"]}, repeats=10**9)
+
+
+def test_fit_batch_folder_of_hostile_files_given_by_a_relative_path(inputs, tmp_path, monkeypatch):
+    """A relative INPUT folder was a ValueError traceback (relative_to an absolute root); a FIFO or
+    a link to /dev/zero named NAME.pts hung the workers' fast .pts reader, a FIFO photo beside a
+    .pts hung the image-header reader. Each is now its face's read-error row."""
+    import pyarrow.parquet as pq
+
+    from igl_face.fitting.landmarks import save_landmarks
+
+    data = tmp_path / "faces"
+    data.mkdir()
+    k = np.arange(68)
+    save_landmarks(data / "good.pts", np.column_stack([320 + 100 * np.cos(k), 240 + 90 * np.sin(1.3 * k)]))
+    (data / "good.ppm").write_bytes(b"P6\n640 480\n255\n" + b"\0" * (640 * 480 * 3))
+    os.mkfifo(data / "fifo.pts")
+    (data / "zero.pts").symlink_to("/dev/zero")
+    shutil.copy(data / "good.pts", data / "pipe-photo.pts")
+    os.mkfifo(data / "pipe-photo.png")
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(["fit-batch", "faces", "--out", "results", "--model", str(inputs / "model.npz"),
+                            "--workers", "1", "--quiet"])
+    assert code == 0, err
+    t = pq.read_table(tmp_path / "results").to_pydict()
+    status = dict(zip(t["id"], t["status"], strict=True))
+    assert status.pop("good") != "read-error"
+    assert status == {"fifo": "read-error", "zero": "read-error", "pipe-photo": "read-error"}

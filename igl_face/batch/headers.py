@@ -23,7 +23,10 @@ def image_size_from_header(path: str | os.PathLike[str]) -> tuple[int, int]:
     Raises ``ImageError`` naming the file for a missing or unreadable file, an unknown format or a
     truncated or malformed header.
     """
+    from igl_face.files import check_input_file
+
     p = os.fspath(path)
+    check_input_file(p, ImageError)  # a FIFO would block the open, a folder or a device is no image
     try:
         with open(p, "rb") as fh:
             head = fh.read(32)

@@ -49,7 +49,7 @@ class InputSource:
         self.root = p.resolve() if p.is_dir() else p.resolve().parent
         if p.is_dir():
             self.kind = "folder"
-            self._files = _landmark_files(p)
+            self._files = _landmark_files(self.root)  # under root: ids are paths relative to it
             self.total: int | None = len(self._files)
             self.fingerprint = {"kind": "folder", "path": os.fspath(p.resolve()), "files": self.total}
             return

@@ -67,10 +67,11 @@ def _plain_pts(path: str) -> np.ndarray | None:
     would cost as much as the fits."""
     if not path.lower().endswith(".pts"):
         return None
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read()
-    except OSError:
+    from igl_face.files import read_input
+
+    try:  # the checked read: a FIFO or /dev/zero named NAME.pts must not block or read for ever
+        data = read_input(path, document=True)
+    except IglFaceError:
         return None
     head, sep, rest = data.partition(b"{")
     body, sep2, _tail = rest.partition(b"}")
