@@ -12,10 +12,15 @@ The ``facemesh468`` scheme is MediaPipe FaceMesh's (Kartynnik et al. 2019). Its 
 (``FACEMESH_TO_IBUG68``) is a table of barycentric blends of FaceMesh points, derived from geometry
 by ``benchmarks/derive_facemesh_mapping.py``: the Surrey Face Model is fitted to a photo's ibug
 annotations (``igl_face.fit``), and each ibug point's fitted model vertex, projected into the
-photo, is written as the blend of the FaceMesh triangle (of the Delaunay triangulation of the 468
-detected points) that contains it; the blends of several photos are averaged. The jaw (ibug 1-17)
-is the face's silhouette in a photo, which no fixed FaceMesh point follows: its points are blends
-of the two nearest points of FaceMesh's face oval instead, found the same way.
+photo, is written as the blend of the FaceMesh triangle that contains it; the blends of several
+photos are averaged. The triangles are the same on every photo (the Delaunay triangulation of a
+frontal, mirror-symmetric mean of the photos' FaceMesh points), so that a blend means the same
+on a frontal and a turned face. The jaw (ibug 1-17)
+is the face's outline in a photo, which no fixed FaceMesh point follows: as the annotation
+protocol spaces the jaw points evenly along the outline, ibug 1, 9 and 17 sit at fixed places
+along FaceMesh's face oval (``FACEMESH_JAW_ENDS``: the fitted model's points' nearest places on
+the oval, averaged over the photos) and the others evenly between them by arc length through the
+photo's own points (``jaw_blends``), so that a turned face's far side takes the shorter steps.
 """
 
 from __future__ import annotations
@@ -89,7 +94,7 @@ class Detection:
     def ibug68_confidence(self) -> np.ndarray:
         """``(68,) float64``: each ibug point's confidence: the blend of its points' confidences
         times the mapping's own reliability for that point (``SCHEMES``)."""
-        return to_ibug68_confidence(self.confidence, self.scheme)
+        return to_ibug68_confidence(self.confidence, self.scheme, self.landmarks)
 
     def to_dict(self, native: bool = False) -> dict[str, Any]:
         """A JSON-ready description: box, score, ibug-68 points and confidences (and, with
@@ -171,101 +176,100 @@ FACEMESH_OVAL = (10, 338, 297, 332, 284, 251, 389, 356, 454, 323, 361, 288, 397,
 """FaceMesh's face oval, a closed loop of point indices from the top of the forehead (10) over the
 face's left side (image right), the chin (152) and back up its right side."""
 
+_J0, _J1 = FACEMESH_OVAL.index(389), FACEMESH_OVAL.index(162)
+FACEMESH_JAW_LOOP: tuple[int, ...] = FACEMESH_OVAL[_J0 : _J1 + 1][::-1]
+"""The face oval below the forehead, from the subject's right temple (162, image left) down over
+the chin (152) and up to the left temple (389): the curve the ibug jaw points (1-17) lie on."""
+
+# Written by benchmarks/derive_facemesh_mapping.py: where ibug 1, 9 and 17 lie along
+# FACEMESH_JAW_LOOP (loop index plus the fraction of the way to the next point).
+FACEMESH_JAW_ENDS: tuple[float, float, float] = (1.526, 12.128, 23.245)
+
 # The table below is written by benchmarks/derive_facemesh_mapping.py (see the module docstring).
 # Per ibug point (0-based order): ((FaceMesh index, weight), ...), weights summing to 1.
 FACEMESH_TO_IBUG68: tuple[tuple[tuple[int, float], ...], ...] = (
-    ((234, 1.0000),),  # ibug 1
-    ((93, 0.7941), (234, 0.2059),),  # ibug 2
-    ((58, 0.4467), (132, 0.5533),),  # ibug 3
-    ((58, 0.5097), (132, 0.0590), (172, 0.4313),),  # ibug 4
-    ((136, 0.3204), (172, 0.6796),),  # ibug 5
-    ((136, 0.4372), (150, 0.5628),),  # ibug 6
-    ((149, 0.5572), (176, 0.4428),),  # ibug 7
-    ((148, 0.7796), (152, 0.0892), (176, 0.1312),),  # ibug 8
-    ((152, 0.7967), (377, 0.2033),),  # ibug 9
-    ((377, 0.2275), (378, 0.4608), (400, 0.3117),),  # ibug 10
-    ((378, 0.0549), (379, 0.6607), (400, 0.2843),),  # ibug 11
-    ((288, 0.0313), (365, 0.0956), (379, 0.2595), (397, 0.6136),),  # ibug 12
-    ((288, 0.5197), (365, 0.2458), (397, 0.2345),),  # ibug 13
-    ((288, 0.4668), (361, 0.4269), (397, 0.1063),),  # ibug 14
-    ((288, 0.0379), (323, 0.5566), (361, 0.4054),),  # ibug 15
-    ((323, 0.2991), (454, 0.7009),),  # ibug 16
-    ((454, 1.0000),),  # ibug 17
-    # ibug 18
-    ((46, 0.4104), (113, 0.2723), (124, 0.0414), (139, 0.0823), (156, 0.0442), (225, 0.1293),
-        (226, 0.0201),),
-    ((52, 0.1743), (53, 0.3141), (162, 0.2213), (224, 0.1489), (225, 0.1413),),  # ibug 19
-    ((52, 0.5777), (65, 0.2908), (66, 0.0456), (223, 0.0859),),  # ibug 20
-    ((65, 0.4918), (66, 0.1621), (107, 0.1927), (221, 0.0413), (222, 0.1121),),  # ibug 21
-    ((8, 0.1741), (55, 0.5787), (107, 0.2472),),  # ibug 22
-    ((8, 0.0508), (9, 0.1738), (285, 0.5918), (336, 0.0997), (417, 0.0224), (442, 0.0616),),  # ibug 23
-    ((282, 0.0451), (295, 0.5608), (296, 0.0296), (336, 0.2839), (441, 0.0496), (443, 0.0310),),  # ibug 24
-    ((282, 0.5226), (283, 0.0284), (295, 0.4226), (334, 0.0264),),  # ibug 25
-    ((276, 0.0269), (283, 0.4853), (293, 0.1369), (300, 0.0344), (443, 0.3165),),  # ibug 26
+    ((127, 0.4743), (234, 0.5257),),  # ibug 1
+    ((93, 0.7579), (234, 0.2421),),  # ibug 2
+    ((93, 0.1141), (132, 0.8859),),  # ibug 3
+    ((58, 0.9052), (132, 0.0948),),  # ibug 4
+    ((136, 0.0500), (172, 0.9500),),  # ibug 5
+    ((136, 0.5746), (150, 0.4254),),  # ibug 6
+    ((149, 0.9890), (176, 0.0110),),  # ibug 7
+    ((148, 0.7057), (176, 0.2943),),  # ibug 8
+    ((152, 0.8720), (377, 0.1280),),  # ibug 9
+    ((377, 0.3141), (400, 0.6859),),  # ibug 10
+    ((378, 0.5010), (379, 0.4990),),  # ibug 11
+    ((365, 0.9502), (397, 0.0498),),  # ibug 12
+    ((288, 0.4181), (397, 0.5819),),  # ibug 13
+    ((288, 0.4475), (361, 0.5525),),  # ibug 14
+    ((323, 0.6753), (361, 0.3247),),  # ibug 15
+    ((323, 0.0787), (454, 0.9213),),  # ibug 16
+    ((356, 0.7552), (389, 0.2448),),  # ibug 17
+    ((46, 0.5181), (70, 0.0570), (113, 0.2657), (124, 0.0205), (225, 0.0839), (226, 0.0548),),  # ibug 18
+    ((52, 0.1244), (53, 0.5169), (105, 0.0859), (224, 0.0861), (225, 0.1867),),  # ibug 19
+    ((52, 0.5858), (65, 0.1362), (66, 0.1710), (223, 0.0604), (224, 0.0466),),  # ibug 20
+    ((52, 0.0286), (65, 0.6443), (66, 0.1172), (107, 0.1873), (221, 0.0227),),  # ibug 21
+    ((8, 0.0555), (9, 0.0792), (55, 0.5323), (107, 0.2812), (221, 0.0518),),  # ibug 22
+    ((8, 0.0364), (9, 0.2356), (285, 0.3922), (336, 0.2132), (441, 0.1226),),  # ibug 23
+    ((282, 0.0392), (295, 0.4984), (296, 0.1355), (336, 0.3269),),  # ibug 24
+    ((282, 0.4526), (295, 0.2138), (296, 0.2567), (334, 0.0769),),  # ibug 25
+    ((282, 0.1759), (283, 0.4187), (293, 0.1929), (334, 0.0622), (443, 0.1503),),  # ibug 26
     # ibug 27
-    ((260, 0.2155), (276, 0.2856), (300, 0.2254), (353, 0.1041), (383, 0.0516), (387, 0.0959),
-        (388, 0.0219),),
-    ((6, 0.0520), (8, 0.0635), (168, 0.5995), (193, 0.0797), (351, 0.0358), (417, 0.1695),),  # ibug 28
-    ((6, 0.0706), (195, 0.1025), (197, 0.5330), (419, 0.2939),),  # ibug 29
-    ((5, 0.3856), (195, 0.1312), (248, 0.0344), (281, 0.4489),),  # ibug 30
-    ((1, 0.0732), (4, 0.3223), (5, 0.0544), (274, 0.1008), (275, 0.4494),),  # ibug 31
-    ((75, 0.1630), (97, 0.0821), (141, 0.2269), (167, 0.3909), (240, 0.1069), (242, 0.0302),),  # ibug 32
-    ((2, 0.2098), (94, 0.0393), (97, 0.1567), (164, 0.2741), (167, 0.3201),),  # ibug 33
-    ((164, 0.6523), (326, 0.1137), (393, 0.1680), (462, 0.0660),),  # ibug 34
-    ((328, 0.3406), (393, 0.6594),),  # ibug 35
-    ((305, 0.0403), (327, 0.3171), (391, 0.0857), (393, 0.3421), (460, 0.2148),),  # ibug 36
+    ((260, 0.1642), (276, 0.4548), (293, 0.0208), (300, 0.1610), (383, 0.0301), (444, 0.0896),
+        (445, 0.0795),),
+    ((6, 0.0323), (8, 0.0884), (168, 0.6419), (193, 0.1159), (417, 0.1215),),  # ibug 28
+    ((195, 0.1009), (196, 0.1337), (197, 0.6051), (351, 0.1068), (419, 0.0535),),  # ibug 29
+    ((4, 0.0681), (5, 0.6751), (51, 0.0773), (195, 0.0292), (248, 0.1504),),  # ibug 30
+    ((1, 0.2287), (4, 0.6020), (44, 0.0287), (275, 0.0534), (281, 0.0872),),  # ibug 31
+    ((19, 0.1388), (98, 0.1141), (125, 0.1957), (167, 0.3635), (240, 0.1879),),  # ibug 32
+    ((97, 0.1473), (141, 0.2281), (164, 0.2246), (167, 0.4000),),  # ibug 33
+    ((0, 0.0345), (37, 0.0278), (164, 0.6944), (326, 0.0869), (370, 0.1564),),  # ibug 34
+    ((164, 0.1424), (326, 0.4426), (328, 0.0507), (393, 0.3643),),  # ibug 35
+    ((327, 0.1355), (328, 0.1135), (393, 0.4181), (460, 0.3329),),  # ibug 36
     # ibug 37
-    ((7, 0.1626), (24, 0.0833), (25, 0.1130), (31, 0.0587), (110, 0.0465), (161, 0.0725), (163,
-        0.3018), (226, 0.1616),),
-    ((144, 0.1343), (145, 0.2470), (158, 0.0527), (159, 0.4343), (160, 0.1316),),  # ibug 38
-    ((153, 0.0897), (157, 0.7014), (158, 0.2089),),  # ibug 39
-    ((112, 0.5821), (155, 0.0341), (232, 0.0758), (233, 0.1514), (244, 0.0972), (245, 0.0594),),  # ibug 40
-    ((22, 0.5138), (23, 0.1912), (26, 0.0796), (153, 0.0871), (231, 0.1282),),  # ibug 41
-    ((22, 0.0298), (23, 0.3009), (24, 0.2153), (144, 0.0387), (145, 0.3201), (153, 0.0953),),  # ibug 42
-    ((252, 0.0839), (256, 0.2143), (357, 0.2257), (381, 0.3684), (412, 0.0395), (419, 0.0682),),  # ibug 43
-    # ibug 44
-    ((374, 0.0899), (380, 0.0739), (384, 0.2168), (385, 0.4312), (386, 0.0373), (398, 0.1252),
-        (414, 0.0257),),
-    ((373, 0.1689), (374, 0.1314), (385, 0.1340), (386, 0.1319), (387, 0.3885), (390, 0.0454),),  # ibug 45
-    ((254, 0.1188), (255, 0.1517), (359, 0.4815), (373, 0.2024), (446, 0.0454),),  # ibug 46
-    ((252, 0.0619), (253, 0.2209), (254, 0.2362), (373, 0.3411), (390, 0.0879), (451, 0.0520),),  # ibug 47
-    ((252, 0.0832), (253, 0.4307), (374, 0.2265), (451, 0.1784), (452, 0.0812),),  # ibug 48
-    ((43, 0.1216), (77, 0.4385), (91, 0.2201), (146, 0.2198),),  # ibug 49
-    ((39, 0.2307), (41, 0.0485), (73, 0.2206), (78, 0.1291), (80, 0.3711),),  # ibug 50
-    ((0, 0.4313), (11, 0.1253), (37, 0.1687), (72, 0.2111), (164, 0.0636),),  # ibug 51
-    ((0, 0.4220), (11, 0.1735), (164, 0.0639), (267, 0.1391), (302, 0.1809), (312, 0.0207),),  # ibug 52
-    ((267, 0.4866), (269, 0.0328), (302, 0.4228), (393, 0.0578),),  # ibug 53
-    ((269, 0.1362), (270, 0.3139), (304, 0.3617), (391, 0.0568), (407, 0.0790), (415, 0.0525),),  # ibug 54
-    ((273, 0.0767), (291, 0.2062), (306, 0.1015), (321, 0.1927), (375, 0.3344), (409, 0.0885),),  # ibug 55
-    ((320, 0.1846), (321, 0.2388), (335, 0.1666), (405, 0.4100),),  # ibug 56
-    ((314, 0.7291), (405, 0.0961), (406, 0.1748),),  # ibug 57
-    ((17, 0.6809), (18, 0.0507), (313, 0.0640), (314, 0.2044),),  # ibug 58
-    ((17, 0.1455), (18, 0.0612), (84, 0.7132), (85, 0.0800),),  # ibug 59
-    ((90, 0.0681), (91, 0.0374), (106, 0.0838), (180, 0.3518), (181, 0.4589),),  # ibug 60
-    ((42, 0.0382), (88, 0.1045), (89, 0.2020), (90, 0.2066), (95, 0.2774), (96, 0.1713),),  # ibug 61
-    # ibug 62
-    ((38, 0.0560), (41, 0.0886), (72, 0.0551), (81, 0.3133), (82, 0.1280), (87, 0.0677), (178,
-        0.2912),),
-    # ibug 63
-    ((11, 0.0480), (12, 0.0698), (13, 0.2424), (14, 0.1919), (302, 0.1329), (312, 0.1947), (317,
-        0.1203),),
-    # ibug 64
-    ((269, 0.0417), (271, 0.0819), (303, 0.2871), (310, 0.2349), (318, 0.1209), (402, 0.0954),
-        (403, 0.1380),),
-    # ibug 65
-    ((291, 0.0760), (306, 0.2378), (307, 0.2890), (319, 0.1571), (324, 0.0251), (325, 0.1558),
-        (375, 0.0243), (407, 0.0349),),
-    ((315, 0.1161), (319, 0.0284), (402, 0.1140), (403, 0.3319), (404, 0.4095),),  # ibug 66
-    ((14, 0.0690), (15, 0.5847), (16, 0.0467), (315, 0.0905), (316, 0.2092),),  # ibug 67
-    ((85, 0.2129), (86, 0.2534), (179, 0.4883), (180, 0.0455),),  # ibug 68
+    ((7, 0.2846), (24, 0.0971), (25, 0.0815), (110, 0.0785), (161, 0.0397), (163, 0.1725), (226,
+        0.2462),),
+    ((144, 0.1389), (145, 0.1815), (158, 0.0306), (159, 0.4469), (160, 0.2020),),  # ibug 38
+    ((56, 0.0304), (153, 0.0586), (157, 0.5682), (158, 0.3428),),  # ibug 39
+    ((26, 0.1629), (112, 0.3479), (155, 0.1011), (233, 0.2321), (243, 0.1559),),  # ibug 40
+    ((22, 0.4306), (23, 0.2613), (153, 0.1845), (231, 0.0680), (232, 0.0556),),  # ibug 41
+    ((22, 0.0439), (23, 0.3957), (24, 0.0588), (144, 0.2886), (145, 0.1450), (153, 0.0680),),  # ibug 42
+    ((256, 0.1822), (381, 0.3372), (382, 0.1472), (399, 0.0827), (412, 0.1553), (419, 0.0954),),  # ibug 43
+    ((286, 0.1027), (374, 0.0612), (384, 0.3515), (385, 0.4588), (414, 0.0257),),  # ibug 44
+    ((258, 0.0207), (373, 0.1488), (386, 0.5149), (387, 0.3156),),  # ibug 45
+    ((255, 0.0651), (263, 0.3755), (359, 0.1799), (387, 0.0937), (390, 0.2388), (467, 0.0470),),  # ibug 46
+    ((253, 0.1135), (254, 0.0209), (373, 0.6046), (374, 0.2609),),  # ibug 47
+    ((252, 0.2790), (253, 0.2908), (374, 0.2361), (380, 0.1941),),  # ibug 48
+    ((43, 0.2031), (61, 0.1201), (77, 0.1899), (91, 0.1774), (146, 0.3095),),  # ibug 49
+    ((39, 0.2219), (40, 0.1287), (74, 0.2410), (80, 0.4084),),  # ibug 50
+    ((0, 0.2515), (11, 0.0434), (37, 0.2703), (72, 0.3687), (164, 0.0661),),  # ibug 51
+    ((0, 0.4330), (11, 0.3229), (72, 0.0466), (164, 0.0826), (267, 0.0839), (302, 0.0309),),  # ibug 52
+    ((0, 0.0556), (11, 0.1388), (164, 0.0628), (267, 0.4406), (302, 0.3022),),  # ibug 53
+    ((269, 0.3229), (270, 0.0769), (304, 0.3683), (310, 0.1770), (391, 0.0549),),  # ibug 54
+    # ibug 55
+    ((292, 0.2172), (307, 0.2557), (320, 0.1379), (321, 0.0831), (375, 0.1900), (408, 0.0370),
+        (409, 0.0791),),
+    ((320, 0.1829), (321, 0.2008), (404, 0.1939), (405, 0.4224),),  # ibug 56
+    ((17, 0.0354), (314, 0.7640), (315, 0.0991), (405, 0.0647), (406, 0.0367),),  # ibug 57
+    ((16, 0.0279), (17, 0.8608), (314, 0.1113),),  # ibug 58
+    ((17, 0.0389), (84, 0.9126), (85, 0.0485),),  # ibug 59
+    ((91, 0.4150), (180, 0.0944), (181, 0.4906),),  # ibug 60
+    ((77, 0.2790), (89, 0.1691), (90, 0.0430), (95, 0.4785), (96, 0.0304),),  # ibug 61
+    ((38, 0.0818), (41, 0.1136), (73, 0.1214), (81, 0.3825), (178, 0.3007),),  # ibug 62
+    ((11, 0.2283), (13, 0.4636), (14, 0.1328), (312, 0.1024), (317, 0.0729),),  # ibug 63
+    ((267, 0.0550), (271, 0.1582), (303, 0.2720), (311, 0.2167), (402, 0.2980),),  # ibug 64
+    ((292, 0.2771), (307, 0.0482), (318, 0.1059), (324, 0.3645), (325, 0.1414), (407, 0.0629),),  # ibug 65
+    ((315, 0.0996), (316, 0.2276), (402, 0.2657), (403, 0.2604), (404, 0.1467),),  # ibug 66
+    ((14, 0.1166), (15, 0.7054), (16, 0.0304), (85, 0.0321), (317, 0.1154),),  # ibug 67
+    ((86, 0.2449), (179, 0.4211), (180, 0.3340),),  # ibug 68
 )
 
 FACEMESH_IBUG68_RELIABILITY: tuple[float, ...] = (
-    0.100, 0.138, 0.134, 0.100, 0.113, 0.100, 0.148, 0.123, 0.259, 0.100, 0.100, 0.100, 0.100,
-    0.100, 0.100, 0.109, 0.100, 0.236, 0.148, 0.539, 0.425, 0.226, 0.182, 0.212, 0.218, 0.145,
-    0.114, 0.700, 1.000, 1.000, 0.803, 0.493, 1.000, 1.000, 1.000, 1.000, 0.343, 1.000, 1.000,
-    1.000, 1.000, 0.726, 0.198, 0.339, 0.380, 0.189, 0.272, 0.303, 1.000, 1.000, 1.000, 1.000,
-    0.957, 0.713, 0.524, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000, 0.545,
+    0.100, 0.135, 0.100, 0.100, 0.132, 0.100, 0.113, 0.132, 0.468, 0.100, 0.100, 0.100, 0.100,
+    0.100, 0.141, 0.224, 0.387, 0.204, 0.326, 0.518, 0.554, 0.358, 0.241, 0.292, 0.385, 0.356,
+    0.325, 1.000, 0.960, 0.846, 0.913, 0.221, 0.720, 0.988, 1.000, 1.000, 0.345, 1.000, 1.000,
+    1.000, 1.000, 0.796, 0.226, 0.763, 1.000, 0.921, 1.000, 1.000, 1.000, 1.000, 1.000, 0.772,
+    0.842, 0.828, 0.947, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000, 1.000,
     1.000, 1.000, 1.000,
 )
 """Per ibug point, the mapping's reliability in (0, 1]: ``(s / s_i)^2`` clipped to [0.1, 1], with
@@ -289,19 +293,58 @@ class Scheme:
     """A landmark scheme: its number of points and its blend matrix to ibug-68.
 
     ``to_ibug68 (68,n) float64``: ibug point ``i`` is ``to_ibug68[i] @ points``; None for ibug-68
-    itself. ``reliability (68,)``: the mapping's per-point reliability in (0, 1].
+    itself. ``reliability (68,)``: the mapping's per-point reliability in (0, 1]. ``jaw``: None, or
+    ``(loop, ends)``, the scheme's points the jaw line lies on and where ibug 1, 9 and 17 lie along
+    them: then the jaw's rows depend on the points (``jaw_blends``), and ``to_ibug68``'s jaw rows
+    are only those of a frontal mean face.
     """
 
     name: str
     n_points: int
     to_ibug68: np.ndarray | None
     reliability: np.ndarray
+    jaw: tuple[tuple[int, ...], tuple[float, float, float]] | None = None
+
+    def blends(self, points: np.ndarray | None = None) -> np.ndarray | None:
+        """``(68,n)``: the blend matrix for these ``points (n,2)`` (the jaw rows fitted to them)."""
+        if self.to_ibug68 is None or self.jaw is None or points is None:
+            return self.to_ibug68
+        W = self.to_ibug68.copy()
+        W[:17] = jaw_blends(points, *self.jaw)
+        return W
+
+
+def jaw_blends(points: np.ndarray, loop: Sequence[int], ends: Sequence[float]) -> np.ndarray:
+    """``(17,n) float64``: the ibug jaw points (1-17) as blends of two neighbouring ``loop`` points.
+
+    The annotation protocol spaces the jaw points evenly along the face's outline: ibug 1, 9 (the
+    chin) and 17 lie at fixed places along the loop (``ends``: loop index plus fraction), ibug 2-8
+    evenly between 1 and 9 and ibug 10-16 between 9 and 17, by arc length of the loop through the
+    photo's ``points (n,2)``, so that a turned face's near side takes longer steps than its far
+    side, as it does in a photo.
+    """
+    P = np.asarray(points, np.float64)
+    idx = np.asarray(loop, np.intp)
+    Q = P[idx]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(Q, axis=0), axis=1))])
+    k = np.arange(len(idx), dtype=np.float64)
+    a, c, b = np.interp(np.asarray(ends, np.float64), k, s)
+    want = np.concatenate([np.linspace(a, c, 9), np.linspace(c, b, 9)[1:]])
+    f = np.interp(want, s, k) if s[-1] > 0 else np.interp(want, [0.0, 1.0], [ends[0], ends[0]])
+    j = np.clip(np.floor(f).astype(np.intp), 0, len(idx) - 2)
+    t = f - j
+    W = np.zeros((17, P.shape[0]))
+    rows = np.arange(17)
+    np.add.at(W, (rows, idx[j]), 1.0 - t)
+    np.add.at(W, (rows, idx[j + 1]), t)
+    return W
 
 
 SCHEMES: dict[str, Scheme] = {
     "ibug68": Scheme("ibug68", 68, None, np.ones(68)),
     "facemesh468": Scheme("facemesh468", 468, _blend_matrix(FACEMESH_TO_IBUG68, 468),
-                          np.asarray(FACEMESH_IBUG68_RELIABILITY, np.float64)),
+                          np.asarray(FACEMESH_IBUG68_RELIABILITY, np.float64),
+                          (FACEMESH_JAW_LOOP, FACEMESH_JAW_ENDS)),
 }
 """Landmark schemes by name."""
 
@@ -318,16 +361,24 @@ def to_ibug68(points: np.ndarray, scheme: str) -> np.ndarray:
     P = np.asarray(points, np.float64)
     if P.shape != (s.n_points, 2):
         raise LandmarkError(f"{scheme}: expected ({s.n_points},2) points, got shape {P.shape}")
-    return P.copy() if s.to_ibug68 is None else s.to_ibug68 @ P
+    return P.copy() if s.to_ibug68 is None else s.blends(P) @ P
 
 
-def to_ibug68_confidence(confidence: np.ndarray, scheme: str) -> np.ndarray:
-    """``(68,) float64``: ibug-68 confidences of per-point ``confidence (n,)`` in ``scheme``."""
+def to_ibug68_confidence(confidence: np.ndarray, scheme: str,
+                         points: np.ndarray | None = None) -> np.ndarray:
+    """``(68,) float64``: ibug-68 confidences of per-point ``confidence (n,)`` in ``scheme`` (the
+    blends of the points', times the mapping's reliability); ``points (n,2)`` place the jaw's
+    blends where the scheme's depend on them (else those of a frontal mean face)."""
     s = _scheme(scheme)
     c = np.asarray(confidence, np.float64).reshape(-1)
     if c.shape != (s.n_points,):
         raise LandmarkError(f"{scheme}: expected {s.n_points} confidences, got {c.size}")
-    return c.copy() if s.to_ibug68 is None else np.clip((s.to_ibug68 @ c) * s.reliability, 0.0, 1.0)
+    if s.to_ibug68 is None:
+        return c.copy()
+    P = None if points is None else np.asarray(points, np.float64)
+    if P is not None and P.shape != (s.n_points, 2):
+        raise LandmarkError(f"{scheme}: expected ({s.n_points},2) points, got shape {P.shape}")
+    return np.clip((s.blends(P) @ c) * s.reliability, 0.0, 1.0)
 
 
 # ---- using a detector ------------------------------------------------------------------------
@@ -384,6 +435,8 @@ def detect_landmarks(
 
 __all__ = [
     "DETECTOR_MODEL_FILES",
+    "FACEMESH_JAW_ENDS",
+    "FACEMESH_JAW_LOOP",
     "FACEMESH_OVAL",
     "FACEMESH_TO_IBUG68",
     "SCHEMES",
@@ -395,6 +448,7 @@ __all__ = [
     "detect_landmarks",
     "detector_model_dir",
     "image_for_detection",
+    "jaw_blends",
     "to_ibug68",
     "to_ibug68_confidence",
 ]

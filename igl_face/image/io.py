@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import sys
 import tempfile
-import threading
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -46,15 +47,17 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
         data = np.fromfile(p, dtype=np.uint8)
     except OSError as exc:
         raise ImageError(f"{label}: cannot read: {exc.strerror or exc}") from None
-    with _c_stderr_captured() as said:
+    with _native_stderr() as messages:
         try:
             img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
         except cv2.error:
             img = None
     if img is None:
-        why = f": {said[0]}" if said and said[0] else ""
-        raise ImageError(f"{label}: not a readable image (unknown format or corrupted){why}")
+        why = f": {messages[0]}" if messages else ""
+        raise ImageError(f"{label}: not a readable image (unknown format or corrupted{why})")
     _check_pixels(p, label, (img.shape[1], img.shape[0]))
+    if messages:  # libjpeg decodes a damaged file and says so: tell the user once, in one line
+        warnings.warn(f"{label}: damaged image, decoded anyway ({messages[0]})", stacklevel=2)
     img = _to_integer_depth(img, label)
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[:, :, 0]
@@ -63,6 +66,33 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
     elif img.ndim == 3 and img.shape[2] == 4:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGBA)
     return np.ascontiguousarray(img)
+
+
+_OPENCV_LOG_PREFIX = re.compile(r"^\[\s*[A-Z]+:[^\]]*\]\s+global\s+\S+\s+\S+\s+")
+
+
+@contextlib.contextmanager
+def _native_stderr() -> Iterator[list[str]]:
+    """Collect what native decoders (libpng, libjpeg, OpenCV's log) print on file descriptor 2
+    while the block runs, so that a damaged photo gives one message of ours, not their lines."""
+    messages: list[str] = []
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):  # no descriptor 2 (an embedding host): leave it
+        yield messages
+        return
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield messages
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            text = tmp.read().decode("utf-8", errors="replace")
+            messages.extend(_OPENCV_LOG_PREFIX.sub("", line).strip() for line in text.splitlines()
+                            if line.strip())
 
 
 def _check_pixels(path: Path, label: str, size: tuple[int, int] | None = None) -> None:
@@ -79,42 +109,6 @@ def _check_pixels(path: Path, label: str, size: tuple[int, int] | None = None) -
     if size[0] * size[1] > limit:
         raise ImageError(f"{label}: {size[0]}x{size[1]} pixels is more than the limit of {limit} pixels "
                          f"(set {ENV_MAX_PIXELS} to allow more)")
-
-
-_STDERR_LOCK = threading.Lock()
-
-
-@contextlib.contextmanager
-def _c_stderr_captured() -> Iterator[list[str]]:
-    """Hold what C code writes to file descriptor 2 meanwhile (libpng and libjpeg print their
-    complaints there, a second line beside igl-face's one error); yields a list that receives
-    the captured text's last line. Text that is not a codec's message is passed on to stderr."""
-    said: list[str] = []
-    try:
-        saved = os.dup(2)
-    except OSError:  # no stderr at all
-        yield said
-        return
-    with _STDERR_LOCK, tempfile.TemporaryFile() as tmp:
-        try:
-            sys.stderr.flush()
-            os.dup2(tmp.fileno(), 2)
-            yield said
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-            tmp.seek(0)
-            text = tmp.read().decode("utf-8", "replace")
-            lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-            codec = [ln for ln in lines if ln.lower().startswith(_CODEC_PREFIXES)]
-            said.append(codec[-1] if codec else "")
-            other = [ln for ln in lines if ln not in codec]
-            if other:
-                sys.stderr.write("\n".join(other) + "\n")
-
-
-_CODEC_PREFIXES = ("libpng", "corrupt jpeg", "premature end", "invalid sos", "bogus", "[ warn:", "[ error:",
-                   "libtiff", "tiff", "jpeg", "warning:")
 
 
 def _to_integer_depth(img: np.ndarray, label: str) -> np.ndarray:
