@@ -171,9 +171,10 @@ def load_json(text: str | bytes, source: str, error: type[IglFaceError] = IglFac
         raise error(f"{source}: not valid JSON: {exc}") from None
 
 
-def load_toml(text: str | bytes, source: str, error: type[IglFaceError] = IglFaceError) -> dict[str, Any]:
+def load_toml(text: str | bytes, source: str, error: type[IglFaceError] = IglFaceError, *,
+              what: str = "TOML") -> dict[str, Any]:
     """``tomllib.loads(text)``; text that is not UTF-8, malformed or too deeply nested TOML raises
-    ``error`` naming ``source``."""
+    ``error``: "``source``: not ``what``: the reason"."""
     try:
         import tomllib
     except ModuleNotFoundError:  # Python 3.10
@@ -182,9 +183,9 @@ def load_toml(text: str | bytes, source: str, error: type[IglFaceError] = IglFac
         s = text.decode("utf-8") if isinstance(text, bytes) else text
         return tomllib.loads(s)
     except RecursionError:
-        raise error(f"{source}: not TOML: nested too deeply") from None
+        raise error(f"{source}: not {what}: nested too deeply") from None
     except (UnicodeDecodeError, tomllib.TOMLDecodeError, ValueError) as exc:
-        raise error(f"{source}: not TOML: {exc}") from None
+        raise error(f"{source}: not {what}: {exc}") from None
 
 
 def read_document(path: str | os.PathLike[str], fmt: str, versions: tuple[int, ...], what: str,

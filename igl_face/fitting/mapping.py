@@ -29,7 +29,8 @@ def _read_bytes(path: str | os.PathLike[str], hint: str) -> bytes:
 def read_landmark_mapping(path: str | os.PathLike[str], n_vertices: int, *,
                           hint: str = "") -> np.ndarray:
     """The ibug-68 to model-vertex mapping of an eos TOML file, ``(68,) int64`` (-1: unmapped)."""
-    doc = load_toml(_read_bytes(path, hint), f"{os.fspath(path)}: not a valid landmark mapping", ModelError)
+    doc = load_toml(_read_bytes(path, hint), os.fspath(path), ModelError,
+                    what="a valid TOML landmark mapping")
     table = doc.get("landmark_mappings")
     if not isinstance(table, dict) or not table:
         raise ModelError(f"{os.fspath(path)}: has no [landmark_mappings] table")
