@@ -161,7 +161,7 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     parent = target.parent if str(target.parent) else Path(".")
     if not parent.is_dir():
         raise IglFaceError(f"cannot write {os.fspath(path)!r}: folder {os.fspath(parent)!r} does not exist")
-    remove_stale_temporaries(parent)  # a killed run's leftovers go before they can be mistaken
+    _sweep_once(parent)  # a killed run's leftovers go before they can be mistaken
     try:
         fd, tmp = tempfile.mkstemp(prefix=f"{TMP_PREFIX}{os.getpid()}-{target.name}.", suffix=target.suffix,
                                    dir=parent)
@@ -418,6 +418,21 @@ def remove_stale_temporaries(folder: str | os.PathLike[str]) -> list[Path]:
             shutil.rmtree(e) if e.is_dir() and not e.is_symlink() else e.unlink()
             removed.append(e)
     return removed
+
+
+_SWEPT: set[str] = set()
+
+
+def _sweep_once(folder: Path) -> None:
+    """``remove_stale_temporaries(folder)`` the first time this process writes there: a sweep
+    lists the whole folder, so one per write would make writing N files into it O(N^2)."""
+    try:
+        key = os.fspath(folder.resolve())
+    except OSError:
+        key = os.fspath(folder)
+    if key not in _SWEPT:
+        remove_stale_temporaries(folder)
+        _SWEPT.add(key)
 
 
 def _pid_alive(pid: int) -> bool:

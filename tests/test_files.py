@@ -221,3 +221,17 @@ def test_a_killed_runs_temporary_beside_an_output_is_removed(tmp_path):
     left.write_text("half a mesh")
     write_text(tmp_path / "mesh.obj", "v 0 0 0\n")
     assert sorted(os.listdir(tmp_path)) == ["mesh.obj"]
+
+
+def test_many_writes_into_one_folder_sweep_it_once(tmp_path, monkeypatch):
+    import igl_face.files as files
+
+    swept: list[str] = []
+    real = files.remove_stale_temporaries
+    monkeypatch.setattr(files, "remove_stale_temporaries", lambda d: swept.append(str(d)) or real(d))
+    for i in range(50):
+        files.write_text(tmp_path / f"{i}.txt", str(i))
+    (tmp_path / "sub").mkdir()
+    files.write_text(tmp_path / "sub" / "a.txt", "a")
+    assert swept == [str(tmp_path), str(tmp_path / "sub")]  # each folder once, not once per file
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([f"{i}.txt" for i in range(50)] + ["sub"])
