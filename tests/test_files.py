@@ -20,8 +20,10 @@ from igl_face.files import (
     TMP_PREFIX,
     StagedOutputs,
     check_input_file,
+    check_output_folder,
     is_temporary,
     load_json,
+    load_toml,
     max_input_bytes,
     parse_size,
     read_input,
@@ -68,6 +70,44 @@ def test_deep_json_is_an_error_not_a_recursion_error():
     with pytest.raises(IglFaceError, match=r"x\.json: JSON nested too deeply"):
         load_json("[" * 100_000 + "]" * 100_000, "x.json")
     assert load_json('{"a": [1, 2]}', "x.json") == {"a": [1, 2]}
+
+
+def test_json_and_toml_readers_never_raise_python_errors():
+    with pytest.raises(IglFaceError, match=r"x\.json: not valid JSON: Exceeds the limit"):
+        load_json('{"a": ' + "9" * 5000 + "}", "x.json")  # a ValueError from int()
+    with pytest.raises(IglFaceError, match=r"x\.toml: not TOML: nested too deeply"):
+        load_toml("a = " + "[" * 5000 + "]" * 5000, "x.toml")
+    with pytest.raises(IglFaceError, match=r"x\.toml: not TOML"):
+        load_toml(b"\xff\xfe", "x.toml")
+    assert load_toml("a = [1, 2]", "x.toml") == {"a": [1, 2]}
+
+
+def test_blank_and_oversized_documents_are_refused_unread(tmp_path, monkeypatch):
+    blank = tmp_path / "blank.obj"
+    with open(blank, "wb") as fh:
+        fh.truncate(1 << 20)  # a hole: no byte of it was ever written
+    with pytest.raises(MeshError, match=r"blank\.obj: its first 65536 bytes are all zero"):
+        read_input(blank, MeshError)
+    tail = tmp_path / "tail.obj"  # zeros after real data are the reader's business, not refused here
+    tail.write_bytes(b"v 0 0 0\n" + b"\0" * (1 << 17))
+    assert len(read_input(tail)) == 8 + (1 << 17)
+    monkeypatch.setattr("igl_face.files.DEFAULT_MAX_DOCUMENT", 1000)
+    doc = tmp_path / "h.json"
+    doc.write_text(" " * 2000)
+    with pytest.raises(IglFaceError, match=r"h\.json: 2000 bytes is larger than the limit for a document"):
+        read_input(doc, document=True)
+    assert len(read_input(doc)) == 2000  # not a document: the general limit
+    monkeypatch.setenv("IGL_FACE_MAX_INPUT_BYTES", "1M")  # set explicitly: it holds for documents too
+    assert len(read_input(doc, document=True)) == 2000
+
+
+def test_an_output_folder_holding_an_input_is_refused(tmp_path):
+    (tmp_path / "a.png").write_bytes(b"x")
+    (tmp_path / "link").symlink_to(tmp_path)
+    for out in (tmp_path, tmp_path / "link", tmp_path / "a.png"):
+        with pytest.raises(IglFaceError, match="choose another output folder"):
+            check_output_folder(out, [tmp_path / "a.png"])
+    check_output_folder(tmp_path / "out", [tmp_path / "a.png", None])
 
 
 # ---- staged outputs ----------------------------------------------------------------------------------
@@ -221,3 +261,17 @@ def test_a_killed_runs_temporary_beside_an_output_is_removed(tmp_path):
     left.write_text("half a mesh")
     write_text(tmp_path / "mesh.obj", "v 0 0 0\n")
     assert sorted(os.listdir(tmp_path)) == ["mesh.obj"]
+
+
+def test_many_writes_into_one_folder_sweep_it_once(tmp_path, monkeypatch):
+    import igl_face.files as files
+
+    swept: list[str] = []
+    real = files.remove_stale_temporaries
+    monkeypatch.setattr(files, "remove_stale_temporaries", lambda d: swept.append(str(d)) or real(d))
+    for i in range(50):
+        files.write_text(tmp_path / f"{i}.txt", str(i))
+    (tmp_path / "sub").mkdir()
+    files.write_text(tmp_path / "sub" / "a.txt", "a")
+    assert swept == [str(tmp_path), str(tmp_path / "sub")]  # each folder once, not once per file
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([f"{i}.txt" for i in range(50)] + ["sub"])

@@ -34,7 +34,15 @@ from typing import TYPE_CHECKING
 from igl_face.checks import MAX_ITERATIONS
 from igl_face.cli.options import count, number
 from igl_face.errors import IglFaceError
-from igl_face.files import StagedOutputs, check_outputs, check_writable_folder, display_path, write_text
+from igl_face.files import (
+    StagedOutputs,
+    check_output_folder,
+    check_outputs,
+    check_writable_folder,
+    display_path,
+    write_text,
+)
+from igl_face.fitting.stage_compare import MAX_REPEATS
 
 if TYPE_CHECKING:
     from igl_face.fitting.photo_landmarks import PhotoLandmarks
@@ -131,7 +139,8 @@ def register_fit_compare(sub: argparse._SubParsersAction) -> None:
 
     add_detector_option(p, face=False)
     p.set_defaults(face=None)
-    p.add_argument("--repeats", type=int, default=3, help="timed fits per combination and photo (median)")
+    p.add_argument("--repeats", type=count(1, MAX_REPEATS), default=3,
+                   help="timed fits per combination and photo (median; 1 to 1000)")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="folder for fit-compare.md/.json, overlays.png")
     p.set_defaults(func=run_fit_compare)
@@ -269,6 +278,7 @@ def _source(pl: PhotoLandmarks, landmarks_path: str | None) -> dict:
 
 def _outputs(out: Path, names: list[str], inputs: list[str]) -> list[Path]:
     paths = [out / n for n in names]
+    check_output_folder(out, inputs, f"--out {display_path(out)}")
     check_outputs(paths, inputs, create_folders=True)  # the folder itself is created at the end
     return paths
 

@@ -22,7 +22,14 @@ import cv2
 import numpy as np
 
 from igl_face.errors import ImageError
-from igl_face.files import IMAGE_EXTENSIONS, atomic_path, check_input_file, display_path
+from igl_face.files import (
+    ENV_MAX_PIXELS,
+    IMAGE_EXTENSIONS,
+    atomic_path,
+    check_input_file,
+    display_path,
+    max_image_pixels,
+)
 
 EIGHT_BIT_FORMATS = (".jpg", ".jpeg", ".bmp", ".webp")
 """Output formats OpenCV writes with 8 bits per channel only."""
@@ -35,6 +42,7 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
     check_input_file(path, ImageError)
     p = Path(path)
     label = display_path(path)
+    _check_pixels(p, label)
     try:
         data = np.fromfile(p, dtype=np.uint8)
     except OSError as exc:
@@ -47,6 +55,7 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
     if img is None:
         why = f": {messages[0]}" if messages else ""
         raise ImageError(f"{label}: not a readable image (unknown format or corrupted{why})")
+    _check_pixels(p, label, (img.shape[1], img.shape[0]))
     if messages:  # libjpeg decodes a damaged file and says so: tell the user once, in one line
         warnings.warn(f"{label}: damaged image, decoded anyway ({messages[0]})", stacklevel=2)
     img = _to_integer_depth(img, label)
@@ -84,6 +93,22 @@ def _native_stderr() -> Iterator[list[str]]:
             text = tmp.read().decode("utf-8", errors="replace")
             messages.extend(_OPENCV_LOG_PREFIX.sub("", line).strip() for line in text.splitlines()
                             if line.strip())
+
+
+def _check_pixels(path: Path, label: str, size: tuple[int, int] | None = None) -> None:
+    """Refuse an image of more than ``max_image_pixels()`` pixels: by the size its header declares
+    (PNG, JPEG, Netpbm, BMP: before decoding it), else by ``size``, its decoded size."""
+    if size is None:
+        from igl_face.batch.headers import image_size_from_header
+
+        try:
+            size = image_size_from_header(path)
+        except ImageError:  # a format the header reader does not know, or a broken header: decoding tells
+            return
+    limit = max_image_pixels()
+    if size[0] * size[1] > limit:
+        raise ImageError(f"{label}: {size[0]}x{size[1]} pixels is more than the limit of {limit} pixels "
+                         f"(set {ENV_MAX_PIXELS} to allow more)")
 
 
 def _to_integer_depth(img: np.ndarray, label: str) -> np.ndarray:
