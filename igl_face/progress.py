@@ -82,7 +82,7 @@ def kernels_cached() -> bool:
     from numba.core.registry import CPUDispatcher
 
     for name in ("igl_face.deform.rotations", "igl_face.deform.arap", "igl_face.deform.laplacian",
-                 "igl_face.image.raster"):
+                 "igl_face.image.raster", "igl_face.fitting.gn_kernel"):
         module = importlib.import_module(name)
         for obj in vars(module).values():
             if not isinstance(obj, CPUDispatcher) or obj.overloads:

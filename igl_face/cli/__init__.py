@@ -67,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-COMPILED = {"deform", "compare", "edit", "swap-mouth", "fit", "fit-multi", "demo"}
+COMPILED = {"deform", "compare", "edit", "swap-mouth", "fit", "fit-multi", "fit-batch", "demo"}
 """Commands that run the compiled kernels (their first run in a fresh cache compiles them)."""
 
 
