@@ -16,6 +16,7 @@ from __future__ import annotations
 import difflib
 import inspect
 import traceback
+from collections.abc import Iterable
 from dataclasses import dataclass
 from importlib import metadata
 from typing import Any
@@ -60,27 +61,30 @@ class Registry:
         self._failures: list[LoadFailure] = []
         self._extra: dict[str, dict[str, type[Plugin]]] = {}
 
-    def _load(self) -> dict[str, dict[str, type[Plugin]]]:
-        if self._plugins is not None:
-            return self._plugins
-        plugins: dict[str, dict[str, type[Plugin]]] = {k: {} for k in KINDS}
-        failures: list[LoadFailure] = []
-        for kind in KINDS:
+    def _load(self, kinds: Iterable[str] = tuple(KINDS)) -> dict[str, dict[str, type[Plugin]]]:
+        """The plugins of ``kinds``, each kind loaded on first use: a process that only fits faces
+        (a batch worker) never imports the deformers and their compiled kernels."""
+        if self._plugins is None:
+            self._plugins, self._failures = {}, []
+        for kind in kinds:
+            if kind in self._plugins:
+                continue
+            plugins: dict[str, type[Plugin]] = {}
             for ep in metadata.entry_points(group=entry_point_group(kind)):
-                if ep.name in plugins[kind]:
+                if ep.name in plugins:
                     continue
                 try:
                     cls = ep.load()
                     _check_plugin_class(cls, kind, ep.name)
                 except Exception as exc:  # a broken plugin must not take the others down
-                    failures.append(
+                    self._failures.append(
                         LoadFailure(kind, ep.name, ep.value, f"{type(exc).__name__}: {exc}",
                                     traceback.format_exc())
                     )
                     continue
-                plugins[kind][ep.name] = cls
-        self._plugins, self._failures = plugins, failures
-        return plugins
+                plugins[ep.name] = cls
+            self._plugins[kind] = plugins
+        return self._plugins
 
     def reload(self) -> None:
         """Forget what was discovered, so that newly installed plugins are found."""
@@ -106,7 +110,7 @@ class Registry:
     def names(self, kind: str) -> list[str]:
         """The names of the loaded plugins of ``kind``, sorted."""
         _check_kind(kind)
-        return sorted({*self._load()[kind], *self._extra.get(kind, {})})
+        return sorted({*self._load((kind,))[kind], *self._extra.get(kind, {})})
 
     def failures(self) -> list[LoadFailure]:
         """Plugins that are registered but failed to load, with their errors."""
@@ -116,7 +120,7 @@ class Registry:
     def get(self, kind: str, name: str) -> type[Plugin]:
         """The plugin class ``name`` of ``kind``; an unknown name lists the available ones."""
         _check_kind(kind)
-        found = {**self._load()[kind], **self._extra.get(kind, {})}
+        found = {**self._load((kind,))[kind], **self._extra.get(kind, {})}
         if name in found:
             return found[name]
         for f in self._failures:
