@@ -56,17 +56,11 @@ def data_dir() -> Path:
 def synthetic_manifest(folder: Path, model, n: int, seed: int = 0):
     L, S, a, e = synthetic_faces(model, n, noise_px=3.0, seed=seed)
     (folder / "lm").mkdir(parents=True)
-    save_landmarks(folder / "lm" / "check.pts", L[0])  # the project's writer: the format of every file
-    head, _, _ = (folder / "lm" / "check.pts").read_text().partition("{\n")
-    (folder / "lm" / "check.pts").unlink()
     with open(folder / "faces.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["id", "landmarks", "width", "height"])
         for i in range(n):
-            # written directly: the atomic writer scans the folder for stale temporaries on every
-            # file, quadratic in a folder of 20,000 (inputs of the benchmark, not what it measures)
-            body = "\n".join(f"{x:.6f} {y:.6f}" for x, y in L[i])
-            (folder / "lm" / f"{i:06d}.pts").write_text(f"{head}{{\n{body}\n}}\n")
+            save_landmarks(folder / "lm" / f"{i:06d}.pts", L[i])
             w.writerow([f"face{i:06d}", f"lm/{i:06d}.pts", int(S[i, 0]), int(S[i, 1])])
     return folder / "faces.csv", L, S, a, e
 
