@@ -6,8 +6,9 @@ all of them together converges in a few steps from a linear start. The energy is
 MAP energy (``igl_face.fitting.stages``) over every view at once: one identity, and per view a camera
 and an expression. Cameras enter through their parameterisation (``CameraModel`` in
 ``igl_face.fitting.camera``: local parameters, projection Jacobians, update, own prior), so any
-camera plugin is refined without this stage knowing it; one scaled orthographic view takes a
-specialised path with the same iteration. Bounded expression weights are handled by
+camera plugin is refined without this stage knowing it; one scaled orthographic view (``fit``'s
+usual case, and every face of ``fit_batch``) takes the compiled loop of
+``igl_face.fitting.gn_kernel`` with the same iteration. Bounded expression weights are handled by
 a projected step over the free variables.
 """
 
@@ -27,7 +28,6 @@ from igl_face.fitting.camera import Camera
 from igl_face.fitting.solvers import bounded_least_squares, levenberg_marquardt, spd_solve
 from igl_face.fitting.stages import RefineStage
 from igl_face.fitting.state import DEFAULT_NOISE, NOISE_SCHEMA, FitState, fit_cache, noise_pixels
-from igl_face.mesh.transform import rotation_vector_matrix
 from igl_face.plugin import Param
 
 _FLIP_ROW = np.array([1.0, -1.0])
@@ -116,7 +116,10 @@ class GaussNewton(RefineStage):
     def run(self, states: Sequence[FitState]) -> tuple[FitState, ...]:
         cam = states[0].camera
         if len(states) == 1 and isinstance(cam, Camera) and cam.affine is None:
-            return (self._run_single(states[0]),)
+            try:  # one scaled-orthographic view: the compiled loop fit_batch runs, on a batch of one
+                return (self._refine_batch(BatchState.from_states(states)).state(0),)
+            except NotVectorisable:
+                pass
         return self._run_numpy(states)
 
     def run_batch(self, batch: BatchState) -> BatchState:
@@ -125,118 +128,14 @@ class GaussNewton(RefineStage):
         if batch.camera is None or batch.camera.affine is not None or batch.camera.objects is not None:
             return super().run_batch(batch)
         try:
-            return gauss_newton_batch(
-                batch, max_steps=self.max_steps, tolerance=self.tolerance, noise=self.noise,
-                noise_px=self.noise_px, blendshape_regularisation=self.blendshape_regularisation)
+            return self._refine_batch(batch)
         except NotVectorisable:
             return super().run_batch(batch)
 
-    def _run_single(self, st: FitState) -> FitState:
-        """One scaled-orthographic view: the same iteration as ``_run_numpy`` with the coefficient
-        block of the normal equations from the memoised Gram tensor and the bounded expression
-        step by a Schur complement, in few numpy calls (a fit's algebra is small, so the number of
-        calls sets its time)."""
-        model = st.model
-        cache = fit_cache(model)
-        sigma = noise_pixels(st, self.noise, self.noise_px)
-        p, q = model.n_identity, model.n_expression
-        c = p + q
-        idx, rows, outline = cache.split_rows(st)
-        k = rows.size
-        w = st.weights[idx]
-        ww = w / sigma**2
-        fixed = ~outline
-        C = cache.coefficients[rows]
-        Cf = C.reshape(3 * k, c)
-        mean = cache.mean[rows].ravel()
-        L = st.landmarks[idx]
-        Gv = cache.coefficient_gram(rows[fixed], w[fixed]) / sigma**2
-        Co = C[outline]
-        so = np.sqrt(ww[outline])[:, None, None]
-        lam = 1.0 if model.expression_kind == "pca" else float(self.blendshape_regularisation)
-        prior = np.concatenate([np.ones(p), np.full(q, lam)])
-        lo, hi = model.expression_bounds[:, 0], model.expression_bounds[:, 1]
-        bounded = bool(q and np.isfinite(model.expression_bounds).any())
-        cam = st.camera
-        R, s, t = cam.rotation, cam.scale, cam.translation
-        x = np.concatenate([st.identity, st.expression]).astype(np.float64)
-        Jp = np.zeros((k, 2, 6))
-        Jp[:, 0, 4] = 1.0
-        Jp[:, 1, 5] = 1.0
-        n = c + 6
-        p6 = p + 6
-
-        def residual(x: np.ndarray, R: np.ndarray, s: float, t: np.ndarray) -> tuple:
-            P = (mean + Cf @ x).reshape(k, 3)
-            sq = s * (P @ R.T)
-            proj = sq[:, :2] * _FLIP_ROW + t
-            return sq, proj, proj - L
-
-        def energy_of(r: np.ndarray, x: np.ndarray) -> float:
-            return float(ww @ (r * r).sum(1) + (prior * x) @ x)
-
-        cur = [x, R, s, t, *residual(x, R, s, t)]  # the current point: x, R, s, t, sq, proj, r
-        pending: list = []
-        H = np.empty((n, n))
-        g = np.empty(n)
-        lin = [False]  # whether H, g are the normal equations at the current point
-
-        def linearise() -> None:
-            x, R, s, t, sq, proj, r = cur
-            M = s * (R[:2] * _FLIP_COL)
-            Hcc = ((M.T @ M).ravel() @ Gv).reshape(c, c)
-            if Co.size:
-                Jo = (np.matmul(M, Co) * so).reshape(-1, c)
-                Hcc += Jo.T @ Jo
-            Jp[:, :, :3] = (sq @ _ROT_JAC).reshape(k, 2, 3)
-            Jp[:, :, 3] = proj - t
-            Jw = Jp * ww[:, None, None]
-            rw = r * ww[:, None]
-            Jf = Jp.reshape(2 * k, 6)
-            Hcc.flat[:: c + 1] += prior
-            Hcp = Cf.T @ np.matmul(M.T, Jw).reshape(3 * k, 6)
-            # unknowns ordered [identity, pose, expression]: the unbounded ones first
-            H[:p, :p] = Hcc[:p, :p]
-            H[:p, p6:] = Hcc[:p, p:]
-            H[p6:, p6:] = Hcc[p:, p:]
-            H[:p, p:p6] = Hcp[:p]
-            H[p6:, p:p6] = Hcp[p:]
-            H[p:p6, p:p6] = Jw.reshape(2 * k, 6).T @ Jf
-            H[p:, :p] = H[:p, p:].T
-            H[p:p6, p6:] = H[p6:, p:p6].T
-            gc = Cf.T @ (rw @ M).ravel() + prior * x
-            g[:p] = gc[:p]
-            g[p6:] = gc[p:]
-            g[p:p6] = Jf.T @ rw.ravel()
-            lin[0] = True
-
-        def propose(mu: float) -> float:
-            if not lin[0]:
-                linearise()
-            x, R, s, t = cur[:4]
-            Hd = H
-            if mu > 0.0:
-                Hd = H.copy()
-                Hd.flat[:: n + 1] += mu * (H.diagonal() + 1e-9)
-            d = _bounded_step(Hd, g, p6, lo - x[p:], hi - x[p:], bounded)
-            x1 = np.concatenate([x[:p] + d[:p], np.clip(x[p:] + d[p6:], lo, hi)])
-            dw = d[p:p6].tolist()
-            R1 = rotation_vector_matrix(dw[:3]) @ R
-            s1 = s * math.exp(dw[3])
-            t1 = t + d[p + 4 : p6]
-            pending[:] = [x1, R1, s1, t1, *residual(x1, R1, s1, t1)]
-            return energy_of(pending[6], x1)
-
-        def accept() -> None:
-            cur[:] = pending
-            lin[0] = False
-
-        energy, steps, done = levenberg_marquardt(energy_of(cur[6], cur[0]), propose, accept,
-                                                  self.max_steps, self.tolerance)
-        x, R, s, t = cur[:4]
-        diag = {**st.diagnostics, "refine_steps": steps, "energy": energy,
-                "refine_converged": bool(done)}
-        return st.replace(camera=Camera(s, R, t), identity=x[:p], expression=x[p:], diagnostics=diag)
+    def _refine_batch(self, batch: BatchState) -> BatchState:
+        return gauss_newton_batch(
+            batch, max_steps=self.max_steps, tolerance=self.tolerance, noise=self.noise,
+            noise_px=self.noise_px, blendshape_regularisation=self.blendshape_regularisation)
 
     def _run_numpy(self, states: Sequence[FitState]) -> tuple[FitState, ...]:
         """Any number of views with any camera, through the camera's parameterisation
