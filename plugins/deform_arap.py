@@ -29,6 +29,13 @@ candidate costs nothing extra (its local step is the next iteration's), and wher
 differ by less than the rounding of the expanded form they are compared summed term by term. So
 the energy never increases from one iteration to the next, and the limit is a fixed point of the
 plain map; a solve that can lower the energy no further stops (``criterion = "stationary"``).
+
+An editor drags through one prepared solver, each ``solve`` starting from the last result.
+Accelerated settings then start a step that continues the last one from the linear
+extrapolation of the last two results (``PreparedArap.solve``): the response of the shape to a
+small change of the targets is nearly linear, so the step starts within a few 1e-4 of its
+converged energy where the last result is a few 1e-3 away (``benchmarks/deform.py --table
+convergence --warm-only``).
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ import time
 from typing import Any, ClassVar
 
 import numpy as np
+import scipy.sparse as sp
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.arap import ARAP_ENERGIES, arap_energy_terms, arap_scatter, covariances
@@ -58,6 +66,9 @@ MAX_ITERATIONS = 100_000
 
 MAX_HISTORY = 50
 """The largest Anderson ``history`` accepted (the least-squares problem is ``history`` wide)."""
+
+MAX_EXTRAPOLATION = 2.0
+"""The farthest a drag is extrapolated, in steps as long as the last one."""
 
 ROUNDING = 1e-12
 """Relative rounding of the expanded energy ``tr(U^T (-L) U) + rest - 2 fit`` (to its terms' size):
@@ -206,6 +217,8 @@ class PreparedArap(PreparedDeformation):
         self._quad = ConstrainedQuadratic(self._Q, handles, mesh.n_vertices)
         self._C = handles.constraint_matrix(mesh.n_vertices) if not handles.hard else None
         self._vertex = handles.is_vertex
+        self._chain: list[tuple[np.ndarray, np.ndarray]] = []  # (targets, result) of the last drags
+        self._projector: Any = None  # (C, factor of C C^T) for hard surface handles, on first use
         self._info: dict[str, Any] = {}
 
     def _start(self, targets: np.ndarray) -> np.ndarray:
@@ -268,17 +281,41 @@ class PreparedArap(PreparedDeformation):
         return self._quad.solve(T, B)
 
     def solve(self, targets: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
-        """Deformed vertices ``(n,3) float64``; ``initial (n,3)`` starts from a previous result."""
+        """Deformed vertices ``(n,3) float64``; ``initial (n,3)`` starts from a previous result.
+
+        Accelerated settings extrapolate a drag: when ``initial`` is this solver's last result and
+        that solve started from the one before (an editor's sequence of drags), and the targets
+        move on along the last step (``T - T1 = c (T1 - T2) + r`` with ``|r| <= |T - T1| / 2``),
+        the start is ``U1 + c (U1 - U2)``, the linear extrapolation of the last two results.
+        ``info["start"]`` says which start was used (``"rest"``, ``"initial"``, ``"extrapolated"``).
+        """
         T = self.handles.check_targets(targets)
-        U = self._start(T) if initial is None else check_initial(initial, self._V0.shape)
+        start, c = "rest", 0.0
+        if initial is None:
+            U = self._start(T)
+        else:
+            U = check_initial(initial, self._V0.shape)
+            start = "initial"
+        chain = self._chain if initial is not None and self._chain and np.array_equal(
+            U, self._chain[-1][1]) else []
+        if self.params["acceleration"] != "none" and len(chain) >= 2:
+            c = _drag_step(T, chain[-1][0], chain[-2][0])
+            if c:
+                U = U + c * (chain[-1][1] - chain[-2][1])
+                start = "extrapolated"
         # The back-substitutions gain nothing from BLAS threads, whose spinning would stall the
         # compiled kernels' threads on a machine with few cores.
         with single_blas_thread():
             if self.params["acceleration"] == "anderson":
-                return self._iterate_anderson(T, U)
-            if self.params["acceleration"] == "lbfgs":
-                return self._iterate_lbfgs(T, U)
-            return self._iterate(T, U)
+                out = self._iterate_anderson(T, U)
+            elif self.params["acceleration"] == "lbfgs":
+                out = self._iterate_lbfgs(T, U)
+            else:
+                out = self._iterate(T, U)
+        self._chain = [*chain[-1:], (T.copy(), out.copy())]
+        self._info["start"] = start
+        self._info["extrapolation"] = c
+        return out
 
     def _stopping(self) -> tuple[float | None, float | None, int]:
         p = self.params
@@ -376,6 +413,24 @@ class PreparedArap(PreparedDeformation):
             run.plain_step(G)
         return run.finish()
 
+    def _meet_handles(self, U: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """``U`` moved the least (``C^T (C C^T)^{-1}`` of the residual) onto hard surface handles.
+
+        L-BFGS combines past steps, each feasible only to rounding; its recursion can amplify
+        that rounding along the constraints (their gradient rows are not zero), so candidates are
+        put back on them. Vertex handles need nothing: their rows of every step are exactly zero.
+        """
+        if self.handles.weights is not None or self._vertex.all():
+            return U
+        if self._projector is None:
+            import scipy.sparse.linalg as spla
+
+            C = self.handles.constraint_matrix(self.mesh.n_vertices)
+            self._projector = (C, spla.factorized(sp.csc_matrix(C @ C.T)))
+        C, solve = self._projector
+        R = T - C @ U
+        return U + C.T @ np.column_stack([solve(R[:, j]) for j in range(3)])
+
     def _gradient(self, U: np.ndarray, P: np.ndarray, T: np.ndarray, B: np.ndarray) -> np.ndarray:
         """``dE/dU (n,3)`` at ``U`` whose best rotations are ``P`` (envelope theorem: ``Q U - B(P)``)."""
         sc = self._scatter
@@ -393,42 +448,53 @@ class PreparedArap(PreparedDeformation):
         The energy with best rotations, ``E(U) = min_R E(U, R)``, has gradient ``Q U - B(R(U))``;
         the local/global step is the gradient step preconditioned by the system matrix ``Q``,
         ``G(U) - U = -Q^{-1} grad E(U)`` (on the unknowns the hard handles leave free). L-BFGS's
-        two-loop recursion with ``H0 = Q^{-1}`` (one back-substitution, as the global step) turns
-        it into a quasi-Newton step from the last ``history`` pairs ``(s, y)``. The full step is
-        taken when it meets Armijo's condition; otherwise the plain local/global step (a sure
-        decrease) and the history starts again. Steps are zero on hard-handle vertices.
+        two-loop recursion with ``H0 = gamma Q^{-1}`` turns it into a quasi-Newton step from the
+        last ``history`` pairs ``(s, y)``, where ``gamma = s.y / y.Q^{-1}y`` of the newest pair
+        (Nocedal & Wright, "Numerical optimization", eq. 7.20, in the metric of ``Q``): ``Q``
+        majorises the energy's curvature, most along the bending modes that converge slowly, and
+        the scaling lengthens every step by what the last pair measured (a quarter fewer
+        iterations on the benchmark's drags). ``Q^{-1} grad`` is one back-substitution per
+        iteration and ``Q^{-1} y`` the difference of two of them, so the scaling costs no solve.
+        The full step is taken when it meets Armijo's condition; otherwise the plain local/global
+        step (a sure decrease) and the history starts again. Steps are zero on hard-handle vertices.
         """
         run = _Run(self, T, U)
         m = int(self.params["history"])
         zero_targets = np.zeros_like(T)
         S: list[np.ndarray] = []
         Y: list[np.ndarray] = []
+        Z: list[np.ndarray] = []  # Q^{-1} y of each pair
         grad = self._gradient(run.U, run.P, T, run.B)
+        pre = self._quad.solve(zero_targets, grad)  # Q^{-1} grad
         while not run.done:
             stepped = False
             if S:
                 q = grad.copy()
+                r = pre.copy()  # Q^{-1} q, updated alongside q
                 coef = []
-                for s_i, y_i in zip(reversed(S), reversed(Y), strict=True):
+                for s_i, y_i, z_i in zip(reversed(S), reversed(Y), reversed(Z), strict=True):
                     rho = 1.0 / float(np.vdot(y_i, s_i))
                     a = rho * float(np.vdot(s_i, q))
                     q -= a * y_i
+                    r -= a * z_i
                     coef.append((a, rho))
-                r = self._quad.solve(zero_targets, q)
+                r *= float(np.vdot(S[-1], Y[-1])) / float(np.vdot(Y[-1], Z[-1]))
                 for (a, rho), s_i, y_i in zip(reversed(coef), S, Y, strict=True):
                     r += (a - rho * float(np.vdot(y_i, r))) * s_i
                 slope = -float(np.vdot(grad, r))
                 U_old = run.U
-                if slope < 0 and run.try_step(U_old - r, ARMIJO * slope):
+                if slope < 0 and run.try_step(self._meet_handles(U_old - r, T), ARMIJO * slope):
                     stepped = True
                 else:
                     S.clear()
                     Y.clear()
+                    Z.clear()
             if not stepped:
                 U_old = run.U
                 if not run.plain_step(self._global(run.P, T, run.B)):
                     break
             grad_new = self._gradient(run.U, run.P, T, run.B)
+            pre_new = self._quad.solve(zero_targets, grad_new)
             s_k = run.U - U_old
             y_k = grad_new - grad
             sy = float(np.vdot(s_k, y_k))
@@ -437,10 +503,12 @@ class PreparedArap(PreparedDeformation):
             if run.it > 1 and sy > CURVATURE_MIN * float(np.linalg.norm(s_k)) * float(np.linalg.norm(y_k)):
                 S.append(s_k)
                 Y.append(y_k)
+                Z.append(pre_new - pre)
                 if len(S) > m:
                     S.pop(0)
                     Y.pop(0)
-            grad = grad_new
+                    Z.pop(0)
+            grad, pre = grad_new, pre_new
         return run.finish()
 
 class _Run:
@@ -525,6 +593,19 @@ class _Run:
         p._info = _info(p, self.energies, self.times, self.initial_energy, self.it, self.criterion,
                         self.change, self.rejected, self.t0)
         return self.U
+
+
+def _drag_step(T: np.ndarray, T1: np.ndarray, T2: np.ndarray) -> float:
+    """``c`` of ``T - T1 = c (T1 - T2) + r`` (least squares) if the targets move on along the last
+    step (``c > 0``, ``|r| <= |T - T1| / 2``, ``c <= MAX_EXTRAPOLATION``), else 0."""
+    d, d1 = T - T1, T1 - T2
+    dd = float(np.vdot(d1, d1))
+    if dd == 0.0:
+        return 0.0
+    c = float(np.vdot(d, d1)) / dd
+    if not 0.0 < c <= MAX_EXTRAPOLATION or np.linalg.norm(d - c * d1) > 0.5 * np.linalg.norm(d):
+        return 0.0
+    return c
 
 
 def _info(p: PreparedArap, energies: list[float], times: list[float], initial_energy: float, it: int,

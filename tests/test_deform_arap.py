@@ -736,3 +736,63 @@ def test_conformance_with_every_setting(monkeypatch, setting):
     monkeypatch.setattr(conformance, "_deformer", lambda name: Arap(**setting))
     for check in checks_for("deformer"):
         check("deformer", "arap")
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+def test_accelerated_long_run_stays_on_surface_handles(acceleration):
+    """Hundreds of accelerated steps, each combining past ones, stay on hard surface handles
+    (L-BFGS's recursion amplifies the rounding off them unless candidates are put back)."""
+    mesh, hs, targets = surface_handles_case()
+    for energy in ENERGIES:
+        p = Arap(acceleration=acceleration, energy=energy, iterations=400, energy_tolerance=None)
+        U = p.prepare(mesh, hs).solve(targets)
+        assert float(np.abs(hs.points(U) - targets).max()) < 1e-12 * mesh.bbox_diagonal
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+def test_drag_is_extrapolated_and_converges_to_the_same_shape(knight, acceleration):
+    """In a sequence of drags through one prepared solver, a step along the last one starts from
+    the extrapolation of the last two results: closer after one iteration, the same converged shape."""
+    mesh, b, g = knight
+    h = ig.Handles.from_vertices(b, tutorial_targets(mesh.V, b, g, 0.5))
+    tight = {"iterations": 3000, "energy_tolerance": None, "tolerance": 1e-10}
+    p = Arap(acceleration=acceleration, **tight).prepare(mesh, h)
+    U, results, infos = None, [], []
+    for t in (0.5, 0.52, 0.54, 0.56):
+        U = p.solve(tutorial_targets(mesh.V, b, g, t), initial=U)
+        results.append(U)
+        infos.append(p.info)
+    assert [i["start"] for i in infos] == ["rest", "initial", "extrapolated", "extrapolated"]
+    assert infos[2]["extrapolation"] == pytest.approx(1.0, rel=1e-2)  # equal steps in t (a turn: not exactly)
+    T = tutorial_targets(mesh.V, b, g, 0.56)
+    long = {"iterations": 5000, "energy_tolerance": None, "tolerance": 1e-11}
+    assert rel(U, Arap(acceleration="none", **long).prepare(mesh, h).solve(T), mesh) < 1e-6
+    fresh = Arap(acceleration=acceleration, **tight).prepare(mesh, h)
+    fresh.solve(T, initial=results[2])  # the same step without the chain: from the last result
+    assert fresh.info["start"] == "initial"
+    assert infos[3]["energies"][0] < fresh.info["energies"][0]
+    assert infos[3]["iterations"] < fresh.info["iterations"]
+
+
+def test_drag_extrapolation_only_along_the_last_step_and_never_plain(knight):
+    mesh, b, g = knight
+    h = ig.Handles.from_vertices(b, tutorial_targets(mesh.V, b, g, 0.5))
+    T0, T1 = tutorial_targets(mesh.V, b, g, 0.5), tutorial_targets(mesh.V, b, g, 0.52)
+    turn = T1 + np.cross(T1 - T1.mean(axis=0), [0.0, 0.0, 1.0]) * 0.05  # a step across the last
+    for acc, turned, expected in (("lbfgs", False, "extrapolated"), ("lbfgs", True, "initial"),
+                                  ("none", False, "initial")):
+        p = Arap(acceleration=acc, iterations=50).prepare(mesh, h)
+        U0 = p.solve(T0)
+        U1 = p.solve(T1, initial=U0)
+        T2 = turn if turned else 2 * T1 - T0
+        p.solve(T2, initial=U1)
+        assert p.info["start"] == expected, (acc, turned)
+        p.solve(T2, initial=U0)  # not the last result: no chain
+        assert p.info["start"] == "initial"
+    # plain: identical to the plain iteration from the given start, chain or not
+    p = Arap(acceleration="none", iterations=7, energy_tolerance=None).prepare(mesh, h)
+    U0 = p.solve(T0)
+    U1 = p.solve(T1, initial=U0)
+    U2 = p.solve(2 * T1 - T0, initial=U1)
+    q = Arap(acceleration="none", iterations=7, energy_tolerance=None).prepare(mesh, h)
+    assert np.array_equal(q.solve(2 * T1 - T0, initial=U1), U2)
