@@ -16,7 +16,8 @@ the mesh and targets; a run of the table that goes lower still updates it.
 libigl is run one iteration per call, each call starting from the previous result (the same
 iterations as one call with ``max_iter`` iterations); only the calls are timed. Ours run in one
 ``solve`` each; their reported times (``info["times"]``) include computing the energy every
-iteration, which the stopping rule needs. Runs stop at ``max_iterations`` or ``budget`` seconds.
+iteration, which the stopping rule needs. Runs stop at ``max_iterations`` or ``budget`` seconds
+(ours: at the iterations that fit in the budget at the speed of a 5-iteration probe).
 """
 
 from __future__ import annotations
@@ -154,7 +155,8 @@ def convergence_rows(name: str, mesh: ig.Mesh, max_iterations: int, budget: floa
     rows.append({"case": name, "n": mesh.n_vertices, "method": "libigl arap_solve",
                  "energies": e_lib, "times": t_lib})
     for label, setting in SETTINGS.items():
-        its = max_iterations
+        e, t, _, _ = _ours(mesh, handles, setting, 5)  # per-iteration time, to hold the budget
+        its = max(5, min(max_iterations, int(budget * len(t) / t[-1])))
         e, t, _, _ = _ours(mesh, handles, setting, its)
         rows.append({"case": name, "n": mesh.n_vertices, "method": f"arap acceleration={label}",
                      "energies": e, "times": t})
@@ -171,19 +173,30 @@ def convergence_rows(name: str, mesh: ig.Mesh, max_iterations: int, budget: floa
     return rows
 
 
-def warm_drag_rows(name: str, mesh: ig.Mesh, steps: int, long_iterations: int) -> list[dict]:
-    """An editor's drag: each step turns the top 2 degrees further and moves it 1% of the diagonal,
-    starting from the converged previous shape; iterations to 1e-3 of each step's converged energy."""
+def warm_drag_rows(name: str, mesh: ig.Mesh, steps: int, long_iterations: int,
+                   iterations: int = 50) -> list[dict]:
+    """An editor's drag: one prepared solver per setting, as an editor keeps it, first solves the
+    large drag from its converged shape, then each step turns the top 2 degrees further and moves
+    it 1% of the diagonal, starting from that solver's previous result (``solve(T,
+    initial=U_prev)`` with the default stopping rule; the plain iteration at most ``iterations``);
+    iterations and time to 1e-3 / 1e-5 of each step's converged energy (a long L-BFGS run from
+    the converged previous step, cached; or lower, if the setting goes lower)."""
     rows = []
-    handles, _ = large_drag(mesh)
-    U_prev = _ours(mesh, handles, SETTINGS["lbfgs"], long_iterations, None, LONG_TOLERANCE)[3]
+    handles, T0 = large_drag(mesh)
+    U_ref = _ours(mesh, handles, SETTINGS["lbfgs"], long_iterations, None, LONG_TOLERANCE)[3]
+    solvers = {label: registry.create("deformer", "arap", **SETTINGS[label],
+                                      **({"iterations": iterations} if label == "none" else {})
+                                      ).prepare(mesh, handles) for label in ("anderson", "lbfgs", "none")}
+    prev = {label: p.solve(T0, initial=U_ref) for label, p in solvers.items()}
     for s in range(1, steps + 1):
-        h, _ = large_drag(mesh, 40.0 + 2.0 * s, 0.2 + 0.01 * s)
-        e_star = converged_energy(mesh, h, long_iterations, U_prev)
-        for label in ("anderson", "lbfgs", "none"):
-            e, t, _, _ = _ours(mesh, h, SETTINGS[label], 50, initial=U_prev)
-            rows.append({"case": name, "step": s, "method": label,
-                         "reach": {lv: first_reach(e, t, e_star * (1 + lv)) for lv in LEVELS},
-                         "first_gap": (e[0] - e_star) / abs(e_star)})
-        U_prev = _ours(mesh, h, SETTINGS["lbfgs"], long_iterations, U_prev, LONG_TOLERANCE)[3]
+        h, T = large_drag(mesh, 40.0 + 2.0 * s, 0.2 + 0.01 * s)
+        e_star = converged_energy(mesh, h, long_iterations, U_ref)
+        for label, p in solvers.items():
+            prev[label] = p.solve(T, initial=prev[label])
+            e, t = p.info["energies"], p.info["times"]
+            e_low = min(e_star, min(e))
+            rows.append({"case": name, "step": s, "method": label, "start": p.info["start"],
+                         "reach": {lv: first_reach(e, t, e_low * (1 + lv)) for lv in LEVELS},
+                         "first_gap": (e[0] - e_low) / abs(e_low)})
+        U_ref = _ours(mesh, h, SETTINGS["lbfgs"], long_iterations, U_ref, LONG_TOLERANCE)[3]
     return rows

@@ -287,13 +287,14 @@ def convergence_table(args: argparse.Namespace, V0: np.ndarray, F0: np.ndarray) 
                   f"{_reach(r['reach'][1e-5])} | {r['best_gap']:.1e} | {ratios[0]} | {ratios[1]} | {best} |")
         sys.stdout.flush()
     if args.warm_steps > 0:
-        print("\n## Warm-started drags: each step turns the top 2 degrees further and moves it 1% of "
-              "the diagonal, from the previous converged shape\n")
-        print("| case | step | method | gap after 1 iteration | to 1e-3 | to 1e-5 |")
-        print("|" + "---|" * 6)
+        print("\n## Warm-started drags (an editor's sequence, one prepared solver per setting): after "
+              "the large drag, each step turns the top 2 degrees further and moves it 1% of the "
+              "diagonal, from the solver's previous result\n")
+        print("| case | step | method | start | gap after 1 iteration | to 1e-3 | to 1e-5 |")
+        print("|" + "---|" * 7)
         for name, mesh in cases:
             for r in ac.warm_drag_rows(name, mesh, args.warm_steps, args.max_iterations):
-                print(f"| {name} | {r['step']} | {r['method']} | {r['first_gap']:.1e} "
+                print(f"| {name} | {r['step']} | {r['method']} | {r['start']} | {r['first_gap']:.1e} "
                       f"| {_reach(r['reach'][1e-3])} | {_reach(r['reach'][1e-5])} |")
             sys.stdout.flush()
     print()
