@@ -120,8 +120,10 @@ class Arap(Deformer):
     iteration), ``seconds`` (the whole solve), ``iterations``, ``converged``, ``criterion``
     (``"tolerance"``, ``"energy_tolerance"``, ``"stationary"`` (accelerated: the plain step lowers
     the energy no more) or ``"iterations"``: which stopping rule ended the solve), ``max_change``
-    (of the last iteration, relative to the bounding-box diagonal), ``acceleration`` and
-    ``rejected`` (accelerated steps refused by the energy safeguard). The start need not meet the
+    (of the last iteration, relative to the bounding-box diagonal), ``acceleration``,
+    ``rejected`` (accelerated steps refused by the energy safeguard), ``start`` (``"rest"``,
+    ``"initial"`` or ``"extrapolated"``: an accelerated drag through one prepared solver, see
+    ``PreparedArap.solve``) and ``extrapolation`` (its ``c``, 0 if none). The start need not meet the
     handles (an ``initial`` from an earlier drag does not), so ``initial_energy`` bounds nothing;
     the energies after each iteration never increase with acceleration.
     """

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import re
 from typing import ClassVar
 
 import numpy as np
@@ -175,7 +176,9 @@ def test_shared_knight_write_then_check(tmp_path, capsys):
     ref.write_text(json.dumps(doc))
     capsys.readouterr()
     assert main(["compare", "libigl:knight", "--check", str(ref)]) == 1
-    assert "arap: moved by 1e-05 of the diagonal at vertex 100" in capsys.readouterr().err
+    # the reference stores float32: the shift reads back as 1e-5 to within its rounding (6e-8)
+    found = re.search(r"arap: moved by (\S+) of the diagonal at vertex 100", capsys.readouterr().err)
+    assert found and float(found.group(1)) == pytest.approx(1e-5, rel=0.02)
 
 
 def test_pytest_plugin_update_then_check(pytester):
