@@ -19,10 +19,13 @@ MediaPipe's face-detection and face-landmark graphs):
    its longer side, turned so that the line between the eye keypoints is horizontal
    (``face_crop``). That region is resampled to 192x192, RGB in [0, 1]; the model returns 468
    points ``(x, y, z)`` in crop pixels and a face-presence logit. The points are mapped back into
-   the photo through the crop's transform. With ``refine_crop`` the region is taken a second time
-   from the first pass's points (the eye corners for the angle, their bounding box for the size),
-   as the face-mesh graph does from one video frame to the next, which centres the face better
-   than the detector's box.
+   the photo through the crop's transform. The region is then taken again from the previous
+   pass's points (the eye corners for the angle, their bounding box for the size), as the
+   face-mesh graph does from one video frame to the next, until it settles (``crop_tolerance``,
+   at most ``crop_passes`` times): the settled region centres the face better than the
+   detector's box and makes the result independent of it. With ``flip`` the last pass also runs
+   on the mirrored crop, whose points, mirrored back and renumbered by ``FACEMESH_MIRROR`` (the
+   left-right pairs of the canonical face model), are averaged with the direct ones.
 
 Pixel coordinates follow the project's convention: x to the right, y down, the origin at the
 top-left corner of the top-left pixel (a pixel's centre is at ``(j + 0.5, i + 0.5)``).
@@ -78,6 +81,39 @@ EYE_KEYPOINTS = (0, 1)
 MESH_EYE_CORNERS = (33, 263)
 """FaceMesh points at the subject's right and left outer eye corners (the tracking angle)."""
 CROP_SCALE = 1.5
+
+# Written by benchmarks/derive_facemesh_mirror.py from the geometry of MediaPipe's canonical face
+# model (mirror x, nearest point; exact, one to one, an involution).
+FACEMESH_MIRROR: tuple[int, ...] = (
+    0, 1, 2, 248, 4, 5, 6, 249, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 250, 251, 252,
+    253, 254, 255, 256, 257, 258, 259, 260, 261, 262, 263, 264, 265, 266, 267, 268, 269, 270,
+    271, 272, 273, 274, 275, 276, 277, 278, 279, 280, 281, 282, 283, 284, 285, 286, 287, 288,
+    289, 290, 291, 292, 293, 294, 295, 296, 297, 298, 299, 300, 301, 302, 303, 304, 305, 306,
+    307, 308, 309, 310, 311, 312, 313, 314, 315, 316, 317, 318, 319, 320, 321, 322, 323, 94,
+    324, 325, 326, 327, 328, 329, 330, 331, 332, 333, 334, 335, 336, 337, 338, 339, 340, 341,
+    342, 343, 344, 345, 346, 347, 348, 349, 350, 351, 352, 353, 354, 355, 356, 357, 358, 359,
+    360, 361, 362, 363, 364, 365, 366, 367, 368, 369, 370, 371, 372, 373, 374, 375, 376, 377,
+    378, 379, 151, 152, 380, 381, 382, 383, 384, 385, 386, 387, 388, 389, 390, 164, 391, 392,
+    393, 168, 394, 395, 396, 397, 398, 399, 175, 400, 401, 402, 403, 404, 405, 406, 407, 408,
+    409, 410, 411, 412, 413, 414, 415, 416, 417, 418, 195, 419, 197, 420, 199, 200, 421, 422,
+    423, 424, 425, 426, 427, 428, 429, 430, 431, 432, 433, 434, 435, 436, 437, 438, 439, 440,
+    441, 442, 443, 444, 445, 446, 447, 448, 449, 450, 451, 452, 453, 454, 455, 456, 457, 458,
+    459, 460, 461, 462, 463, 464, 465, 466, 467, 3, 7, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29,
+    30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43, 44, 45, 46, 47, 48, 49, 50, 51, 52,
+    53, 54, 55, 56, 57, 58, 59, 60, 61, 62, 63, 64, 65, 66, 67, 68, 69, 70, 71, 72, 73, 74, 75,
+    76, 77, 78, 79, 80, 81, 82, 83, 84, 85, 86, 87, 88, 89, 90, 91, 92, 93, 95, 96, 97, 98, 99,
+    100, 101, 102, 103, 104, 105, 106, 107, 108, 109, 110, 111, 112, 113, 114, 115, 116, 117,
+    118, 119, 120, 121, 122, 123, 124, 125, 126, 127, 128, 129, 130, 131, 132, 133, 134, 135,
+    136, 137, 138, 139, 140, 141, 142, 143, 144, 145, 146, 147, 148, 149, 150, 153, 154, 155,
+    156, 157, 158, 159, 160, 161, 162, 163, 165, 166, 167, 169, 170, 171, 172, 173, 174, 176,
+    177, 178, 179, 180, 181, 182, 183, 184, 185, 186, 187, 188, 189, 190, 191, 192, 193, 194,
+    196, 198, 201, 202, 203, 204, 205, 206, 207, 208, 209, 210, 211, 212, 213, 214, 215, 216,
+    217, 218, 219, 220, 221, 222, 223, 224, 225, 226, 227, 228, 229, 230, 231, 232, 233, 234,
+    235, 236, 237, 238, 239, 240, 241, 242, 243, 244, 245, 246, 247,
+)
+"""Per FaceMesh point, its mirror partner across the face's symmetry plane (the subject's right
+outer eye corner 33 <-> left 263; points on the plane map to themselves)."""
+_MIRROR = np.asarray(FACEMESH_MIRROR, np.intp)
 
 
 # ---- BlazeFace: anchors, decoding, suppression ----------------------------------------------
@@ -186,9 +222,9 @@ def letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
 
     Returns ``square (size,size,3) uint8`` and ``A (2,3)``, the affine map from the square's
     pixel coordinates to the photo's (both with the top-left-corner origin): ``p = A @ [u, v, 1]``.
-    Downscaling averages pixel areas, so that small inputs do not alias. (Shrinking by an integer
-    factor first, ``area_downscale``, is three times faster on a 1280x1024 photo, but the detector's
-    box moves by a fraction of a pixel and the FaceMesh -> ibug-68 table was derived with this one.)
+    Downscaling averages pixel areas, so that small inputs do not alias. (``find_faces`` shrinks
+    the photo by an integer factor first, ``area_downscale``: five times faster on a 1280x1024
+    photo; the box moves by a fraction of a pixel, which the crop passes make no matter.)
     """
     h, w = image.shape[:2]
     k = size / max(w, h)
@@ -262,7 +298,12 @@ def _interpreter(path: str, threads: int) -> Any:
     Interpreter = _litert()
     p = Path(path)
     want = DETECTOR_MODEL_FILES[p.name]
-    if _sha256(p) != want:
+    try:
+        got = _sha256(p)
+    except OSError as exc:
+        raise ModelError(f"{path}: cannot read the model file ({exc.strerror}); "
+                         "run igl-face fetch-model detector") from None
+    if got != want:
         raise ModelError(f"{path}: SHA-256 mismatch (expected {want}); the model file is corrupted or "
                          "not the pinned one: run igl-face fetch-model detector")
     try:
@@ -317,7 +358,10 @@ class MediaPipe(Detector):
     min_score : BlazeFace score threshold (0.5, as MediaPipe)
     nms_threshold : intersection over union above which detections are merged (0.3)
     min_presence : FaceMesh face-presence threshold; detections below it are dropped (0.5)
-    refine_crop : take the FaceMesh region a second time from the first pass's points
+    crop_passes : at most this many FaceMesh passes after the first, each on the region of the
+        previous pass's points
+    crop_tolerance : the passes stop once the region moves by less than this fraction of its side
+    flip : average the last pass with that of the mirrored crop (one more FaceMesh run)
     max_faces : at most this many faces, largest first (None: every face)
     threads : LiteRT threads (1: the machine's cores are shared)
     model_dir : folder of the ``.tflite`` files (None: ``IGL_FACE_DATA/detector``, then the cache)
@@ -332,8 +376,11 @@ class MediaPipe(Detector):
         "nms_threshold": Param(float, "intersection over union above which detections merge",
                                low=0.0, high=1.0),
         "min_presence": Param(float, "FaceMesh face-presence threshold", low=0.0, high=1.0),
-        "crop_passes": Param(int, "FaceMesh passes after the first, each on the region of the previous "
-                             "pass's points", low=0, high=10),
+        "crop_passes": Param(int, "at most this many FaceMesh passes after the first, each on the "
+                             "region of the previous pass's points", low=0, high=10),
+        "crop_tolerance": Param(float, "the passes stop when the crop moves by less than this fraction "
+                                "of its side", low=0.0, high=1.0),
+        "flip": Param(bool, "average the last FaceMesh pass with that of the mirrored crop"),
         "max_faces": Param(int, "at most this many faces, largest first (None: all)", low=1,
                            optional=True),
         "threads": Param(int, "LiteRT threads", low=1, high=64),
@@ -349,7 +396,9 @@ class MediaPipe(Detector):
         min_score: float = 0.5,
         nms_threshold: float = 0.3,
         min_presence: float = 0.5,
-        crop_passes: int = 2,
+        crop_passes: int = 6,
+        crop_tolerance: float = 0.005,
+        flip: bool = True,
         max_faces: int | None = None,
         threads: int = 1,
         model_dir: str | None = None,
@@ -359,6 +408,8 @@ class MediaPipe(Detector):
         self.nms_threshold = nms_threshold
         self.min_presence = min_presence
         self.crop_passes = crop_passes
+        self.crop_tolerance = crop_tolerance
+        self.flip = flip
         self.max_faces = max_faces
         self.threads = threads
         self.model_dir = model_dir
@@ -376,19 +427,29 @@ class MediaPipe(Detector):
         return None
 
     def _model(self, file: str) -> _Model:
-        folder = Path(self.model_dir) if self.model_dir else detector_model_dir()
-        if folder is None or not (folder / file).is_file():
-            where = os.fspath(folder / file) if folder else f"detector/{file}"
-            raise ModelError(f"{where}: the detector's model file is missing; "
-                             "run igl-face fetch-model detector (or set IGL_FACE_DATA)")
-        return _Model(folder / file, int(self.threads))
+        # Looking the folder up costs a few file-system calls; a detection runs the models up to
+        # nine times, so a found file is remembered while the folder setting and IGL_FACE_DATA
+        # stay (the interpreter itself is loaded once per process, ``_interpreter``).
+        key = (file, self.model_dir, os.environ.get("IGL_FACE_DATA"))
+        found = self.__dict__.setdefault("_found", {})
+        if key not in found:
+            folder = Path(self.model_dir) if self.model_dir else detector_model_dir()
+            if folder is None or not (folder / file).is_file():
+                where = os.fspath(folder / file) if folder else f"detector/{file}"
+                raise ModelError(f"{where}: the detector's model file is missing; "
+                                 "run igl-face fetch-model detector (or set IGL_FACE_DATA)")
+            found[key] = folder / file
+        return _Model(found[key], int(self.threads))
 
     # -- the two stages --
     def find_faces(self, rgb: np.ndarray, spec: dict) -> list[tuple[np.ndarray, np.ndarray, float]]:
         """BlazeFace on an RGB uint8 photo: ``[(box (4,), keypoints (6,2), score)]`` in photo pixels."""
         n = spec["input_size"]
         model = self._model(spec["file"])
-        square, A = letterbox(rgb, n)
+        # shrink by the largest integer factor first (OpenCV's fast pixel-area path), then letterbox
+        f = max(1, max(rgb.shape[:2]) // n)
+        square, A = letterbox(area_downscale(rgb, f), n)
+        A = A * f
         x = square.astype(np.float32) * np.float32(1 / 127.5) - np.float32(1.0)
         raw, logits = model(x)
         anchors = _anchors(n, spec["strides"], spec["interpolated"])
@@ -403,16 +464,36 @@ class MediaPipe(Detector):
             out.append((corners, apply_affine(A, k * n), s))
         return out
 
-    def face_mesh(self, rgb: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, float]:
+    def face_mesh(self, rgb: np.ndarray, A: np.ndarray, flip: bool = False) -> tuple[np.ndarray, float]:
         """FaceMesh on the crop ``A`` (``face_crop``): ``(468,3)`` photo pixels (z in x's unit,
-        smaller nearer the camera) and the face-presence score."""
+        smaller nearer the camera) and the face-presence score.
+
+        The model's points are crop pixel-index coordinates (the centre of crop pixel ``i`` at
+        ``i``), as MediaPipe's graph reads them (its crop maps the region's corners to pixel
+        indices ``0`` and ``size`` and its back-projection divides the points by ``size``): ``u +
+        1/2`` in the project's crop coordinates. The mirror test agrees (a point and its mirrored
+        prediction sum to about ``size - 1``, not ``size``), and with the passes settled this
+        reading measured better on all three shared photos, the eyes most (the corner reading
+        put them 0.004-0.010 eye-corner distances further off). With ``flip`` the mirrored crop
+        runs too; its points, mirrored back (``size - 1 - u``) and renumbered by
+        ``FACEMESH_MIRROR``, are averaged with the direct ones (test-time augmentation: left-right
+        errors of the model cancel).
+        """
         model = self._model(MESH_FILE)
         crop = warp_crop(rgb, A, MESH_INPUT)
-        pts, flag = model(crop.astype(np.float32) * np.float32(1 / 255.0))
+        x = crop.astype(np.float32) * np.float32(1 / 255.0)
+        pts, flag = model(x)
         P = pts.reshape(-1, 3).astype(np.float64)
-        xy = apply_affine(A, P[:, :2])
+        presence = float(sigmoid_scores(flag)[0])
+        if flip:
+            pts_f, flag_f = model(np.ascontiguousarray(x[:, ::-1]))
+            F = pts_f.reshape(-1, 3).astype(np.float64)[_MIRROR]
+            F[:, 0] = (MESH_INPUT - 1) - F[:, 0]
+            P = 0.5 * (P + F)
+            presence = 0.5 * (presence + float(sigmoid_scores(flag_f)[0]))
+        xy = apply_affine(A, P[:, :2] + 0.5)
         z = P[:, 2] * math.hypot(A[0, 0], A[1, 0])
-        return np.column_stack([xy, z]), float(sigmoid_scores(flag)[0])
+        return np.column_stack([xy, z]), presence
 
     def detect(self, image: np.ndarray) -> list[Detection]:
         ranges = {"auto": ("short",), "short": ("short",), "full": ("full",), "both": ("short", "full")}
@@ -443,20 +524,43 @@ class MediaPipe(Detector):
         angle = math.atan2(eyes[1, 1] - eyes[0, 1], eyes[1, 0] - eyes[0, 0])
         centre = 0.5 * (box[:2] + box[2:])
         side = CROP_SCALE * float(max(box[2] - box[0], box[3] - box[1]))
-        P, presence = self.face_mesh(rgb, face_crop(centre, side, angle))
-        for _ in range(self.crop_passes):
-            if presence < self.min_presence:
+        # Each pass takes its crop from the previous pass's points, until the crop moves by less
+        # than ``crop_tolerance`` of its side (or ``crop_passes`` passes); the mirrored crop runs
+        # on the last pass only. The presence is judged on the last pass: the detector's box can
+        # give a first crop poor enough for a real face to score below the threshold.
+        A = face_crop(centre, side, angle)
+        P, presence = self.face_mesh(rgb, A, self.flip and self.crop_passes == 0)
+        for k in range(self.crop_passes):
+            if not np.isfinite(P).all():
+                return None
+            B = _crop_from_points(P[:, :2])
+            last = k == self.crop_passes - 1 or crop_change(A, B) < self.crop_tolerance
+            P, presence = self.face_mesh(rgb, B, self.flip and last)
+            A = B
+            if last:
                 break
-            P, presence = self.face_mesh(rgb, _crop_from_points(P[:, :2]))
         if presence < self.min_presence:
             return None
         return Detection(box=box, score=score, landmarks=P[:, :2], scheme=self.scheme,
                          confidence=np.full(P.shape[0], presence), depth=P[:, 2], keypoints=kp)
 
 
+def crop_change(A: np.ndarray, B: np.ndarray) -> float:
+    """How far crop ``B`` is from crop ``A`` (both ``face_crop`` maps), relative to ``A``'s side:
+    the larger of the centres' distance over the side and the sides' relative difference."""
+    ka, kb = math.hypot(A[0, 0], A[1, 0]), math.hypot(B[0, 0], B[1, 0])
+    half = np.array([MESH_INPUT / 2.0, MESH_INPUT / 2.0])
+    shift = float(np.linalg.norm(apply_affine(A, half) - apply_affine(B, half))) / (ka * MESH_INPUT)
+    return max(shift, abs(kb / ka - 1.0))
+
+
 def _crop_from_points(xy: np.ndarray) -> np.ndarray:
     """The FaceMesh crop from a previous pass's points: the angle of the outer eye corners, the
-    centre and longer side of the points' bounding box in that rotated frame, times 1.5."""
+    centre and longer side of the points' bounding box in that rotated frame, times 1.5.
+
+    (MediaPipe's face-landmark graph takes the box in the photo's axes and turns it by the same
+    angle; for an upright face the two agree, for a turned one this box is the tighter, and the
+    two measured alike on the shared photos.)"""
     a, b = xy[list(MESH_EYE_CORNERS)]
     angle = math.atan2(b[1] - a[1], b[0] - a[0])
     c, s = math.cos(angle), math.sin(angle)
