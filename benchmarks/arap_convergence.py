@@ -176,7 +176,7 @@ def convergence_rows(name: str, mesh: ig.Mesh, max_iterations: int, budget: floa
 def warm_drag_rows(name: str, mesh: ig.Mesh, steps: int, long_iterations: int,
                    iterations: int = 50) -> list[dict]:
     """An editor's drag: one prepared solver per setting, as an editor keeps it, first solves the
-    large drag from its converged shape, then each step turns the top 2 degrees further and moves
+    large drag from the rest mesh, then each step turns the top 2 degrees further and moves
     it 1% of the diagonal, starting from that solver's previous result (``solve(T,
     initial=U_prev)`` with the default stopping rule; the plain iteration at most ``iterations``);
     iterations and time to 1e-3 / 1e-5 of each step's converged energy (a long L-BFGS run from
@@ -187,7 +187,9 @@ def warm_drag_rows(name: str, mesh: ig.Mesh, steps: int, long_iterations: int,
     solvers = {label: registry.create("deformer", "arap", **SETTINGS[label],
                                       **({"iterations": iterations} if label == "none" else {})
                                       ).prepare(mesh, handles) for label in ("anderson", "lbfgs", "none")}
-    prev = {label: p.solve(T0, initial=U_ref) for label, p in solvers.items()}
+    # as an editor: the large drag solved from the rest mesh (the plain iteration, capped, would
+    # not get there: it starts from the converged shape)
+    prev = {label: p.solve(T0, initial=U_ref if label == "none" else None) for label, p in solvers.items()}
     for s in range(1, steps + 1):
         h, T = large_drag(mesh, 40.0 + 2.0 * s, 0.2 + 0.01 * s)
         e_star = converged_energy(mesh, h, long_iterations, U_ref)

@@ -286,7 +286,8 @@ class PreparedArap(PreparedDeformation):
         """Deformed vertices ``(n,3) float64``; ``initial (n,3)`` starts from a previous result.
 
         Accelerated settings extrapolate a drag: when ``initial`` is this solver's last result and
-        that solve started from the one before (an editor's sequence of drags), and the targets
+        that solve started from the one before or from the rest mesh (an editor's sequence of
+        drags; the rest mesh counts as the result for the handles' rest points), and the targets
         move on along the last step (``T - T1 = c (T1 - T2) + r`` with ``|r| <= |T - T1| / 2``),
         the start is ``U1 + c (U1 - U2)``, the linear extrapolation of the last two results.
         ``info["start"]`` says which start was used (``"rest"``, ``"initial"``, ``"extrapolated"``).
@@ -314,7 +315,9 @@ class PreparedArap(PreparedDeformation):
                 out = self._iterate_lbfgs(T, U)
             else:
                 out = self._iterate(T, U)
-        self._chain = [*chain[-1:], (T.copy(), out.copy())]
+        # a solve from the rest mesh is a drag from the rest targets: its step can be extrapolated too
+        first = [(self.handles.points(self._V0), self._V0)] if initial is None else chain[-1:]
+        self._chain = [*first, (T.copy(), out.copy())]
         self._info["start"] = start
         self._info["extrapolation"] = c
         return out

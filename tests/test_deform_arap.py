@@ -762,6 +762,7 @@ def test_drag_is_extrapolated_and_converges_to_the_same_shape(knight, accelerati
         U = p.solve(tutorial_targets(mesh.V, b, g, t), initial=U)
         results.append(U)
         infos.append(p.info)
+    # not the second: the circular motion from rest (t = 0 to 0.5) is no line through the next step
     assert [i["start"] for i in infos] == ["rest", "initial", "extrapolated", "extrapolated"]
     assert infos[2]["extrapolation"] == pytest.approx(1.0, rel=1e-2)  # equal steps in t (a turn: not exactly)
     T = tutorial_targets(mesh.V, b, g, 0.56)
@@ -796,3 +797,20 @@ def test_drag_extrapolation_only_along_the_last_step_and_never_plain(knight):
     U2 = p.solve(2 * T1 - T0, initial=U1)
     q = Arap(acceleration="none", iterations=7, energy_tolerance=None).prepare(mesh, h)
     assert np.array_equal(q.solve(2 * T1 - T0, initial=U1), U2)
+
+
+def test_drag_from_the_rest_mesh_is_extrapolated_along_a_line(knight):
+    """A straight drag: the step after a solve from the rest mesh extrapolates the rest-to-result step."""
+    mesh, b, g = knight
+    D = np.where((g == 0)[:, None], [0.0, 0.3, 0.1], 0.0) * mesh.bbox_diagonal
+    h = ig.Handles.from_vertices(b, mesh.V[b] + D)
+    tight = {"iterations": 3000, "energy_tolerance": None, "tolerance": 1e-10}
+    p = Arap(**tight).prepare(mesh, h)
+    U0 = p.solve(mesh.V[b] + D)
+    U1 = p.solve(mesh.V[b] + 1.05 * D, initial=U0)
+    assert p.info["start"] == "extrapolated" and p.info["extrapolation"] == pytest.approx(0.05)
+    plain_start = Arap(**tight).prepare(mesh, h)
+    plain_start.solve(mesh.V[b] + 1.05 * D, initial=U0)
+    assert plain_start.info["start"] == "initial"
+    assert p.info["energies"][0] < plain_start.info["energies"][0]
+    assert rel(U1, plain_start.solve(mesh.V[b] + 1.05 * D, initial=U0), mesh) < 1e-6
