@@ -41,6 +41,7 @@ SETTINGS = {
     "none": {"acceleration": "none"},
     "anderson": {"acceleration": "anderson"},
     "lbfgs": {"acceleration": "lbfgs"},
+    "lbfgs, coarse=0.06": {"acceleration": "lbfgs", "coarse": 0.06},
 }
 
 
@@ -155,6 +156,8 @@ def convergence_rows(name: str, mesh: ig.Mesh, max_iterations: int, budget: floa
     rows.append({"case": name, "n": mesh.n_vertices, "method": "libigl arap_solve",
                  "energies": e_lib, "times": t_lib})
     for label, setting in SETTINGS.items():
+        if "coarse" in setting and mesh.n_vertices < 50_000:
+            continue  # the coarse start is measured on the big mesh (a 6% bust has 300 vertices)
         e, t, _, _ = _ours(mesh, handles, setting, 5)  # per-iteration time, to hold the budget
         its = max(5, min(max_iterations, int(budget * len(t) / t[-1])))
         e, t, _, _ = _ours(mesh, handles, setting, its)

@@ -54,7 +54,7 @@ from igl_face.deform.handles import Handles
 from igl_face.deform.laplacian import cotangent_weights, cotmatrix, laplacian_form
 from igl_face.deform.quadratic import ConstrainedQuadratic
 from igl_face.deform.rotations import METHODS, fit_rotations_sparse, fit_rotations_svd, scatter_rotations
-from igl_face.errors import PluginError
+from igl_face.errors import IglFaceError, PluginError
 from igl_face.mesh import Mesh
 from igl_face.plugin import Param
 from igl_face.threads import single_blas_thread
@@ -69,6 +69,9 @@ MAX_HISTORY = 50
 
 MAX_EXTRAPOLATION = 2.0
 """The farthest a drag is extrapolated, in steps as long as the last one."""
+
+COARSE_TOLERANCE = 1e-6
+"""The coarse solve of the ``coarse`` start stops at this relative energy decrease per iteration."""
 
 ROUNDING = 1e-12
 """Relative rounding of the expanded energy ``tr(U^T (-L) U) + rest - 2 fit`` (to its terms' size):
@@ -102,6 +105,12 @@ class Arap(Deformer):
         2017), ``"anderson"`` (Anderson acceleration, Peng et al. 2018), both with an energy
         safeguard, or ``"none"`` (the plain local/global iteration, libigl's ``arap_solve``).
     history : how many past steps L-BFGS or Anderson acceleration uses (1 to ``MAX_HISTORY``).
+    coarse : ``None`` (default) or the fraction of the faces of a simplified mesh
+        (``simplify_mesh``) on which a solve from the rest mesh first runs, accelerated settings
+        only: its rotations, carried to the fine vertices through the vertex map, give the fine
+        start by one global step (``PreparedArap._coarse_start``). Off by default: it pays on
+        fine meshes whose coarse version keeps the shape (the subdivided bunny) and not on the
+        bust, whose coarse solutions differ by a few percent of the diagonal.
 
     Defaults: L-BFGS until an iteration lowers the energy by less than 1e-9 of itself, at most 500
     iterations: converged shapes for ``compare`` and ``edit``. L-BFGS is the default because on
@@ -143,6 +152,9 @@ class Arap(Deformer):
         "acceleration": Param(str, "L-BFGS with the Laplacian as initial Hessian, Anderson acceleration, "
                               "or the plain local/global iteration (libigl's)", choices=ACCELERATIONS),
         "history": Param(int, "past steps L-BFGS or Anderson acceleration uses", low=1, high=MAX_HISTORY),
+        "coarse": Param(float, "start a solve from the rest mesh on a mesh simplified to this fraction of "
+                        "the faces (none: no coarse start)", low=0.0, low_open=True, high=1.0,
+                        optional=True),
     }
     capabilities = frozenset({"soft_handles", "surface_handles", "rigid_invariant", "iterative"})
 
@@ -156,6 +168,7 @@ class Arap(Deformer):
         rotation_fit: str = "horn",
         acceleration: str = "lbfgs",
         history: int = 5,
+        coarse: float | None = None,
     ) -> None:
         self.energy = energy
         self.iterations = iterations
@@ -164,6 +177,7 @@ class Arap(Deformer):
         self.rotation_fit = rotation_fit
         self.acceleration = acceleration
         self.history = history
+        self.coarse = coarse
 
     def _check_params(self) -> None:
         if self.energy not in ARAP_ENERGIES:
@@ -177,6 +191,11 @@ class Arap(Deformer):
                 and math.isfinite(value) and value > 0
             ):
                 raise PluginError(f"arap: {name} must be a positive finite number or None, got {value!r}")
+        c = self.coarse
+        if c is not None and not (
+            isinstance(c, (int, float, np.integer, np.floating)) and not isinstance(c, bool) and 0 < c < 1
+        ):
+            raise PluginError(f"arap: coarse must be a fraction in (0, 1) or None, got {self.coarse!r}")
         if self.rotation_fit not in METHODS:
             raise PluginError(
                 f"arap: rotation_fit must be one of {', '.join(METHODS)}, got {self.rotation_fit!r}"
@@ -222,6 +241,48 @@ class PreparedArap(PreparedDeformation):
         self._chain: list[tuple[np.ndarray, np.ndarray]] = []  # (targets, result) of the last drags
         self._projector: Any = None  # (C, factor of C C^T) for hard surface handles, on first use
         self._info: dict[str, Any] = {}
+        self._t0 = 0.0
+        self._coarse = self._prepare_coarse(params)
+
+    def _prepare_coarse(self, params: Arap) -> tuple[Any, ...] | None:
+        """The coarse solver, vertex map and handle map of the ``coarse`` start (or None)."""
+        ratio = params.coarse
+        h = self.handles
+        if ratio is None or params.acceleration == "none" or not self._vertex.all():
+            return None
+        from igl_face.mesh.simplify import simplify_mesh
+
+        simple = simplify_mesh(self.mesh, ratio=float(ratio))
+        if simple.mesh.n_vertices >= self.mesh.n_vertices or simple.mesh.n_vertices < 4:
+            return None
+        vm = simple.vertex_map
+        cv, first = np.unique(vm[h.vertex_ids[:, 0]], return_index=True)
+        weights = None if h.weights is None else np.bincount(
+            np.unique(vm[h.vertex_ids[:, 0]], return_inverse=True)[1], weights=h.weights)
+        Vc = simple.mesh.V
+        hc = Handles.from_vertices(cv, Vc[cv], weights=weights)
+        energy = "spokes-and-rims" if params.energy == "elements" else params.energy
+        coarse = params.set_params(coarse=None, energy=energy, energy_tolerance=COARSE_TOLERANCE)
+        try:
+            solver = coarse.prepare(simple.mesh, hc)
+        except IglFaceError:  # e.g. a coarse system that is not positive definite: no coarse start
+            return None
+        return solver, vm, first, Vc[cv]
+
+    def _coarse_start(self, T: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        """The fine start from a coarse solve: the coarse handles move by their first fine handle's
+        displacement; the coarse rotations, per fine vertex (``"elements"``: per fine face, its first
+        corner's), give the fine positions by one global step."""
+        solver, vm, first, rest = self._coarse
+        h = self.handles
+        Tc = rest + (T - h.points(self._V0))[first]
+        Uc = solver.solve(Tc)
+        Pc = np.empty((solver._scatter.n_rotations, 3, 3))
+        solver._local(Uc, Pc)
+        idx = vm[self.mesh.F[:, 0]] if self.params["energy"] == "elements" else vm
+        U = self._global(np.ascontiguousarray(Pc[idx]), T, np.empty_like(self._V0))
+        i = solver.info
+        return U, {"vertices": solver.mesh.n_vertices, "iterations": i["iterations"], "seconds": i["seconds"]}
 
     def _start(self, targets: np.ndarray) -> np.ndarray:
         U = np.array(self._V0, dtype=np.float64, order="C")
@@ -292,9 +353,14 @@ class PreparedArap(PreparedDeformation):
         the start is ``U1 + c (U1 - U2)``, the linear extrapolation of the last two results.
         ``info["start"]`` says which start was used (``"rest"``, ``"initial"``, ``"extrapolated"``).
         """
+        self._t0 = time.perf_counter()
         T = self.handles.check_targets(targets)
         start, c = "rest", 0.0
-        if initial is None:
+        coarse_info = None
+        if initial is None and self._coarse is not None:
+            U, coarse_info = self._coarse_start(T)
+            start = "coarse"
+        elif initial is None:
             U = self._start(T)
         else:
             U = check_initial(initial, self._V0.shape)
@@ -320,6 +386,7 @@ class PreparedArap(PreparedDeformation):
         self._chain = [*first, (T.copy(), out.copy())]
         self._info["start"] = start
         self._info["extrapolation"] = c
+        self._info["coarse"] = coarse_info
         return out
 
     def _stopping(self) -> tuple[float | None, float | None, int]:
@@ -520,7 +587,7 @@ class _Run:
     """The state of one accelerated solve: iterate, energy, rotations, history of energies, stopping."""
 
     def __init__(self, prepared: PreparedArap, T: np.ndarray, U: np.ndarray) -> None:
-        self.t0 = time.perf_counter()
+        self.t0 = prepared._t0 or time.perf_counter()  # from the start of solve (a coarse start's time)
         self.prepared = prepared
         self.T = T
         self.tol, self.etol, self.n_iter = prepared._stopping()

@@ -552,7 +552,7 @@ def test_registered_with_capabilities():
     d = ig.registry.describe("deformer", "arap")
     assert d["params"] == {"energy": "spokes-and-rims", "iterations": 500, "tolerance": None,
                            "energy_tolerance": 1e-9, "rotation_fit": "horn", "acceleration": "lbfgs",
-                           "history": 5}
+                           "history": 5, "coarse": None}
 
 
 # ---- accelerated iterations (Anderson, L-BFGS) ------------------------------------------------------
@@ -814,3 +814,32 @@ def test_drag_from_the_rest_mesh_is_extrapolated_along_a_line(knight):
     assert plain_start.info["start"] == "initial"
     assert p.info["energies"][0] < plain_start.info["energies"][0]
     assert rel(U1, plain_start.solve(mesh.V[b] + 1.05 * D, initial=U0), mesh) < 1e-6
+
+
+@pytest.mark.parametrize("setting", [{"acceleration": "lbfgs"}, {"acceleration": "anderson"}],
+                         ids=lambda s: ",".join(f"{k}={v}" for k, v in s.items()))
+def test_coarse_start_converges_to_the_same_shape(converged_plain, setting):
+    """A solve from rest that starts from a coarse solve ends at the plain iteration's shape."""
+    mesh, h, Ur = converged_plain["bar"]
+    p = Arap(coarse=0.3, iterations=3000, energy_tolerance=None, tolerance=1e-10, **setting).prepare(mesh, h)
+    U = p.solve(h.targets)
+    i = p.info
+    assert i["start"] == "coarse" and 0 < i["coarse"]["vertices"] < mesh.n_vertices
+    assert i["coarse"]["iterations"] >= 1 and 0 <= i["coarse"]["seconds"] <= i["times"][0]
+    assert np.array_equal(U[h.indices], h.targets)
+    e = np.array(i["energies"])
+    assert np.all(np.diff(e) <= 0.0)
+    assert rel(U, Ur, mesh) < 1e-6
+    # a warm start ignores it; the plain iteration never has one
+    p.solve(h.targets, initial=U)
+    assert p.info["start"] != "coarse" and p.info["coarse"] is None
+    q = Arap(coarse=0.3, acceleration="none", iterations=5, energy_tolerance=None).prepare(mesh, h)
+    q.solve(h.targets)
+    assert q.info["start"] == "rest"
+
+
+@pytest.mark.parametrize("bad", [0.0, 1.0, -0.5, True, "half", float("nan")])
+def test_coarse_parameter_is_checked(knight, bad):
+    mesh, b, _ = knight
+    with pytest.raises(PluginError, match="coarse"):
+        Arap(coarse=bad).prepare(mesh, ig.Handles.from_vertices(b, mesh.V[b]))
