@@ -108,17 +108,21 @@ class Arap(Deformer):
     coarse : ``None`` (default) or the fraction of the faces of a simplified mesh
         (``simplify_mesh``) on which a solve from the rest mesh first runs, accelerated settings
         only: its rotations, carried to the fine vertices through the vertex map, give the fine
-        start by one global step (``PreparedArap._coarse_start``). Off by default: it pays on
-        fine meshes whose coarse version keeps the shape (the subdivided bunny) and not on the
-        bust, whose coarse solutions differ by a few percent of the diagonal.
+        start by one global step (``PreparedArap._coarse_start``). Off by default (see below): it
+        pays most on fine meshes whose coarse version keeps the shape (the subdivided bunny).
 
     Defaults: L-BFGS until an iteration lowers the energy by less than 1e-9 of itself, at most 500
     iterations: converged shapes for ``compare`` and ``edit``. L-BFGS is the default because on
     every mesh and drag measured (``benchmarks/deform.py --table convergence``: the shared bust,
     ``face.obj`` and a 112k-vertex bunny, bottom fixed and top turned 40 degrees and moved 20% of
     the diagonal, and the samples in ``meshes/``) it reaches the converged energy in fewer
-    iterations and less time than the plain iteration, and as fast as or faster than Anderson
-    (which stalls on ``face.obj``, whose many obtuse triangles make the map rough).
+    iterations and less time than the plain iteration and Anderson (iterations to 1e-3 of the
+    converged energy: bust 25 against Anderson's 33 and the plain 195; ``face.obj`` 92 against
+    914 and about 1200, Anderson stalling on its many obtuse triangles; bunny 275, the others not
+    there in 150 s), and in drags through one prepared solver (1 to 3 iterations per step).
+    ``coarse`` stays off by default: no one fraction measured better on every mesh (iterations to
+    1e-3: bunny 60 at 0.06 against 275; ``face.obj`` 77 at 0.06, 83 at 0.25, against 92; bust 18 at
+    0.25 but 28 at 0.06, against 25).
     ``acceleration="none", iterations=10, energy_tolerance=None`` is libigl's default setting.
 
     Soft handles add ``sum_i w_i |p_i(U) - t_i|^2`` to the ARAP energy. ``solve`` starts, when
