@@ -138,9 +138,16 @@ def first_reach(energies: list[float], times: list[float], target: float) -> tup
     return None
 
 
+def _fastest(runs: list[tuple[list[float], list[float]]]) -> tuple[list[float], list[float]]:
+    """The energies of deterministic repeated runs and, per iteration, the least time to it."""
+    k = min(len(e) for e, _ in runs)
+    return runs[0][0][:k], [min(t[i] for _, t in runs) for i in range(k)]
+
+
 def convergence_rows(name: str, mesh: ig.Mesh, max_iterations: int, budget: float,
-                     long_iterations: int) -> list[dict]:
-    """One row per method for one case: time and iterations to each of ``LEVELS``."""
+                     long_iterations: int, repeat: int = 1) -> list[dict]:
+    """One row per method for one case: time and iterations to each of ``LEVELS`` (with
+    ``repeat`` runs of each, the least time to each iteration: ``--stat min``)."""
     handles, T = large_drag(mesh)
     e_star = converged_energy(mesh, handles, long_iterations)
     rows = []
@@ -151,8 +158,8 @@ def convergence_rows(name: str, mesh: ig.Mesh, max_iterations: int, budget: floa
         return probe._evaluate(np.ascontiguousarray(U, dtype=np.float64), P, T)
 
     lowest = e_star
-    e_lib, t_lib = libigl_trace(mesh, handles, evaluate, max_iterations, budget,
-                                e_star * (1 + min(LEVELS)))
+    e_lib, t_lib = _fastest([libigl_trace(mesh, handles, evaluate, max_iterations, budget,
+                                          e_star * (1 + min(LEVELS))) for _ in range(repeat)])
     rows.append({"case": name, "n": mesh.n_vertices, "method": "libigl arap_solve",
                  "energies": e_lib, "times": t_lib})
     for label, setting in SETTINGS.items():
@@ -160,7 +167,7 @@ def convergence_rows(name: str, mesh: ig.Mesh, max_iterations: int, budget: floa
             continue  # the coarse start is measured on the big mesh (a 6% bust has 300 vertices)
         e, t, _, _ = _ours(mesh, handles, setting, 5)  # per-iteration time, to hold the budget
         its = max(5, min(max_iterations, int(budget * len(t) / t[-1])))
-        e, t, _, _ = _ours(mesh, handles, setting, its)
+        e, t = _fastest([_ours(mesh, handles, setting, its)[:2] for _ in range(repeat)])
         rows.append({"case": name, "n": mesh.n_vertices, "method": f"arap acceleration={label}",
                      "energies": e, "times": t})
         lowest = min(lowest, min(e))

@@ -260,14 +260,16 @@ def convergence_table(args: argparse.Namespace, V0: np.ndarray, F0: np.ndarray) 
         elif c == "bunny":
             cases.append((c, mesh_of_size(V0, F0, args.bunny_size)))
     print("## ARAP convergence: bottom 5% fixed, top 5% turned 40 degrees and moved 20% of the diagonal\n")
-    print("time (iterations) from a prepared solver to an energy within 1e-3 / 1e-5 of the converged "
-          f"energy; at most {args.max_iterations} iterations or {args.budget:g} s; ratio: our time "
+    reps = f"least of {args.repeat} runs" if args.stat == "min" else "one run"
+    print(f"time ({reps}) and iterations from a prepared solver to an energy within 1e-3 / 1e-5 of the "
+          f"converged energy; at most {args.max_iterations} iterations or {args.budget:g} s; ratio: our time "
           "over libigl's to the same energy (below 1 is faster)\n")
     print("| case | vertices | method | to 1e-3 | to 1e-5 | best gap | 1e-3 / libigl | 1e-5 / libigl "
           "| to libigl's best energy, / libigl's time |")
     print("|" + "---|" * 9)
     for name, mesh in [] if args.warm_only else cases:
-        rows = ac.convergence_rows(name, mesh, args.max_iterations, args.budget, args.max_iterations)
+        rows = ac.convergence_rows(name, mesh, args.max_iterations, args.budget, args.max_iterations,
+                                   args.repeat if args.stat == "min" else 1)
         lib = rows[0]
         for r in rows:
             ratios = []
