@@ -119,7 +119,8 @@ class Arap(Deformer):
     iterations and less time than the plain iteration and Anderson (iterations to 1e-3 of the
     converged energy: bust 25 against Anderson's 33 and the plain 195; ``face.obj`` 92 against
     914 and about 1200, Anderson stalling on its many obtuse triangles; bunny 275, the others not
-    there in 150 s), and in drags through one prepared solver (1 to 3 iterations per step).
+    there in 150 s), and in drags through one prepared solver (iterations per 1%-of-the-diagonal
+    step to 1e-3: 1 to 3 on the bust and ``face.obj``, 14 to 70 on the bunny).
     ``coarse`` stays off by default: no one fraction measured better on every mesh (iterations to
     1e-3: bunny 60 at 0.06 against 275; ``face.obj`` 77 at 0.06, 83 at 0.25, against 92; bust 18 at
     0.25 but 28 at 0.06, against 25).
