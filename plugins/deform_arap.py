@@ -29,6 +29,13 @@ candidate costs nothing extra (its local step is the next iteration's), and wher
 differ by less than the rounding of the expanded form they are compared summed term by term. So
 the energy never increases from one iteration to the next, and the limit is a fixed point of the
 plain map; a solve that can lower the energy no further stops (``criterion = "stationary"``).
+
+An editor drags through one prepared solver, each ``solve`` starting from the last result.
+Accelerated settings then start a step that continues the last one from the linear
+extrapolation of the last two results (``PreparedArap.solve``): the response of the shape to a
+small change of the targets is nearly linear, so the step starts within a few 1e-4 of its
+converged energy where the last result is a few 1e-3 away (``benchmarks/deform.py --table
+convergence --warm-only``).
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ import time
 from typing import Any, ClassVar
 
 import numpy as np
+import scipy.sparse as sp
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.arap import ARAP_ENERGIES, arap_energy_terms, arap_scatter, covariances
@@ -46,7 +54,7 @@ from igl_face.deform.handles import Handles
 from igl_face.deform.laplacian import cotangent_weights, cotmatrix, laplacian_form
 from igl_face.deform.quadratic import ConstrainedQuadratic
 from igl_face.deform.rotations import METHODS, fit_rotations_sparse, fit_rotations_svd, scatter_rotations
-from igl_face.errors import PluginError
+from igl_face.errors import IglFaceError, PluginError
 from igl_face.mesh import Mesh
 from igl_face.plugin import Param
 from igl_face.threads import single_blas_thread
@@ -58,6 +66,12 @@ MAX_ITERATIONS = 100_000
 
 MAX_HISTORY = 50
 """The largest Anderson ``history`` accepted (the least-squares problem is ``history`` wide)."""
+
+MAX_EXTRAPOLATION = 2.0
+"""The farthest a drag is extrapolated, in steps as long as the last one."""
+
+COARSE_TOLERANCE = 1e-6
+"""The coarse solve of the ``coarse`` start stops at this relative energy decrease per iteration."""
 
 ROUNDING = 1e-12
 """Relative rounding of the expanded energy ``tr(U^T (-L) U) + rest - 2 fit`` (to its terms' size):
@@ -91,14 +105,25 @@ class Arap(Deformer):
         2017), ``"anderson"`` (Anderson acceleration, Peng et al. 2018), both with an energy
         safeguard, or ``"none"`` (the plain local/global iteration, libigl's ``arap_solve``).
     history : how many past steps L-BFGS or Anderson acceleration uses (1 to ``MAX_HISTORY``).
+    coarse : ``None`` (default) or the fraction of the faces of a simplified mesh
+        (``simplify_mesh``) on which a solve from the rest mesh first runs, accelerated settings
+        only: its rotations, carried to the fine vertices through the vertex map, give the fine
+        start by one global step (``PreparedArap._coarse_start``). Off by default (see below): it
+        pays most on fine meshes whose coarse version keeps the shape (the subdivided bunny).
 
     Defaults: L-BFGS until an iteration lowers the energy by less than 1e-9 of itself, at most 500
     iterations: converged shapes for ``compare`` and ``edit``. L-BFGS is the default because on
     every mesh and drag measured (``benchmarks/deform.py --table convergence``: the shared bust,
     ``face.obj`` and a 112k-vertex bunny, bottom fixed and top turned 40 degrees and moved 20% of
     the diagonal, and the samples in ``meshes/``) it reaches the converged energy in fewer
-    iterations and less time than the plain iteration, and as fast as or faster than Anderson
-    (which stalls on ``face.obj``, whose many obtuse triangles make the map rough).
+    iterations and less time than the plain iteration and Anderson (iterations to 1e-3 of the
+    converged energy: bust 25 against Anderson's 33 and the plain 195; ``face.obj`` 92 against
+    914 and about 1200, Anderson stalling on its many obtuse triangles; bunny 275, the others not
+    there in 150 s), and in drags through one prepared solver (iterations per 1%-of-the-diagonal
+    step to 1e-3: 1 to 3 on the bust and ``face.obj``, 14 to 70 on the bunny).
+    ``coarse`` stays off by default: no one fraction measured better on every mesh (iterations to
+    1e-3: bunny 60 at 0.06 against 275; ``face.obj`` 77 at 0.06, 83 at 0.25, against 92; bust 18 at
+    0.25 but 28 at 0.06, against 25).
     ``acceleration="none", iterations=10, energy_tolerance=None`` is libigl's default setting.
 
     Soft handles add ``sum_i w_i |p_i(U) - t_i|^2`` to the ARAP energy. ``solve`` starts, when
@@ -109,8 +134,10 @@ class Arap(Deformer):
     iteration), ``seconds`` (the whole solve), ``iterations``, ``converged``, ``criterion``
     (``"tolerance"``, ``"energy_tolerance"``, ``"stationary"`` (accelerated: the plain step lowers
     the energy no more) or ``"iterations"``: which stopping rule ended the solve), ``max_change``
-    (of the last iteration, relative to the bounding-box diagonal), ``acceleration`` and
-    ``rejected`` (accelerated steps refused by the energy safeguard). The start need not meet the
+    (of the last iteration, relative to the bounding-box diagonal), ``acceleration``,
+    ``rejected`` (accelerated steps refused by the energy safeguard), ``start`` (``"rest"``,
+    ``"initial"`` or ``"extrapolated"``: an accelerated drag through one prepared solver, see
+    ``PreparedArap.solve``) and ``extrapolation`` (its ``c``, 0 if none). The start need not meet the
     handles (an ``initial`` from an earlier drag does not), so ``initial_energy`` bounds nothing;
     the energies after each iteration never increase with acceleration.
     """
@@ -130,6 +157,9 @@ class Arap(Deformer):
         "acceleration": Param(str, "L-BFGS with the Laplacian as initial Hessian, Anderson acceleration, "
                               "or the plain local/global iteration (libigl's)", choices=ACCELERATIONS),
         "history": Param(int, "past steps L-BFGS or Anderson acceleration uses", low=1, high=MAX_HISTORY),
+        "coarse": Param(float, "start a solve from the rest mesh on a mesh simplified to this fraction of "
+                        "the faces (none: no coarse start)", low=0.0, low_open=True, high=1.0,
+                        optional=True),
     }
     capabilities = frozenset({"soft_handles", "surface_handles", "rigid_invariant", "iterative"})
 
@@ -143,6 +173,7 @@ class Arap(Deformer):
         rotation_fit: str = "horn",
         acceleration: str = "lbfgs",
         history: int = 5,
+        coarse: float | None = None,
     ) -> None:
         self.energy = energy
         self.iterations = iterations
@@ -151,6 +182,7 @@ class Arap(Deformer):
         self.rotation_fit = rotation_fit
         self.acceleration = acceleration
         self.history = history
+        self.coarse = coarse
 
     def _check_params(self) -> None:
         if self.energy not in ARAP_ENERGIES:
@@ -164,6 +196,11 @@ class Arap(Deformer):
                 and math.isfinite(value) and value > 0
             ):
                 raise PluginError(f"arap: {name} must be a positive finite number or None, got {value!r}")
+        c = self.coarse
+        if c is not None and not (
+            isinstance(c, (int, float, np.integer, np.floating)) and not isinstance(c, bool) and 0 < c < 1
+        ):
+            raise PluginError(f"arap: coarse must be a fraction in (0, 1) or None, got {self.coarse!r}")
         if self.rotation_fit not in METHODS:
             raise PluginError(
                 f"arap: rotation_fit must be one of {', '.join(METHODS)}, got {self.rotation_fit!r}"
@@ -206,7 +243,51 @@ class PreparedArap(PreparedDeformation):
         self._quad = ConstrainedQuadratic(self._Q, handles, mesh.n_vertices)
         self._C = handles.constraint_matrix(mesh.n_vertices) if not handles.hard else None
         self._vertex = handles.is_vertex
+        self._chain: list[tuple[np.ndarray, np.ndarray]] = []  # (targets, result) of the last drags
+        self._projector: Any = None  # (C, factor of C C^T) for hard surface handles, on first use
         self._info: dict[str, Any] = {}
+        self._t0 = 0.0
+        self._coarse = self._prepare_coarse(params)
+
+    def _prepare_coarse(self, params: Arap) -> tuple[Any, ...] | None:
+        """The coarse solver, vertex map and handle map of the ``coarse`` start (or None)."""
+        ratio = params.coarse
+        h = self.handles
+        if ratio is None or params.acceleration == "none" or not self._vertex.all():
+            return None
+        from igl_face.mesh.simplify import simplify_mesh
+
+        simple = simplify_mesh(self.mesh, ratio=float(ratio))
+        if simple.mesh.n_vertices >= self.mesh.n_vertices or simple.mesh.n_vertices < 4:
+            return None
+        vm = simple.vertex_map
+        cv, first = np.unique(vm[h.vertex_ids[:, 0]], return_index=True)
+        weights = None if h.weights is None else np.bincount(
+            np.unique(vm[h.vertex_ids[:, 0]], return_inverse=True)[1], weights=h.weights)
+        Vc = simple.mesh.V
+        hc = Handles.from_vertices(cv, Vc[cv], weights=weights)
+        energy = "spokes-and-rims" if params.energy == "elements" else params.energy
+        coarse = params.set_params(coarse=None, energy=energy, energy_tolerance=COARSE_TOLERANCE)
+        try:
+            solver = coarse.prepare(simple.mesh, hc)
+        except IglFaceError:  # e.g. a coarse system that is not positive definite: no coarse start
+            return None
+        return solver, vm, first, Vc[cv]
+
+    def _coarse_start(self, T: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        """The fine start from a coarse solve: the coarse handles move by their first fine handle's
+        displacement; the coarse rotations, per fine vertex (``"elements"``: per fine face, its first
+        corner's), give the fine positions by one global step."""
+        solver, vm, first, rest = self._coarse
+        h = self.handles
+        Tc = rest + (T - h.points(self._V0))[first]
+        Uc = solver.solve(Tc)
+        Pc = np.empty((solver._scatter.n_rotations, 3, 3))
+        solver._local(Uc, Pc)
+        idx = vm[self.mesh.F[:, 0]] if self.params["energy"] == "elements" else vm
+        U = self._global(np.ascontiguousarray(Pc[idx]), T, np.empty_like(self._V0))
+        i = solver.info
+        return U, {"vertices": solver.mesh.n_vertices, "iterations": i["iterations"], "seconds": i["seconds"]}
 
     def _start(self, targets: np.ndarray) -> np.ndarray:
         U = np.array(self._V0, dtype=np.float64, order="C")
@@ -268,17 +349,50 @@ class PreparedArap(PreparedDeformation):
         return self._quad.solve(T, B)
 
     def solve(self, targets: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
-        """Deformed vertices ``(n,3) float64``; ``initial (n,3)`` starts from a previous result."""
+        """Deformed vertices ``(n,3) float64``; ``initial (n,3)`` starts from a previous result.
+
+        Accelerated settings extrapolate a drag: when ``initial`` is this solver's last result and
+        that solve started from the one before or from the rest mesh (an editor's sequence of
+        drags; the rest mesh counts as the result for the handles' rest points), and the targets
+        move on along the last step (``T - T1 = c (T1 - T2) + r`` with ``|r| <= |T - T1| / 2``),
+        the start is ``U1 + c (U1 - U2)``, the linear extrapolation of the last two results.
+        ``info["start"]`` says which start was used (``"rest"``, ``"initial"``, ``"extrapolated"``).
+        """
+        self._t0 = time.perf_counter()
         T = self.handles.check_targets(targets)
-        U = self._start(T) if initial is None else check_initial(initial, self._V0.shape)
+        start, c = "rest", 0.0
+        coarse_info = None
+        if initial is None and self._coarse is not None:
+            U, coarse_info = self._coarse_start(T)
+            start = "coarse"
+        elif initial is None:
+            U = self._start(T)
+        else:
+            U = check_initial(initial, self._V0.shape)
+            start = "initial"
+        chain = self._chain if initial is not None and self._chain and np.array_equal(
+            U, self._chain[-1][1]) else []
+        if self.params["acceleration"] != "none" and len(chain) >= 2:
+            c = _drag_step(T, chain[-1][0], chain[-2][0])
+            if c:
+                U = U + c * (chain[-1][1] - chain[-2][1])
+                start = "extrapolated"
         # The back-substitutions gain nothing from BLAS threads, whose spinning would stall the
         # compiled kernels' threads on a machine with few cores.
         with single_blas_thread():
             if self.params["acceleration"] == "anderson":
-                return self._iterate_anderson(T, U)
-            if self.params["acceleration"] == "lbfgs":
-                return self._iterate_lbfgs(T, U)
-            return self._iterate(T, U)
+                out = self._iterate_anderson(T, U)
+            elif self.params["acceleration"] == "lbfgs":
+                out = self._iterate_lbfgs(T, U)
+            else:
+                out = self._iterate(T, U)
+        # a solve from the rest mesh is a drag from the rest targets: its step can be extrapolated too
+        first = [(self.handles.points(self._V0), self._V0)] if initial is None else chain[-1:]
+        self._chain = [*first, (T.copy(), out.copy())]
+        self._info["start"] = start
+        self._info["extrapolation"] = c
+        self._info["coarse"] = coarse_info
+        return out
 
     def _stopping(self) -> tuple[float | None, float | None, int]:
         p = self.params
@@ -376,6 +490,24 @@ class PreparedArap(PreparedDeformation):
             run.plain_step(G)
         return run.finish()
 
+    def _meet_handles(self, U: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """``U`` moved the least (``C^T (C C^T)^{-1}`` of the residual) onto hard surface handles.
+
+        L-BFGS combines past steps, each feasible only to rounding; its recursion can amplify
+        that rounding along the constraints (their gradient rows are not zero), so candidates are
+        put back on them. Vertex handles need nothing: their rows of every step are exactly zero.
+        """
+        if self.handles.weights is not None or self._vertex.all():
+            return U
+        if self._projector is None:
+            import scipy.sparse.linalg as spla
+
+            C = self.handles.constraint_matrix(self.mesh.n_vertices)
+            self._projector = (C, spla.factorized(sp.csc_matrix(C @ C.T)))
+        C, solve = self._projector
+        R = T - C @ U
+        return U + C.T @ np.column_stack([solve(R[:, j]) for j in range(3)])
+
     def _gradient(self, U: np.ndarray, P: np.ndarray, T: np.ndarray, B: np.ndarray) -> np.ndarray:
         """``dE/dU (n,3)`` at ``U`` whose best rotations are ``P`` (envelope theorem: ``Q U - B(P)``)."""
         sc = self._scatter
@@ -393,42 +525,53 @@ class PreparedArap(PreparedDeformation):
         The energy with best rotations, ``E(U) = min_R E(U, R)``, has gradient ``Q U - B(R(U))``;
         the local/global step is the gradient step preconditioned by the system matrix ``Q``,
         ``G(U) - U = -Q^{-1} grad E(U)`` (on the unknowns the hard handles leave free). L-BFGS's
-        two-loop recursion with ``H0 = Q^{-1}`` (one back-substitution, as the global step) turns
-        it into a quasi-Newton step from the last ``history`` pairs ``(s, y)``. The full step is
-        taken when it meets Armijo's condition; otherwise the plain local/global step (a sure
-        decrease) and the history starts again. Steps are zero on hard-handle vertices.
+        two-loop recursion with ``H0 = gamma Q^{-1}`` turns it into a quasi-Newton step from the
+        last ``history`` pairs ``(s, y)``, where ``gamma = s.y / y.Q^{-1}y`` of the newest pair
+        (Nocedal & Wright, "Numerical optimization", eq. 7.20, in the metric of ``Q``): ``Q``
+        majorises the energy's curvature, most along the bending modes that converge slowly, and
+        the scaling lengthens every step by what the last pair measured (a quarter fewer
+        iterations on the benchmark's drags). ``Q^{-1} grad`` is one back-substitution per
+        iteration and ``Q^{-1} y`` the difference of two of them, so the scaling costs no solve.
+        The full step is taken when it meets Armijo's condition; otherwise the plain local/global
+        step (a sure decrease) and the history starts again. Steps are zero on hard-handle vertices.
         """
         run = _Run(self, T, U)
         m = int(self.params["history"])
         zero_targets = np.zeros_like(T)
         S: list[np.ndarray] = []
         Y: list[np.ndarray] = []
+        Z: list[np.ndarray] = []  # Q^{-1} y of each pair
         grad = self._gradient(run.U, run.P, T, run.B)
+        pre = self._quad.solve(zero_targets, grad)  # Q^{-1} grad
         while not run.done:
             stepped = False
             if S:
                 q = grad.copy()
+                r = pre.copy()  # Q^{-1} q, updated alongside q
                 coef = []
-                for s_i, y_i in zip(reversed(S), reversed(Y), strict=True):
+                for s_i, y_i, z_i in zip(reversed(S), reversed(Y), reversed(Z), strict=True):
                     rho = 1.0 / float(np.vdot(y_i, s_i))
                     a = rho * float(np.vdot(s_i, q))
                     q -= a * y_i
+                    r -= a * z_i
                     coef.append((a, rho))
-                r = self._quad.solve(zero_targets, q)
+                r *= float(np.vdot(S[-1], Y[-1])) / float(np.vdot(Y[-1], Z[-1]))
                 for (a, rho), s_i, y_i in zip(reversed(coef), S, Y, strict=True):
                     r += (a - rho * float(np.vdot(y_i, r))) * s_i
                 slope = -float(np.vdot(grad, r))
                 U_old = run.U
-                if slope < 0 and run.try_step(U_old - r, ARMIJO * slope):
+                if slope < 0 and run.try_step(self._meet_handles(U_old - r, T), ARMIJO * slope):
                     stepped = True
                 else:
                     S.clear()
                     Y.clear()
+                    Z.clear()
             if not stepped:
                 U_old = run.U
                 if not run.plain_step(self._global(run.P, T, run.B)):
                     break
             grad_new = self._gradient(run.U, run.P, T, run.B)
+            pre_new = self._quad.solve(zero_targets, grad_new)
             s_k = run.U - U_old
             y_k = grad_new - grad
             sy = float(np.vdot(s_k, y_k))
@@ -437,17 +580,19 @@ class PreparedArap(PreparedDeformation):
             if run.it > 1 and sy > CURVATURE_MIN * float(np.linalg.norm(s_k)) * float(np.linalg.norm(y_k)):
                 S.append(s_k)
                 Y.append(y_k)
+                Z.append(pre_new - pre)
                 if len(S) > m:
                     S.pop(0)
                     Y.pop(0)
-            grad = grad_new
+                    Z.pop(0)
+            grad, pre = grad_new, pre_new
         return run.finish()
 
 class _Run:
     """The state of one accelerated solve: iterate, energy, rotations, history of energies, stopping."""
 
     def __init__(self, prepared: PreparedArap, T: np.ndarray, U: np.ndarray) -> None:
-        self.t0 = time.perf_counter()
+        self.t0 = prepared._t0 or time.perf_counter()  # from the start of solve (a coarse start's time)
         self.prepared = prepared
         self.T = T
         self.tol, self.etol, self.n_iter = prepared._stopping()
@@ -525,6 +670,19 @@ class _Run:
         p._info = _info(p, self.energies, self.times, self.initial_energy, self.it, self.criterion,
                         self.change, self.rejected, self.t0)
         return self.U
+
+
+def _drag_step(T: np.ndarray, T1: np.ndarray, T2: np.ndarray) -> float:
+    """``c`` of ``T - T1 = c (T1 - T2) + r`` (least squares) if the targets move on along the last
+    step (``c > 0``, ``|r| <= |T - T1| / 2``, ``c <= MAX_EXTRAPOLATION``), else 0."""
+    d, d1 = T - T1, T1 - T2
+    dd = float(np.vdot(d1, d1))
+    if dd == 0.0:
+        return 0.0
+    c = float(np.vdot(d, d1)) / dd
+    if not 0.0 < c <= MAX_EXTRAPOLATION or np.linalg.norm(d - c * d1) > 0.5 * np.linalg.norm(d):
+        return 0.0
+    return c
 
 
 def _info(p: PreparedArap, energies: list[float], times: list[float], initial_energy: float, it: int,
