@@ -16,7 +16,8 @@ the mesh and targets; a run of the table that goes lower still updates it.
 libigl is run one iteration per call, each call starting from the previous result (the same
 iterations as one call with ``max_iter`` iterations); only the calls are timed. Ours run in one
 ``solve`` each; their reported times (``info["times"]``) include computing the energy every
-iteration, which the stopping rule needs. Runs stop at ``max_iterations`` or ``budget`` seconds.
+iteration, which the stopping rule needs. Runs stop at ``max_iterations`` or ``budget`` seconds
+(ours: at the iterations that fit in the budget at the speed of a 5-iteration probe).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ SETTINGS = {
     "none": {"acceleration": "none"},
     "anderson": {"acceleration": "anderson"},
     "lbfgs": {"acceleration": "lbfgs"},
+    "lbfgs, coarse=0.06": {"acceleration": "lbfgs", "coarse": 0.06},
 }
 
 
@@ -136,9 +138,16 @@ def first_reach(energies: list[float], times: list[float], target: float) -> tup
     return None
 
 
+def _fastest(runs: list[tuple[list[float], list[float]]]) -> tuple[list[float], list[float]]:
+    """The energies of deterministic repeated runs and, per iteration, the least time to it."""
+    k = min(len(e) for e, _ in runs)
+    return runs[0][0][:k], [min(t[i] for _, t in runs) for i in range(k)]
+
+
 def convergence_rows(name: str, mesh: ig.Mesh, max_iterations: int, budget: float,
-                     long_iterations: int) -> list[dict]:
-    """One row per method for one case: time and iterations to each of ``LEVELS``."""
+                     long_iterations: int, repeat: int = 1) -> list[dict]:
+    """One row per method for one case: time and iterations to each of ``LEVELS`` (with
+    ``repeat`` runs of each, the least time to each iteration: ``--stat min``)."""
     handles, T = large_drag(mesh)
     e_star = converged_energy(mesh, handles, long_iterations)
     rows = []
@@ -149,13 +158,16 @@ def convergence_rows(name: str, mesh: ig.Mesh, max_iterations: int, budget: floa
         return probe._evaluate(np.ascontiguousarray(U[probe._perm], dtype=np.float64), P, T)  # its order
 
     lowest = e_star
-    e_lib, t_lib = libigl_trace(mesh, handles, evaluate, max_iterations, budget,
-                                e_star * (1 + min(LEVELS)))
+    e_lib, t_lib = _fastest([libigl_trace(mesh, handles, evaluate, max_iterations, budget,
+                                          e_star * (1 + min(LEVELS))) for _ in range(repeat)])
     rows.append({"case": name, "n": mesh.n_vertices, "method": "libigl arap_solve",
                  "energies": e_lib, "times": t_lib})
     for label, setting in SETTINGS.items():
-        its = max_iterations
-        e, t, _, _ = _ours(mesh, handles, setting, its)
+        if "coarse" in setting and mesh.n_vertices < 50_000:
+            continue  # the coarse start is measured on the big mesh (a 6% bust has 300 vertices)
+        e, t, _, _ = _ours(mesh, handles, setting, 5)  # per-iteration time, to hold the budget
+        its = max(5, min(max_iterations, int(budget * len(t) / t[-1])))
+        e, t = _fastest([_ours(mesh, handles, setting, its)[:2] for _ in range(repeat)])
         rows.append({"case": name, "n": mesh.n_vertices, "method": f"arap acceleration={label}",
                      "energies": e, "times": t})
         lowest = min(lowest, min(e))
@@ -171,19 +183,32 @@ def convergence_rows(name: str, mesh: ig.Mesh, max_iterations: int, budget: floa
     return rows
 
 
-def warm_drag_rows(name: str, mesh: ig.Mesh, steps: int, long_iterations: int) -> list[dict]:
-    """An editor's drag: each step turns the top 2 degrees further and moves it 1% of the diagonal,
-    starting from the converged previous shape; iterations to 1e-3 of each step's converged energy."""
+def warm_drag_rows(name: str, mesh: ig.Mesh, steps: int, long_iterations: int,
+                   iterations: int = 50) -> list[dict]:
+    """An editor's drag: one prepared solver per setting, as an editor keeps it, first solves the
+    large drag from the rest mesh, then each step turns the top 2 degrees further and moves
+    it 1% of the diagonal, starting from that solver's previous result (``solve(T,
+    initial=U_prev)`` with the default stopping rule; the plain iteration at most ``iterations``);
+    iterations and time to 1e-3 / 1e-5 of each step's converged energy (a long L-BFGS run from
+    the converged previous step, cached; or lower, if the setting goes lower)."""
     rows = []
-    handles, _ = large_drag(mesh)
-    U_prev = _ours(mesh, handles, SETTINGS["lbfgs"], long_iterations, None, LONG_TOLERANCE)[3]
+    handles, T0 = large_drag(mesh)
+    U_ref = _ours(mesh, handles, SETTINGS["lbfgs"], long_iterations, None, LONG_TOLERANCE)[3]
+    solvers = {label: registry.create("deformer", "arap", **SETTINGS[label],
+                                      **({"iterations": iterations} if label == "none" else {})
+                                      ).prepare(mesh, handles) for label in ("anderson", "lbfgs", "none")}
+    # as an editor: the large drag solved from the rest mesh (the plain iteration, capped, would
+    # not get there: it starts from the converged shape)
+    prev = {label: p.solve(T0, initial=U_ref if label == "none" else None) for label, p in solvers.items()}
     for s in range(1, steps + 1):
-        h, _ = large_drag(mesh, 40.0 + 2.0 * s, 0.2 + 0.01 * s)
-        e_star = converged_energy(mesh, h, long_iterations, U_prev)
-        for label in ("anderson", "lbfgs", "none"):
-            e, t, _, _ = _ours(mesh, h, SETTINGS[label], 50, initial=U_prev)
-            rows.append({"case": name, "step": s, "method": label,
-                         "reach": {lv: first_reach(e, t, e_star * (1 + lv)) for lv in LEVELS},
-                         "first_gap": (e[0] - e_star) / abs(e_star)})
-        U_prev = _ours(mesh, h, SETTINGS["lbfgs"], long_iterations, U_prev, LONG_TOLERANCE)[3]
+        h, T = large_drag(mesh, 40.0 + 2.0 * s, 0.2 + 0.01 * s)
+        e_star = converged_energy(mesh, h, long_iterations, U_ref)
+        for label, p in solvers.items():
+            prev[label] = p.solve(T, initial=prev[label])
+            e, t = p.info["energies"], p.info["times"]
+            e_low = min(e_star, min(e))
+            rows.append({"case": name, "step": s, "method": label, "start": p.info["start"],
+                         "reach": {lv: first_reach(e, t, e_low * (1 + lv)) for lv in LEVELS},
+                         "first_gap": (e[0] - e_low) / abs(e_low)})
+        U_ref = _ours(mesh, h, SETTINGS["lbfgs"], long_iterations, U_ref, LONG_TOLERANCE)[3]
     return rows

@@ -632,7 +632,7 @@ def test_registered_with_capabilities():
     d = ig.registry.describe("deformer", "arap")
     assert d["params"] == {"energy": "spokes-and-rims", "iterations": 500, "tolerance": None,
                            "energy_tolerance": 1e-9, "rotation_fit": "horn", "acceleration": "lbfgs",
-                           "history": 5}
+                           "history": 5, "coarse": None}
 
 
 # ---- accelerated iterations (Anderson, L-BFGS) ------------------------------------------------------
@@ -816,3 +816,110 @@ def test_conformance_with_every_setting(monkeypatch, setting):
     monkeypatch.setattr(conformance, "_deformer", lambda name: Arap(**setting))
     for check in checks_for("deformer"):
         check("deformer", "arap")
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+def test_accelerated_long_run_stays_on_surface_handles(acceleration):
+    """Hundreds of accelerated steps, each combining past ones, stay on hard surface handles
+    (L-BFGS's recursion amplifies the rounding off them unless candidates are put back)."""
+    mesh, hs, targets = surface_handles_case()
+    for energy in ENERGIES:
+        p = Arap(acceleration=acceleration, energy=energy, iterations=400, energy_tolerance=None)
+        U = p.prepare(mesh, hs).solve(targets)
+        assert float(np.abs(hs.points(U) - targets).max()) < 1e-12 * mesh.bbox_diagonal
+
+
+@pytest.mark.parametrize("acceleration", ACCELERATED)
+def test_drag_is_extrapolated_and_converges_to_the_same_shape(knight, acceleration):
+    """In a sequence of drags through one prepared solver, a step along the last one starts from
+    the extrapolation of the last two results: closer after one iteration, the same converged shape."""
+    mesh, b, g = knight
+    h = ig.Handles.from_vertices(b, tutorial_targets(mesh.V, b, g, 0.5))
+    tight = {"iterations": 3000, "energy_tolerance": None, "tolerance": 1e-10}
+    p = Arap(acceleration=acceleration, **tight).prepare(mesh, h)
+    U, results, infos = None, [], []
+    for t in (0.5, 0.52, 0.54, 0.56):
+        U = p.solve(tutorial_targets(mesh.V, b, g, t), initial=U)
+        results.append(U)
+        infos.append(p.info)
+    # not the second: the circular motion from rest (t = 0 to 0.5) is no line through the next step
+    assert [i["start"] for i in infos] == ["rest", "initial", "extrapolated", "extrapolated"]
+    assert infos[2]["extrapolation"] == pytest.approx(1.0, rel=1e-2)  # equal steps in t (a turn: not exactly)
+    T = tutorial_targets(mesh.V, b, g, 0.56)
+    long = {"iterations": 5000, "energy_tolerance": None, "tolerance": 1e-11}
+    assert rel(U, Arap(acceleration="none", **long).prepare(mesh, h).solve(T), mesh) < 1e-6
+    fresh = Arap(acceleration=acceleration, **tight).prepare(mesh, h)
+    fresh.solve(T, initial=results[2])  # the same step without the chain: from the last result
+    assert fresh.info["start"] == "initial"
+    assert infos[3]["energies"][0] < fresh.info["energies"][0]
+    assert infos[3]["iterations"] < fresh.info["iterations"]
+
+
+def test_drag_extrapolation_only_along_the_last_step_and_never_plain(knight):
+    mesh, b, g = knight
+    h = ig.Handles.from_vertices(b, tutorial_targets(mesh.V, b, g, 0.5))
+    T0, T1 = tutorial_targets(mesh.V, b, g, 0.5), tutorial_targets(mesh.V, b, g, 0.52)
+    turn = T1 + np.cross(T1 - T1.mean(axis=0), [0.0, 0.0, 1.0]) * 0.05  # a step across the last
+    for acc, turned, expected in (("lbfgs", False, "extrapolated"), ("lbfgs", True, "initial"),
+                                  ("none", False, "initial")):
+        p = Arap(acceleration=acc, iterations=50).prepare(mesh, h)
+        U0 = p.solve(T0)
+        U1 = p.solve(T1, initial=U0)
+        T2 = turn if turned else 2 * T1 - T0
+        p.solve(T2, initial=U1)
+        assert p.info["start"] == expected, (acc, turned)
+        p.solve(T2, initial=U0)  # not the last result: no chain
+        assert p.info["start"] == "initial"
+    # plain: identical to the plain iteration from the given start, chain or not
+    p = Arap(acceleration="none", iterations=7, energy_tolerance=None).prepare(mesh, h)
+    U0 = p.solve(T0)
+    U1 = p.solve(T1, initial=U0)
+    U2 = p.solve(2 * T1 - T0, initial=U1)
+    q = Arap(acceleration="none", iterations=7, energy_tolerance=None).prepare(mesh, h)
+    assert np.array_equal(q.solve(2 * T1 - T0, initial=U1), U2)
+
+
+def test_drag_from_the_rest_mesh_is_extrapolated_along_a_line(knight):
+    """A straight drag: the step after a solve from the rest mesh extrapolates the rest-to-result step."""
+    mesh, b, g = knight
+    D = np.where((g == 0)[:, None], [0.0, 0.3, 0.1], 0.0) * mesh.bbox_diagonal
+    h = ig.Handles.from_vertices(b, mesh.V[b] + D)
+    tight = {"iterations": 3000, "energy_tolerance": None, "tolerance": 1e-10}
+    p = Arap(**tight).prepare(mesh, h)
+    U0 = p.solve(mesh.V[b] + D)
+    U1 = p.solve(mesh.V[b] + 1.05 * D, initial=U0)
+    assert p.info["start"] == "extrapolated" and p.info["extrapolation"] == pytest.approx(0.05)
+    plain_start = Arap(**tight).prepare(mesh, h)
+    plain_start.solve(mesh.V[b] + 1.05 * D, initial=U0)
+    assert plain_start.info["start"] == "initial"
+    assert p.info["energies"][0] < plain_start.info["energies"][0]
+    assert rel(U1, plain_start.solve(mesh.V[b] + 1.05 * D, initial=U0), mesh) < 1e-6
+
+
+@pytest.mark.parametrize("setting", [{"acceleration": "lbfgs"}, {"acceleration": "anderson"}],
+                         ids=lambda s: ",".join(f"{k}={v}" for k, v in s.items()))
+def test_coarse_start_converges_to_the_same_shape(converged_plain, setting):
+    """A solve from rest that starts from a coarse solve ends at the plain iteration's shape."""
+    mesh, h, Ur = converged_plain["bar"]
+    p = Arap(coarse=0.3, iterations=3000, energy_tolerance=None, tolerance=1e-10, **setting).prepare(mesh, h)
+    U = p.solve(h.targets)
+    i = p.info
+    assert i["start"] == "coarse" and 0 < i["coarse"]["vertices"] < mesh.n_vertices
+    assert i["coarse"]["iterations"] >= 1 and 0 <= i["coarse"]["seconds"] <= i["times"][0]
+    assert np.array_equal(U[h.indices], h.targets)
+    e = np.array(i["energies"])
+    assert np.all(np.diff(e) <= 0.0)
+    assert rel(U, Ur, mesh) < 1e-6
+    # a warm start ignores it; the plain iteration never has one
+    p.solve(h.targets, initial=U)
+    assert p.info["start"] != "coarse" and p.info["coarse"] is None
+    q = Arap(coarse=0.3, acceleration="none", iterations=5, energy_tolerance=None).prepare(mesh, h)
+    q.solve(h.targets)
+    assert q.info["start"] == "rest"
+
+
+@pytest.mark.parametrize("bad", [0.0, 1.0, -0.5, True, "half", float("nan")])
+def test_coarse_parameter_is_checked(knight, bad):
+    mesh, b, _ = knight
+    with pytest.raises(PluginError, match="coarse"):
+        Arap(coarse=bad).prepare(mesh, ig.Handles.from_vertices(b, mesh.V[b]))
