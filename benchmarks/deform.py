@@ -3,11 +3,12 @@
     python benchmarks/deform.py [--sizes 3500,28000,112000] [--repeat 5] [--iterations 10]
     python benchmarks/deform.py --table convergence [--cases bust,face,bunny] [--budget 60]
 
-Meshes: pymeshlab's sample bunny (28k vertices), decimated with fast-simplification and
-upsampled with igl.upsample to the requested sizes. Handles: about 10% of the vertices, in two
-groups as in the libigl tutorials, the lowest 5% (fixed) and the highest 5% (rotated by 20
-degrees and moved by 10% of the bounding-box diagonal); a second set of targets adds a per-vertex
-perturbation, so that no group moves rigidly ("arbitrary targets").
+Meshes: pymeshlab's sample bunny (28k vertices), decimated (pymeshlab's quadric edge collapse
+with a quality threshold) and then upsampled with igl.upsample to the requested sizes
+(``mesh_of_size``). Handles: about 10% of the vertices, in two groups as in the libigl
+tutorials, the lowest 5% (fixed) and the highest 5% (rotated by 20 degrees and moved by 10% of
+the bounding-box diagonal); a second set of targets adds a per-vertex perturbation, so that no
+group moves rigidly ("arbitrary targets").
 
 Columns: prepare and solve seconds (medians of ``--repeat`` runs after a warm-up, or minima
 with ``--stat min``), per-iteration
@@ -18,7 +19,10 @@ except ``prepare / libigl`` (ours over libigl's: below 1 is faster). Baselines:
 ``igl.min_quad_with_fixed_precompute`` / ``_solve`` with the biharmonic operator
 ``L M^-1 L``, and ``igl.harmonic(k=2)`` (a one-shot call that factorises every time). A ratio is
 printed only where libigl does the same work (``BASELINES``: ARAP against libigl's ARAP, biharmonic
-against libigl's biharmonic solve); the rotated Laplacian has no libigl counterpart and gets none.
+against libigl's biharmonic solve); the rotated Laplacian has no libigl counterpart and its solves
+get none, but its prepare factorises the biharmonic system and is compared with libigl's precompute
+(``PREPARE_BASELINES``). The per-iteration ratio is of ``acceleration="none"`` (one local/global
+iteration, libigl's work); ``--arap-acceleration lbfgs`` times the default's iterations instead.
 Both sides of a ratio are timed the same number of times with the same statistic, and a
 per-iteration time divides a solve by the iterations that solve ran (as the method reports them;
 libigl's ``arap_solve`` always runs ``max_iter``).
@@ -49,9 +53,16 @@ import igl_face as ig
 from igl_face.registry import registry
 
 STAT: Callable[[list[float]], float] = statistics.median
+ARAP_ACCELERATION = "none"
 
 BASELINES = {"arap": "arap", "biharmonic": "biharmonic"}
 """Our method -> the libigl baseline doing the same work (no entry: no ratio)."""
+
+PREPARE_BASELINES = {"laplacian": "biharmonic"}
+"""Methods without a libigl counterpart whose ``prepare`` factorises the same system as one:
+Laplacian editing's normal equations are the biharmonic ``L M^-1 L`` (its prepare also builds
+the rotation fits' scatter and the rigid-group responses), so its prepare is compared with
+libigl's ``min_quad_with_fixed_precompute`` of that matrix; its solves get no ratio."""
 
 
 def timed(fn: Callable[[], object], repeat: int) -> float:
@@ -76,17 +87,34 @@ def bunny() -> tuple[np.ndarray, np.ndarray]:
     return m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
 
 
-def mesh_of_size(V: np.ndarray, F: np.ndarray, size: int) -> ig.Mesh:
-    import fast_simplification
+def decimate(V: np.ndarray, F: np.ndarray, n: float) -> tuple[np.ndarray, np.ndarray]:
+    """About ``n`` vertices by pymeshlab's quadric edge collapse, keeping the topology and refusing
+    collapses that make poorly shaped triangles (``qualitythr``)."""
+    import pymeshlab
 
-    while len(V) < 0.95 * size:
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(V, F))
+    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=round(len(F) * n / len(V)),
+                                                preservetopology=True, qualitythr=0.6)
+    ms.meshing_remove_unreferenced_vertices()
+    m = ms.current_mesh()
+    return m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
+
+
+def mesh_of_size(V: np.ndarray, F: np.ndarray, size: int) -> ig.Mesh:
+    """The bunny at about ``size`` vertices: decimated first (``decimate``), then subdivided with
+    ``igl.upsample`` (each subdivision splits every triangle into four similar ones, about 4x the
+    vertices), so that the triangles keep the shapes of a decimated 28k mesh (smallest angle about
+    10 degrees). Decimating a subdivided mesh instead leaves slivers (at 173k, fast-simplification
+    of the 449k mesh: angles of 1e-13 degrees, cotangent weights of 1e14, Voronoi areas of 1e-24,
+    so ``L M^-1 L`` is not numerically positive definite and libigl's precompute fails too)."""
+    steps = 0
+    while len(V) * 4**steps < 0.95 * size:
+        steps += 1
+    if len(V) * 4**steps > 1.05 * size:
+        V, F = decimate(V, F, size / 4**steps)
+    for _ in range(steps):
         V, F = igl.upsample(V, F)
-    if len(V) > 1.05 * size:
-        V, F = fast_simplification.simplify(V, F, target_reduction=1.0 - size / len(V))
-        used = np.unique(F)
-        remap = np.full(len(V), -1)
-        remap[used] = np.arange(len(used))
-        V, F = V[used], remap[F]
     return ig.Mesh(V, F)
 
 
@@ -115,7 +143,7 @@ def bench_deformer(name: str, mesh: ig.Mesh, handles: ig.Handles, rigid: np.ndar
     if "needs_model" in cls.capabilities:
         return {"skip": "needs a morphable-model instance; the bunny is not one (see the Face IK row)"}
     # ARAP: the plain iteration, a fixed count (libigl's work); the others keep their defaults
-    params = {"iterations": iterations, "acceleration": "none", "energy_tolerance": None} \
+    params = {"iterations": iterations, "acceleration": ARAP_ACCELERATION, "energy_tolerance": None} \
         if name == "arap" else {}
     deformer = registry.create("deformer", name, **params)
     t = time.perf_counter()
@@ -319,9 +347,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-iterations", type=int, default=3000, help="iterations at most, convergence table")
     ap.add_argument("--warm-steps", type=int, default=3, help="warm-started drag steps per case")
     ap.add_argument("--warm-only", action="store_true", help="convergence table: only the warm-started drags")
+    ap.add_argument("--arap-acceleration", choices=("none", "lbfgs", "anderson"), default="none",
+                    help="ARAP's setting in the speed table (none: one plain iteration, libigl's work)")
     args = ap.parse_args(argv)
-    global STAT
+    global STAT, ARAP_ACCELERATION
     STAT = statistics.median if args.stat == "median" else min
+    ARAP_ACCELERATION = args.arap_acceleration
     sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
     names = registry.names("deformer")
     if args.deformers:
@@ -332,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"# Deformation benchmark ({platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"libigl {getattr(igl, '__version__', '2.6')}, {args.stat} of {args.repeat}, "
-          f"ARAP iterations {args.iterations})\n")
+          f"ARAP iterations {args.iterations}, acceleration={args.arap_acceleration})\n")
     V0, F0 = bunny()
     if args.table in ("convergence", "all"):
         convergence_table(args, V0, F0)
@@ -355,7 +386,9 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             ref = base.get(BASELINES[name]) if name in BASELINES else None
             if ref is None:
-                prep_txt, speed_txt = "—", "— (no libigl counterpart)"
+                pref = base.get(PREPARE_BASELINES[name]) if name in PREPARE_BASELINES else None
+                prep_txt = "—" if pref is None else fmt(ratio(r["prepare"], pref["prepare"]), "x")
+                speed_txt = "— (no libigl counterpart)"
             elif name == "arap":
                 prep_txt = fmt(ratio(r["prepare"], ref["prepare"]), "x")
                 speed_txt = f"{fmt(ratio(ref['per_it'], r['per_it']), 'x')} per iteration"

@@ -49,11 +49,18 @@ import scipy.sparse as sp
 
 from igl_face.deform import Deformer, PreparedDeformation, check_inputs
 from igl_face.deform.arap import ARAP_ENERGIES, arap_energy_terms, arap_scatter, covariances
+from igl_face.deform.chunks import settle
 from igl_face.deform.deformer import check_initial
 from igl_face.deform.handles import Handles
-from igl_face.deform.laplacian import cotangent_weights, cotmatrix, laplacian_form
+from igl_face.deform.laplacian import cotangent_weights, cotmatrix, laplacian_form, locality_order
 from igl_face.deform.quadratic import ConstrainedQuadratic
-from igl_face.deform.rotations import METHODS, fit_rotations_sparse, fit_rotations_svd, scatter_rotations
+from igl_face.deform.rotations import (
+    METHODS,
+    fit_rotations_laplacian,
+    fit_rotations_sparse,
+    fit_rotations_svd,
+    scatter_rotations,
+)
 from igl_face.errors import IglFaceError, PluginError
 from igl_face.mesh import Mesh
 from igl_face.plugin import Param
@@ -223,19 +230,35 @@ def _check_int(name: str, value: object, most: int) -> None:
 
 
 class PreparedArap(PreparedDeformation):
-    """ARAP bound to one mesh and handle set: scatter matrices built, system factorised."""
+    """ARAP bound to one mesh and handle set: scatter matrices built, system factorised.
+
+    Its state is in a locality order of the vertices (``laplacian.locality_order``: ``_V0`` is
+    ``mesh.V[_perm]``); ``solve`` takes and returns the mesh's own order.
+    """
 
     def __init__(self, params: Arap, mesh: Mesh, handles: Handles) -> None:
         self.mesh = mesh
         self.handles = handles
         self.params = params.get_params()
-        V0 = mesh.V
+        # Internally the vertices are renumbered so that one-ring neighbours lie close in memory
+        # (the kernels gather them: a third of an iteration at 173k vertices); solve maps back.
+        self._perm, self._inv = locality_order(mesh.n_vertices, mesh.F)
+        V0 = np.ascontiguousarray(mesh.V[self._perm])
+        F = self._inv[mesh.F]
+        handles = Handles(self._inv[handles.vertex_ids], handles.bary, handles.targets, handles.weights,
+                          handles.groups)
         self._V0 = V0
-        C = cotangent_weights(V0, mesh.F)
+        self._F = F
+        self._h = handles
+        C = cotangent_weights(V0, F)
         self._cot = C
-        self._L = cotmatrix(V0, mesh.F, C)
-        self._scatter = arap_scatter(V0, mesh.F, params.energy, C, (self._L.indptr, self._L.indices))
+        self._L = cotmatrix(V0, F, C)
+        self._scatter = arap_scatter(V0, F, params.energy, C, (self._L.indptr, self._L.indices))
         self._A = self._scatter.matrix() if params.rotation_fit == "svd" else None
+        sc = self._scatter
+        # the local step can evaluate tr(U^T (-L) U) in the same pass when its rows are L's
+        self._fused = self._A is None and params.energy != "elements" and \
+            np.array_equal(sc.indptr, self._L.indptr) and np.array_equal(sc.indices, self._L.indices)
         self._rest = laplacian_form(self._L, V0)
         self._diag = max(mesh.bbox_diagonal, np.finfo(float).tiny)
         # E = tr(U^T (-L) U) - 2 tr(U^T rhs) + const  <=>  1/2 tr(U^T Q U) - tr(U^T B), Q = -2L, B = 2 rhs
@@ -280,18 +303,20 @@ class PreparedArap(PreparedDeformation):
         corner's), give the fine positions by one global step."""
         solver, vm, first, rest = self._coarse
         h = self.handles
-        Tc = rest + (T - h.points(self._V0))[first]
+        Tc = rest + (T - h.points(self.mesh.V))[first]
         Uc = solver.solve(Tc)
         Pc = np.empty((solver._scatter.n_rotations, 3, 3))
-        solver._local(Uc, Pc)
-        idx = vm[self.mesh.F[:, 0]] if self.params["energy"] == "elements" else vm
+        solver._local(np.ascontiguousarray(Uc[solver._perm]), Pc)  # in the coarse solver's order
+        Pc = Pc[solver._inv]  # per coarse vertex of the coarse mesh
+        # per fine rotation, in this solver's order (vertices renumbered; faces are not)
+        idx = vm[self.mesh.F[:, 0]] if self.params["energy"] == "elements" else vm[self._perm]
         U = self._global(np.ascontiguousarray(Pc[idx]), T, np.empty_like(self._V0))
         i = solver.info
         return U, {"vertices": solver.mesh.n_vertices, "iterations": i["iterations"], "seconds": i["seconds"]}
 
     def _start(self, targets: np.ndarray) -> np.ndarray:
         U = np.array(self._V0, dtype=np.float64, order="C")
-        h = self.handles
+        h = self._h
         vi = self._vertex
         if vi.any():
             U[h.vertex_ids[vi, 0]] = targets[vi]
@@ -312,10 +337,17 @@ class PreparedArap(PreparedDeformation):
         """Best rotations for ``U`` into ``P``; returns ``sum tr(P^T S)``."""
         sc = self._scatter
         if self._A is None:
-            return fit_rotations_sparse(sc.indptr, sc.indices, sc.data, U, P)
+            return fit_rotations_sparse(sc.indptr, sc.indices, sc.data, U, P, lazy=True)
         S = covariances(self._A, U)
         P[:] = fit_rotations_svd(S)
         return float(np.einsum("rij,rij->", P, S))
+
+    def _local_form(self, U: np.ndarray, P: np.ndarray) -> tuple[float, float]:
+        """``_local`` and ``laplacian_form(L, U)``, in one pass where the scatter has L's pattern."""
+        sc = self._scatter
+        if self._fused:
+            return fit_rotations_laplacian(sc.indptr, sc.indices, sc.data, self._L.data, U, P, lazy=True)
+        return self._local(U, P), laplacian_form(self._L, U)
 
     def _soft(self, U: np.ndarray, targets: np.ndarray) -> float:
         if self._C is None:
@@ -328,24 +360,24 @@ class PreparedArap(PreparedDeformation):
 
     def _evaluate(self, U: np.ndarray, P: np.ndarray, T: np.ndarray) -> float:
         """The local step at ``U`` (rotations into ``P``) and the energy there (expanded form)."""
-        return self._energy(U, self._local(U, P), T)
+        fit, lap = self._local_form(U, P)
+        return lap + self._rest - 2.0 * fit + self._soft(U, T)
 
     def _evaluate_scaled(self, U: np.ndarray, P: np.ndarray, T: np.ndarray) -> tuple[float, float]:
         """``_evaluate`` and the size of its terms, which bounds its rounding."""
-        fit = self._local(U, P)
-        lap = laplacian_form(self._L, U)
+        fit, lap = self._local_form(U, P)
         soft = self._soft(U, T)
         return lap + self._rest - 2.0 * fit + soft, abs(lap) + abs(self._rest) + 2.0 * abs(fit) + soft
 
     def _accurate(self, U: np.ndarray, P: np.ndarray, T: np.ndarray) -> float:
         """The energy at ``U`` for its best rotations ``P``, summed term by term (no cancellation)."""
-        terms = arap_energy_terms(self._V0, self.mesh.F, self._cot, self.params["energy"], U, P)
+        terms = arap_energy_terms(self._V0, self._F, self._cot, self.params["energy"], U, P)
         return terms + self._soft(U, T)
 
     def _global(self, P: np.ndarray, T: np.ndarray, B: np.ndarray) -> np.ndarray:
         """The global step: the best positions for rotations ``P`` (``B`` is scratch)."""
         sc = self._scatter
-        scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0)
+        scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0, lazy=True)
         return self._quad.solve(T, B)
 
     def solve(self, targets: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
@@ -368,7 +400,7 @@ class PreparedArap(PreparedDeformation):
         elif initial is None:
             U = self._start(T)
         else:
-            U = check_initial(initial, self._V0.shape)
+            U = check_initial(initial, self._V0.shape)  # the mesh's order, as the chain keeps it
             start = "initial"
         chain = self._chain if initial is not None and self._chain and np.array_equal(
             U, self._chain[-1][1]) else []
@@ -377,17 +409,25 @@ class PreparedArap(PreparedDeformation):
             if c:
                 U = U + c * (chain[-1][1] - chain[-2][1])
                 start = "extrapolated"
+        if initial is not None:
+            U = np.ascontiguousarray(U[self._perm])  # into the locality order
         # The back-substitutions gain nothing from BLAS threads, whose spinning would stall the
         # compiled kernels' threads on a machine with few cores.
+        # The kernels' helper threads may still be finishing a chunk taken over: settle them.
         with single_blas_thread():
-            if self.params["acceleration"] == "anderson":
-                out = self._iterate_anderson(T, U)
-            elif self.params["acceleration"] == "lbfgs":
-                out = self._iterate_lbfgs(T, U)
-            else:
-                out = self._iterate(T, U)
+            try:
+                if self.params["acceleration"] == "anderson":
+                    out = self._iterate_anderson(T, U)
+                elif self.params["acceleration"] == "lbfgs":
+                    out = self._iterate_lbfgs(T, U)
+                else:
+                    out = self._iterate(T, U)
+            finally:
+                settle()
+        out = out[self._inv]
         # a solve from the rest mesh is a drag from the rest targets: its step can be extrapolated too
-        first = [(self.handles.points(self._V0), self._V0)] if initial is None else chain[-1:]
+        V = self.mesh.V
+        first = [(self.handles.points(V), V)] if initial is None else chain[-1:]
         self._chain = [*first, (T.copy(), out.copy())]
         self._info["start"] = start
         self._info["extrapolation"] = c
@@ -502,7 +542,7 @@ class PreparedArap(PreparedDeformation):
         if self._projector is None:
             import scipy.sparse.linalg as spla
 
-            C = self.handles.constraint_matrix(self.mesh.n_vertices)
+            C = self._h.constraint_matrix(self.mesh.n_vertices)  # in the locality order, as U
             self._projector = (C, spla.factorized(sp.csc_matrix(C @ C.T)))
         C, solve = self._projector
         R = T - C @ U
@@ -511,7 +551,7 @@ class PreparedArap(PreparedDeformation):
     def _gradient(self, U: np.ndarray, P: np.ndarray, T: np.ndarray, B: np.ndarray) -> np.ndarray:
         """``dE/dU (n,3)`` at ``U`` whose best rotations are ``P`` (envelope theorem: ``Q U - B(P)``)."""
         sc = self._scatter
-        scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0)
+        scatter_rotations(sc.t_indptr, sc.t_indices, sc.t_data, P, B, 2.0, lazy=True)
         g = self._Q @ U
         g -= B
         if self._C is not None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import os
 
 import igl
 import numpy as np
@@ -246,15 +247,15 @@ def test_reported_energy_is_the_arap_energy(knight):
 @pytest.mark.parametrize("energy", ENERGIES)
 def test_energy_summed_term_by_term(knight, energy):
     """arap_energy_terms with the best rotations is arap_energy, and stays accurate near rigid."""
-    from igl_face.deform.arap import arap_energy_terms
+    from igl_face.deform.arap import arap_energy_terms, arap_terms, covariance_scatter, covariances
     from igl_face.deform.laplacian import cotangent_weights
 
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 0.5)
     p = plain(energy=energy, iterations=3).prepare(mesh, ig.Handles.from_vertices(b, T))
     U = p.solve(T)
-    P = np.empty((p._scatter.n_rotations, 3, 3))
-    p._local(U, P)
+    A = covariance_scatter(mesh.V, arap_terms(mesh.V, mesh.F, energy))
+    P = fit_rotations(covariances(A, U))
     C = cotangent_weights(mesh.V, mesh.F)
     assert arap_energy_terms(mesh.V, mesh.F, C, energy, U, P) == pytest.approx(
         arap_energy(mesh.V, U, mesh.F, energy), rel=1e-12)
@@ -384,7 +385,7 @@ def test_surface_handles_are_met_and_match_reference():
     U = p.solve(targets)
     assert rel(h.points(U), targets, mesh) < 1e-9
     Ur = reference_arap(V, F, "spokes-and-rims", h.constraint_matrix(mesh.n_vertices), targets,
-                        p._start(targets), 6)
+                        p._start(targets)[p._inv], 6)  # its start, in the mesh's vertex order
     assert rel(U, Ur, mesh) < 1e-9
     e = np.array([p.info["initial_energy"], *p.info["energies"]])
     assert np.all(np.diff(e[1:]) <= 1e-12 * np.abs(e).max())
@@ -452,14 +453,14 @@ def test_rotation_fit_is_optimal_and_valid_on_degenerate_matrices():
 
 def test_parallel_kernels_agree_with_serial(knight, monkeypatch):
     """The threaded kernels (used on large meshes with enough cores) give the serial results."""
-    from igl_face.deform import laplacian, rotations
+    from igl_face.deform import chunks, laplacian, rotations
 
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
     h = ig.Handles.from_vertices(b, T)
     serial = plain(iterations=4).prepare(mesh, h).solve(T)
-    monkeypatch.setattr(rotations, "PARALLEL_THRESHOLD", 1)
-    monkeypatch.setattr(rotations, "PARALLEL_MIN_THREADS", 1)
+    monkeypatch.setattr(chunks, "PARALLEL_THRESHOLD", 1)
+    monkeypatch.setattr(chunks, "PARALLEL_MIN_THREADS", 1)
     assert rotations.use_parallel(2)
     parallel = plain(iterations=4).prepare(mesh, h).solve(T)
     assert rel(parallel, serial, mesh) < 1e-12
@@ -473,12 +474,12 @@ def test_parallel_kernels_agree_with_serial(knight, monkeypatch):
 @pytest.mark.parametrize("acceleration", ["none", "lbfgs"])
 def test_chunked_kernels_give_the_same_bits_shared_or_not(knight, monkeypatch, acceleration):
     """Chunked kernels (two cores): serial or shared with a helper thread, the same result bit for bit."""
-    from igl_face.deform import rotations
+    from igl_face.deform import chunks, rotations
 
     mesh, b, g = knight
     T = tutorial_targets(mesh.V, b, g, 1.0)
     h = ig.Handles.from_vertices(b, T)
-    monkeypatch.setattr(rotations, "CHUNKED_THRESHOLD", 1)
+    monkeypatch.setattr(chunks, "CHUNKED_THRESHOLD", 1)
     monkeypatch.setattr(rotations, "chunked_workers", lambda rows: 1)
     results = []
     for shared in (False, True):
@@ -492,8 +493,87 @@ def test_chunked_kernels_give_the_same_bits_shared_or_not(knight, monkeypatch, a
         assert rel(plain(iterations=20).prepare(mesh, h).solve(T), results[0][0], mesh) < 1e-12
 
 
+def test_chunked_kernels_do_not_start_numbas_threading_layer():
+    """The chunked kernels run on a Python thread pool: they never start numba's threading layer
+    (whose start prints TBB's version warning where the installed TBB is old)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import warnings; warnings.simplefilter('error')\n"
+        "import numpy as np, igl_face as ig\n"
+        "from numba.np.ufunc import parallel\n"
+        "from igl_face.deform import chunks\n"
+        "from igl_face_plugins.deform_arap import Arap\n"
+        "from igl_face.mesh.samples import sample\n"
+        "chunks.CHUNKED_THRESHOLD = 1\n"
+        "mesh, h = sample('bar')\n"
+        "T = h.points(mesh.V) + 0.1\n"
+        "Arap(acceleration='none', iterations=3).prepare(mesh, h).solve(T)\n"
+        "assert chunks.chunked_workers(10) >= 0\n"
+        "assert not parallel._is_initialized, 'numba threading layer started'\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_THREADING_LAYER")}
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "TBB" not in run.stderr
+
+
+def test_chunked_run_takes_over_a_stalled_helpers_chunk(monkeypatch):
+    """A helper held back mid-chunk (a busy core) does not hold the caller: the caller computes
+    that chunk too (the same bits), and the helper's late write is settled later."""
+    import threading
+    import time
+
+    from igl_face.deform import chunks
+
+    monkeypatch.setattr(chunks.POLICY, "choose", lambda name: True)
+    caller = threading.get_ident()
+    release = threading.Event()
+    stalled: list[tuple[int, int]] = []
+
+    def kernel(x, out, r0, r1):
+        if threading.get_ident() == caller:
+            time.sleep(0.005)  # so that the helper surely takes a chunk
+        elif not stalled:
+            stalled.append((r0, r1))
+            release.wait(30)
+        out[r0:r1] = 2.0 * x[r0:r1]
+        return float(x[r0:r1].sum()), float(r1 - r0)
+
+    x = np.random.default_rng(0).normal(size=1000)
+    out = np.zeros(1000)
+    bounds = np.linspace(0, 1000, chunks.CHUNKS + 1).astype(np.int64)
+    expected = (float(sum(float(x[a:b].sum()) for a, b in itertools.pairwise(bounds))), 1000.0)
+    got = chunks.run_chunked(kernel, 1000, (x, out), 1, "stall-test", out, lazy=True)
+    assert stalled, "the helper took no chunk"
+    assert got == expected and np.array_equal(out, 2.0 * x)
+    assert chunks._STRAGGLERS  # the helper is still in its chunk
+    release.set()
+    chunks.settle()
+    assert not chunks._STRAGGLERS and np.array_equal(out, 2.0 * x)
+
+
+@pytest.mark.parametrize("acceleration", ["none", "lbfgs"])
+def test_result_does_not_depend_on_the_vertex_numbering(knight, acceleration):
+    """The deformer renumbers vertices internally (locality): a renumbered mesh gives the
+    renumbered result, and ``initial`` is read in the caller's numbering."""
+    mesh, b, g = knight
+    T = tutorial_targets(mesh.V, b, g, 0.5)
+    perm = np.random.default_rng(3).permutation(mesh.n_vertices)
+    inv = np.empty_like(perm)
+    inv[perm] = np.arange(len(perm))
+    shuffled = ig.Mesh(mesh.V[perm], inv[mesh.F])
+    p = Arap(acceleration=acceleration, iterations=8, energy_tolerance=None)
+    U = p.prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T)
+    q = p.prepare(shuffled, ig.Handles.from_vertices(inv[b], T))
+    assert rel(q.solve(T)[inv], U, mesh) < 1e-10
+    assert rel(q.solve(T, initial=U[perm])[inv],
+               p.prepare(mesh, ig.Handles.from_vertices(b, T)).solve(T, initial=U), mesh) < 1e-10
+
+
 def test_chunk_policy_uses_the_faster_way_and_probes():
-    from igl_face.deform.rotations import PROBE_EVERY, ChunkPolicy
+    from igl_face.deform.chunks import PROBE_EVERY, ChunkPolicy
 
     pol = ChunkPolicy()
     first = [pol.choose("k") for _ in range(2)]

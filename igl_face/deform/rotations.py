@@ -24,176 +24,27 @@ both methods return one of the optimal rotations.
 
 For ARAP, ``fit_rotations_sparse`` forms the covariances from a row-compressed scatter and fits
 them in one pass, and ``scatter_rotations`` is the transposed product (the global step's
-right-hand side); they run in parallel threads on large inputs with enough cores
-(``use_parallel``).
+right-hand side); on large inputs they run in threads where threads pay (``chunks``).
 """
 
 from __future__ import annotations
 
-import functools
-import itertools
-import os
-import threading
-import time
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
-
 import numba
 import numpy as np
 
+from igl_face.deform.chunks import (  # noqa: F401 - re-exported: the kernels' threads live there
+    CHUNKED_THRESHOLD,
+    CHUNKS,
+    PARALLEL_MIN_THREADS,
+    PARALLEL_THRESHOLD,
+    POLICY,
+    ChunkPolicy,
+    chunked_workers,
+    run_chunked,
+    settle,
+    use_parallel,
+)
 from igl_face.errors import IglFaceError
-
-PARALLEL_THRESHOLD = 20_000
-"""Run the kernels in parallel threads from this many rows on (below, thread start-up costs more)."""
-
-PARALLEL_MIN_THREADS = 4
-"""...and only with at least this many numba threads (``NUMBA_NUM_THREADS``, the cores). With two,
-the gain is small (47 instead of 59 ms an ARAP iteration at 112k vertices) and any other busy
-process stalls every parallel region at its barrier (100 ms and more an iteration)."""
-
-
-def use_parallel(rows: int) -> bool:
-    """Whether a kernel over ``rows`` rows runs in parallel threads (see ``PARALLEL_THRESHOLD``).
-
-    The first time it says yes, numba's threading layer is about to start: unless the user chose
-    one (``NUMBA_THREADING_LAYER``, ``NUMBA_THREADING_LAYER_PRIORITY``) or it already runs, OpenMP
-    is preferred to TBB, which warns on every run where the installed TBB is too old. Importing
-    this module changes nothing in numba.
-    """
-    if rows < PARALLEL_THRESHOLD or numba.config.NUMBA_NUM_THREADS < PARALLEL_MIN_THREADS:
-        return False
-    _prefer_openmp()
-    return numba.get_num_threads() >= PARALLEL_MIN_THREADS
-
-
-_LAYER_CHOSEN = False
-
-
-def _prefer_openmp() -> None:
-    global _LAYER_CHOSEN
-    if _LAYER_CHOSEN:
-        return
-    _LAYER_CHOSEN = True
-    if {"NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"} & set(os.environ):
-        return
-    try:
-        from numba.np.ufunc import parallel as _parallel
-
-        started = bool(getattr(_parallel, "_is_initialized", False))
-    except ImportError:  # pragma: no cover - another numba layout: leave its defaults
-        return
-    if not started:
-        numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
-
-
-CHUNKED_THRESHOLD = 50_000
-"""From this many rows on (and with fewer cores than ``PARALLEL_MIN_THREADS``), the ARAP kernels
-run as ``CHUNKS`` row ranges whose partial sums are added in chunk order, serially or shared with
-helper threads (``run_chunked``): the same result bit for bit either way."""
-
-CHUNKS = 16
-
-PROBE_EVERY = 16
-"""``ChunkPolicy`` runs a kernel the other way (serial or shared) once every this many calls."""
-
-
-class ChunkPolicy:
-    """Threads only where they pay: per kernel, the mean time of serial and of shared runs.
-
-    The helper threads take chunks from a shared counter; no barrier sits inside the work, so a
-    helper that a busy core holds back takes fewer chunks (or none), and the caller waits at most
-    for the chunks a helper has begun. Still, on a machine whose other core is busy the shared runs
-    gain nothing, so each kernel keeps a running mean of both ways' times, uses the faster, and
-    tries the other every ``PROBE_EVERY`` calls (the machine's load changes).
-    """
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._stats: dict[str, list[float]] = {}
-
-    def choose(self, name: str) -> bool:
-        """Whether the next run of kernel ``name`` is shared with helper threads."""
-        with self._lock:
-            st = self._stats.setdefault(name, [0.0, 0.0, 0.0, 0.0, 0.0])  # means, counts, calls
-            st[4] += 1
-            if st[3] == 0:
-                return True
-            if st[2] == 0:
-                return False
-            best = st[1] < st[0]
-            return (not best) if st[4] % PROBE_EVERY == 0 else best
-
-    def record(self, name: str, shared: bool, seconds: float) -> None:
-        with self._lock:
-            st = self._stats.setdefault(name, [0.0, 0.0, 0.0, 0.0, 0.0])
-            i = 1 if shared else 0
-            st[2 + i] += 1
-            st[i] = seconds if st[2 + i] == 1 else 0.7 * st[i] + 0.3 * seconds
-
-
-POLICY = ChunkPolicy()
-
-
-def chunked_workers(rows: int) -> int:
-    """Helper threads available to the chunked kernels over ``rows`` rows (-1: do not chunk)."""
-    if rows < CHUNKED_THRESHOLD or use_parallel(rows):
-        return -1
-    return max(0, min(numba.get_num_threads(), _cores()) - 1)
-
-
-@functools.cache
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not on Linux
-        return os.cpu_count() or 1
-
-
-@functools.cache
-def _pool(workers: int) -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(max_workers=workers, thread_name_prefix="igl-face-kernel")
-
-
-def run_chunked(kernel: Callable[..., float], rows: int, args: tuple, workers: int, name: str = "") -> float:
-    """``sum_c kernel(*args, r0_c, r1_c)`` over ``CHUNKS`` row ranges, added in chunk order.
-
-    With ``workers > 0`` helper threads and ``POLICY`` choosing to share, the caller and the
-    helpers take chunks in turn from a shared counter; the caller waits only for chunks a helper
-    has begun (a helper its core has not run by then takes none). Otherwise the caller runs them.
-    """
-    bounds = np.linspace(0, rows, CHUNKS + 1).astype(np.int64)
-    parts = [0.0] * CHUNKS
-    shared = workers > 0 and POLICY.choose(name or kernel.__name__)
-    t0 = time.perf_counter()
-    if not shared:
-        for c in range(CHUNKS):
-            parts[c] = kernel(*args, bounds[c], bounds[c + 1])
-    else:
-        done = [threading.Event() for _ in range(CHUNKS)]
-        errors: list[BaseException] = []
-        counter = itertools.count()
-
-        def work() -> None:
-            while (c := next(counter)) < CHUNKS:
-                try:
-                    parts[c] = kernel(*args, bounds[c], bounds[c + 1])
-                except BaseException as exc:  # pragma: no cover - kernels do not raise
-                    errors.append(exc)
-                finally:
-                    done[c].set()
-
-        pool = _pool(workers)
-        for _ in range(workers):
-            pool.submit(work)
-        work()
-        for event in done:
-            event.wait()
-        if errors:  # pragma: no cover
-            raise errors[0]
-    if workers > 0:
-        POLICY.record(name or kernel.__name__, shared, time.perf_counter() - t0)
-    return float(sum(parts))
-
 
 METHODS = ("horn", "svd")
 
@@ -450,21 +301,106 @@ def _horn_parallel(S: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover 
 
 
 def fit_rotations_sparse(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, U: np.ndarray,
-                         out: np.ndarray) -> float:
+                         out: np.ndarray, lazy: bool = False) -> float:
     """Covariances from a row-compressed scatter, and their best rotations, in one compiled pass.
 
     Row ``r`` of the scatter (``indptr (r+1,) int64``, ``indices (nnz,) int64``, ``data (nnz,3)``)
     gives ``S[r][b, :] = sum_j data[j, b] U[indices[j], :]`` for positions ``U (n,3)``; the best
     rotation of each ``S[r]`` (as ``fit_rotations``) is written to ``out (r,3,3)``. Returns
-    ``sum_r tr(out[r]^T S[r])``. This is ARAP's local step without forming ``S``.
+    ``sum_r tr(out[r]^T S[r])``. This is ARAP's local step without forming ``S``. ``lazy``: see
+    ``run_chunked`` (for loops that settle themselves).
     """
     rows = len(indptr) - 1
     if use_parallel(rows):
         return float(_sparse_fit_parallel(indptr, indices, data, U, out))
     workers = chunked_workers(rows)
     if workers >= 0:
-        return run_chunked(_sparse_fit_range, rows, (indptr, indices, data, U, out), workers, "fit")
+        return run_chunked(_sparse_fit_range, rows, (indptr, indices, data, U, out), workers, "fit", out,
+                           lazy)
     return float(_sparse_fit_serial(indptr, indices, data, U, out))
+
+
+def fit_rotations_laplacian(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, lap: np.ndarray,
+                            U: np.ndarray, out: np.ndarray, lazy: bool = False) -> tuple[float, float]:
+    """``fit_rotations_sparse`` and ``laplacian.laplacian_form`` in the same pass over the rows.
+
+    For a scatter with the pattern of a Laplacian ``L (n,n)`` (one rotation per vertex, row ``r``
+    over the one ring of vertex ``r``: the spokes and spokes-and-rims energies), ``lap (nnz,)``
+    being ``L.data``. Returns ``(sum_r tr(out[r]^T S[r]), tr(U^T (-L) U))``, the latter summed
+    over edges as ``laplacian_form`` does (the same to rounding).
+    """
+    rows = len(indptr) - 1
+    if use_parallel(rows):
+        fit, form = _sparse_fit_lap_parallel(indptr, indices, data, lap, U, out)
+        return float(fit), float(form)
+    workers = chunked_workers(rows)
+    if workers >= 0:
+        return run_chunked(_sparse_fit_lap_range, rows, (indptr, indices, data, lap, U, out), workers,
+                           "fit", out, lazy)
+    fit, form = _sparse_fit_lap_range(indptr, indices, data, lap, U, out, 0, rows)
+    return float(fit), float(form)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sparse_fit_lap_row(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, lap: np.ndarray,
+                        U: np.ndarray, out: np.ndarray, r: int) -> tuple[float, float]:  # pragma: no cover
+    s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
+    ur0 = U[r, 0]
+    ur1 = U[r, 1]
+    ur2 = U[r, 2]
+    form = 0.0
+    for j in range(indptr[r], indptr[r + 1]):
+        v = indices[j]
+        a0 = data[j, 0]
+        a1 = data[j, 1]
+        a2 = data[j, 2]
+        u0 = U[v, 0]
+        u1 = U[v, 1]
+        u2 = U[v, 2]
+        s00 += a0 * u0
+        s01 += a0 * u1
+        s02 += a0 * u2
+        s10 += a1 * u0
+        s11 += a1 * u1
+        s12 += a1 * u2
+        s20 += a2 * u0
+        s21 += a2 * u1
+        s22 += a2 * u2
+        if v != r:
+            d0 = ur0 - u0
+            d1 = ur1 - u1
+            d2 = ur2 - u2
+            form += lap[j] * (d0 * d0 + d1 * d1 + d2 * d2)
+    _horn_fit(s00, s01, s02, s10, s11, s12, s20, s21, s22, out, r)
+    fit = (out[r, 0, 0] * s00 + out[r, 0, 1] * s01 + out[r, 0, 2] * s02
+           + out[r, 1, 0] * s10 + out[r, 1, 1] * s11 + out[r, 1, 2] * s12
+           + out[r, 2, 0] * s20 + out[r, 2, 1] * s21 + out[r, 2, 2] * s22)
+    return fit, 0.5 * form
+
+
+@numba.njit(cache=True, nogil=True)
+def _sparse_fit_lap_range(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, lap: np.ndarray,
+                          U: np.ndarray, out: np.ndarray, r0: int, r1: int
+                          ) -> tuple[float, float]:  # pragma: no cover - compiled
+    fit = 0.0
+    form = 0.0
+    for r in range(r0, r1):
+        a, b = _sparse_fit_lap_row(indptr, indices, data, lap, U, out, r)
+        fit += a
+        form += b
+    return fit, form
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _sparse_fit_lap_parallel(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, lap: np.ndarray,
+                             U: np.ndarray, out: np.ndarray) -> tuple[float, float]:  # pragma: no cover
+    fit = 0.0
+    form = 0.0
+    for r in numba.prange(len(indptr) - 1):
+        a, b = _sparse_fit_lap_row(indptr, indices, data, lap, U, out, r)
+        fit += a
+        form += b
+    return fit, form
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -522,7 +458,7 @@ def _sparse_fit_parallel(indptr: np.ndarray, indices: np.ndarray, data: np.ndarr
 
 
 def scatter_rotations(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, P: np.ndarray,
-                      out: np.ndarray, scale: float = 1.0) -> np.ndarray:
+                      out: np.ndarray, scale: float = 1.0, lazy: bool = False) -> np.ndarray:
     """``out[v, :] = scale * sum_j sum_b data[j, b] P[indices[j]][b, :]`` over row ``v``, compiled.
 
     With the by-vertex arrays of ``energies.ArapScatter`` this is ARAP's global right-hand side
@@ -532,7 +468,8 @@ def scatter_rotations(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
     if use_parallel(rows):
         _scatter_parallel(indptr, indices, data, P, out, scale)
     elif (workers := chunked_workers(rows)) >= 0:
-        run_chunked(_scatter_range, rows, (indptr, indices, data, P, out, scale), workers, "scatter")
+        run_chunked(_scatter_range, rows, (indptr, indices, data, P, out, scale), workers, "scatter", out,
+                    lazy)
     else:
         _scatter_serial(indptr, indices, data, P, out, scale)
     return out
