@@ -3,8 +3,9 @@
 ``progress(iterable, total=n, desc="...")`` wraps tqdm: the bar is drawn on stderr only when
 stdout is a terminal and neither ``quiet=True`` nor ``IGL_FACE_QUIET=1`` is set, so that scripts,
 pipes and tests see no bar. ``download_bar(total_bytes, desc)`` is the same for byte counts.
-``announce_compilation()`` says once, before the first use of the compiled (numba) kernels when
-their on-disk cache is empty, that compiling takes a while, instead of a silent pause.
+``announce_compilation(command)`` says once, before a command's first run with the compiled (numba)
+kernels as they are now, that compiling takes a while, instead of a silent pause;
+``mark_kernels_cached(command)`` records that the command ran to the end.
 """
 
 from __future__ import annotations
@@ -75,33 +76,61 @@ def download_bar(total: int | None, desc: str, *, quiet: bool = False) -> Any:
                 leave=False)
 
 
-def kernels_cached() -> bool:
-    """Whether every compiled kernel of the core has an on-disk cache entry (or is compiled already)."""
-    import importlib
-
-    from numba.core.registry import CPUDispatcher
-
-    for name in ("igl_face.deform.rotations", "igl_face.deform.arap", "igl_face.deform.laplacian",
-                 "igl_face.image.raster", "igl_face.fitting.gn_kernel"):
-        module = importlib.import_module(name)
-        for obj in vars(module).values():
-            if not isinstance(obj, CPUDispatcher) or obj.overloads:
-                continue
-            cache = getattr(obj, "_cache", None)
-            index = getattr(getattr(cache, "_cache_file", None), "_index_path", None)
-            if index is None or not os.path.exists(index):
-                return False
-    return True
+KERNEL_MODULES = ("igl_face.deform.arap", "igl_face.deform.laplacian", "igl_face.deform.quadratic",
+                  "igl_face.deform.rotations", "igl_face.fitting.dense_kernels", "igl_face.fitting.gn_kernel",
+                  "igl_face.fitting.texture", "igl_face.image.raster")
+"""The core's modules with compiled (numba) kernels (a test keeps the list complete)."""
 
 
-def announce_compilation(quiet: bool = False) -> bool:
-    """Print ``COMPILE_NOTICE`` once (to stderr) when the kernels will be compiled; return whether."""
+def _kernel_stamp() -> str:
+    """What numba's cache entries depend on: its version, Python's, and each kernel module's source
+    file (path, size, modification time), read without importing the modules."""
+    import hashlib
+    import importlib.metadata
+    import importlib.util
+
+    parts = [sys.version, importlib.metadata.version("numba")]
+    for name in KERNEL_MODULES:
+        spec = importlib.util.find_spec(name)
+        origin = spec.origin if spec is not None and spec.origin else name
+        st = os.stat(origin)
+        parts.append(f"{origin}:{st.st_size}:{st.st_mtime_ns}")
+    return hashlib.sha1("\n".join(parts).encode()).hexdigest()[:16]
+
+
+def _marker(command: str) -> str:
+    from igl_face.kernel_cache import FOLDER
+
+    return os.path.join(FOLDER, f"igl-face-{command}-{_kernel_stamp()}.done")
+
+
+def kernels_cached(command: str) -> bool:
+    """Whether ``command`` has run to the end since its kernels' sources last changed (numba's
+    cache then holds what it compiles; a kernel that never ran here, a parallel variant say, has no
+    cache entry of its own to look for)."""
+    return os.path.exists(_marker(command))
+
+
+def mark_kernels_cached(command: str) -> None:
+    """Record that ``command`` ran to the end (its kernels are in numba's cache); never fails."""
+    try:
+        path = _marker(command)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        with open(path, "w", encoding="utf-8") as f:
+            f.write("compiled\n")
+    except OSError:
+        pass
+
+
+def announce_compilation(command: str, quiet: bool = False) -> bool:
+    """Print ``COMPILE_NOTICE`` once (to stderr) when ``command``'s kernels will be compiled (it has
+    not run to the end since they changed); return whether."""
     global _announced
     if _announced or not enabled(quiet):
         return False
     try:
-        cached = kernels_cached()
-    except Exception:  # a numba without these internals: say nothing rather than fail
+        cached = kernels_cached(command)
+    except Exception:  # an unreadable cache folder or module metadata: say nothing rather than fail
         return False
     if cached:
         return False
@@ -110,4 +139,5 @@ def announce_compilation(quiet: bool = False) -> bool:
     return True
 
 
-__all__ = ["COMPILE_NOTICE", "announce_compilation", "download_bar", "enabled", "progress", "set_quiet"]
+__all__ = ["COMPILE_NOTICE", "KERNEL_MODULES", "announce_compilation", "download_bar", "enabled",
+           "kernels_cached", "mark_kernels_cached", "progress", "set_quiet"]

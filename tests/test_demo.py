@@ -4,6 +4,7 @@ a corrupted model; and the progress output's rules."""
 from __future__ import annotations
 
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -136,20 +137,49 @@ def test_progress_is_off_when_stdout_is_not_a_terminal(capsys):
 
 def test_compile_notice_once_and_only_on_a_terminal(monkeypatch, capsys):
     monkeypatch.setattr(progress, "_announced", False)
-    monkeypatch.setattr(progress, "kernels_cached", lambda: False)
-    assert not progress.announce_compilation()  # not a terminal
+    monkeypatch.setattr(progress, "kernels_cached", lambda command: False)
+    assert not progress.announce_compilation("fit")  # not a terminal
     monkeypatch.setattr(progress, "enabled", lambda quiet=False: not quiet)
-    assert not progress.announce_compilation(quiet=True)
-    assert progress.announce_compilation()
-    assert not progress.announce_compilation()  # once
+    assert not progress.announce_compilation("fit", quiet=True)
+    assert progress.announce_compilation("fit")
+    assert not progress.announce_compilation("fit")  # once
     assert capsys.readouterr().err == f"igl-face: {progress.COMPILE_NOTICE}\n"
     monkeypatch.setattr(progress, "_announced", False)
-    monkeypatch.setattr(progress, "kernels_cached", lambda: True)
-    assert not progress.announce_compilation()  # nothing to compile: nothing said
+    monkeypatch.setattr(progress, "kernels_cached", lambda command: True)
+    assert not progress.announce_compilation("fit")  # nothing to compile: nothing said
 
 
-def test_kernels_cached_reads_the_numba_cache():
-    from igl_face.deform import rotations
+def test_a_command_that_ran_to_the_end_is_not_announced_again(tmp_path, monkeypatch):
+    import igl_face.kernel_cache as kc
 
-    rotations.fit_rotations(np.eye(3)[None].repeat(2, axis=0))  # compiles or loads some kernels
-    assert isinstance(progress.kernels_cached(), bool)
+    monkeypatch.setattr(kc, "FOLDER", str(tmp_path / "numba"))
+    assert not progress.kernels_cached("deform")
+    progress.mark_kernels_cached("deform")
+    assert progress.kernels_cached("deform") and not progress.kernels_cached("fit")
+    monkeypatch.setattr(progress, "_kernel_stamp", lambda: "a-changed-source")  # numba recompiles
+    assert not progress.kernels_cached("deform")
+
+
+def test_cli_marks_a_compiled_command_after_it_succeeds(tmp_path, monkeypatch):
+    import igl_face.kernel_cache as kc
+    from igl_face.cli import main
+
+    monkeypatch.setattr(kc, "FOLDER", str(tmp_path / "numba"))
+    mesh = Path(__file__).resolve().parents[1] / "meshes"
+    args = ["deform", str(mesh / "bar.obj"), "--method", "laplacian", "--handles",
+            str(mesh / "bar-handles.json"), "--quiet"]
+    assert main([*args, "--out", str(tmp_path / "missing" / "x.obj")]) == 2
+    assert not progress.kernels_cached("deform")  # a failed run proves nothing
+    assert main([*args, "--out", str(tmp_path / "x.obj")]) == 0
+    assert progress.kernels_cached("deform")
+
+
+def test_every_compiled_module_is_checked_for_a_cache_entry():
+    """The compile notice looks at KERNEL_MODULES: a new module of numba kernels must join it, or
+    its first compilation goes unannounced."""
+    from pathlib import Path
+
+    root = Path(progress.__file__).resolve().parent
+    compiled = {".".join(("igl_face", *p.relative_to(root).with_suffix("").parts))
+                for p in root.rglob("*.py") if "numba.njit" in p.read_text(encoding="utf-8")}
+    assert compiled and compiled == set(progress.KERNEL_MODULES)

@@ -126,8 +126,13 @@ def _main(argv: Sequence[str] | None) -> int:
         if args.command in COMPILED:
             from igl_face.progress import announce_compilation
 
-            announce_compilation()
-        return int(args.func(args) or 0)
+            announce_compilation(args.command)
+        status = int(args.func(args) or 0)
+        if args.command in COMPILED and status == 0:
+            from igl_face.progress import mark_kernels_cached
+
+            mark_kernels_cached(args.command)
+        return status
     except IglFaceError as exc:
         msg = " ".join(display_path(str(exc)).split("\n"))
         print(f"igl-face: error: {msg}", file=sys.stderr)
