@@ -30,20 +30,11 @@ from igl_face.fitting.stages import RefineStage
 from igl_face.fitting.state import DEFAULT_NOISE, NOISE_SCHEMA, FitState, fit_cache, noise_pixels
 from igl_face.plugin import Param
 
-_FLIP_ROW = np.array([1.0, -1.0])
-_FLIP_COL = _FLIP_ROW[:, None]
-_ROT_JAC = np.array([[0, 0, 0, 0, 0, -1], [0, 0, -1, 0, 0, 0], [0, 1, 0, 1, 0, 0]], dtype=np.float64)
-"""``(3,6)``: the image Jacobian of ``s R p`` under a left rotation vector, per point, from
-``s R p`` (rows x and y, with the image y flip)."""
 
-
-def _bounded_step(H: np.ndarray, g: np.ndarray, nu: int, lo: np.ndarray, hi: np.ndarray,
-                  bounded: bool) -> np.ndarray:
+def _bounded_step(H: np.ndarray, g: np.ndarray, nu: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Minimise ``d.H.d / 2 + g.d`` with ``lo <= d[nu:] <= hi``: the first ``nu`` (unbounded)
     entries are eliminated by one Cholesky solve and the rest solved by the active set on their
     Schur complement."""
-    if not bounded:
-        return -spd_solve(H, g)
     Huu = H[:nu, :nu]
     Hue = H[:nu, nu:]
     X = spd_solve(Huu, np.column_stack([g[:nu], Hue]))
@@ -220,7 +211,7 @@ class GaussNewton(RefineStage):
                 perm = np.concatenate([free_idx, expr_idx])
                 dlo = np.concatenate([lo - v.e for v in views])
                 dhi = np.concatenate([hi - v.e for v in views])
-                dp = _bounded_step(Hd[np.ix_(perm, perm)], g[perm], free_idx.size, dlo, dhi, True)
+                dp = _bounded_step(Hd[np.ix_(perm, perm)], g[perm], free_idx.size, dlo, dhi)
                 d = np.empty(n)
                 d[perm] = dp
             else:

@@ -30,6 +30,33 @@ from igl_face.fitting.dense_kernels import FAST as _FAST
 from igl_face.fitting.dense_kernels import active_set, cholesky_columns
 
 
+@numba.njit(cache=True, fastmath=_FAST, inline="always")
+def _slot_residuals(x: np.ndarray, R: np.ndarray, s: float, t: np.ndarray, C: np.ndarray, mean: np.ndarray,
+                    L: np.ndarray, ww: np.ndarray, sq: np.ndarray, r: np.ndarray, e: float) -> float:
+    """``e`` plus the weighted squared residuals of one set of slots (fixed or outline
+    landmarks); fills their ``s R P`` and residuals."""
+    c = x.size
+    for k in range(C.shape[0]):
+        if ww[k] == 0.0:
+            continue
+        P0 = mean[k, 0]
+        P1 = mean[k, 1]
+        P2 = mean[k, 2]
+        for i in range(c):
+            xi = x[i]
+            P0 += C[k, 0, i] * xi
+            P1 += C[k, 1, i] * xi
+            P2 += C[k, 2, i] * xi
+        for a in range(3):
+            sq[k, a] = s * (R[a, 0] * P0 + R[a, 1] * P1 + R[a, 2] * P2)
+        r0 = sq[k, 0] + t[0] - L[k, 0]
+        r1 = -sq[k, 1] + t[1] - L[k, 1]
+        r[k, 0] = r0
+        r[k, 1] = r1
+        e += ww[k] * (r0 * r0 + r1 * r1)
+    return e
+
+
 @numba.njit(cache=True, fastmath=_FAST)
 def _residual(x: np.ndarray, R: np.ndarray, s: float, t: np.ndarray, Cf: np.ndarray, mean_f: np.ndarray,
               Lf: np.ndarray, wwf: np.ndarray, Co: np.ndarray, mean_o: np.ndarray, Lo: np.ndarray,
@@ -37,43 +64,8 @@ def _residual(x: np.ndarray, R: np.ndarray, s: float, t: np.ndarray, Cf: np.ndar
               r_o: np.ndarray) -> float:
     """Energy at ``(x, R, s, t)``; fills the slots' ``s R P`` and residuals."""
     c = x.size
-    e = 0.0
-    for k in range(Cf.shape[0]):
-        if wwf[k] == 0.0:
-            continue
-        P0 = mean_f[k, 0]
-        P1 = mean_f[k, 1]
-        P2 = mean_f[k, 2]
-        for i in range(c):
-            xi = x[i]
-            P0 += Cf[k, 0, i] * xi
-            P1 += Cf[k, 1, i] * xi
-            P2 += Cf[k, 2, i] * xi
-        for a in range(3):
-            sq_f[k, a] = s * (R[a, 0] * P0 + R[a, 1] * P1 + R[a, 2] * P2)
-        r0 = sq_f[k, 0] + t[0] - Lf[k, 0]
-        r1 = -sq_f[k, 1] + t[1] - Lf[k, 1]
-        r_f[k, 0] = r0
-        r_f[k, 1] = r1
-        e += wwf[k] * (r0 * r0 + r1 * r1)
-    for k in range(Co.shape[0]):
-        if wwo[k] == 0.0:
-            continue
-        P0 = mean_o[k, 0]
-        P1 = mean_o[k, 1]
-        P2 = mean_o[k, 2]
-        for i in range(c):
-            xi = x[i]
-            P0 += Co[k, 0, i] * xi
-            P1 += Co[k, 1, i] * xi
-            P2 += Co[k, 2, i] * xi
-        for a in range(3):
-            sq_o[k, a] = s * (R[a, 0] * P0 + R[a, 1] * P1 + R[a, 2] * P2)
-        r0 = sq_o[k, 0] + t[0] - Lo[k, 0]
-        r1 = -sq_o[k, 1] + t[1] - Lo[k, 1]
-        r_o[k, 0] = r0
-        r_o[k, 1] = r1
-        e += wwo[k] * (r0 * r0 + r1 * r1)
+    e = _slot_residuals(x, R, s, t, Cf, mean_f, Lf, wwf, sq_f, r_f, 0.0)
+    e = _slot_residuals(x, R, s, t, Co, mean_o, Lo, wwo, sq_o, r_o, e)
     ep = 0.0
     for i in range(c):
         ep += prior[i] * x[i] * x[i]
