@@ -6,7 +6,6 @@ of the MAP energy for fixed cameras, which the stages then solve with these.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
@@ -27,98 +26,21 @@ def bounded_least_squares(
 
     Returns ``x : (q,) float64``, exact: active entries equal their bound. The one bounded solver
     of the project (the fitter's expression stages and refinement, Face IK's bounded blendshapes):
-    the problems have a few dozen variables at most, where Python floats beat numpy calls
-    (Nocedal and Wright, "Numerical Optimization", 2nd ed., algorithm 16.3, for bounds).
+    the problems have a few dozen variables at most, so the iterations run compiled, in
+    ``dense_kernels.active_set``, which the compiled Gauss-Newton loop calls too (Nocedal and
+    Wright, "Numerical Optimization", 2nd ed., algorithm 16.3, for bounds).
     """
     if g.size == 0:
         return np.zeros(0)
     if not (np.isfinite(lo).any() or np.isfinite(hi).any()):
         return spd_solve(np.ascontiguousarray(H, np.float64), np.ascontiguousarray(g, np.float64))
-    x = np.clip(np.zeros(g.size) if x0 is None else np.asarray(x0, np.float64), lo, hi)
-    f = [np.asarray(v, np.float64).tolist() for v in (H, g, lo, hi)]
-    return np.array(_active_set(*f, x.tolist()))
+    from igl_face.fitting.dense_kernels import active_set
 
+    def f64(v: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(v, np.float64)
 
-def _active_set(H: list, g: list, lo: list, hi: list, x: list) -> list:
-    """The active-set iterations on Python floats (each numpy call would cost more than the
-    arithmetic of these small problems): solve on the free set, step to the first bound that
-    blocks, or release the bound whose multiplier has the wrong sign."""
-    q = len(g)
-    rq = range(q)
-    fixed = [x[i] <= lo[i] or x[i] >= hi[i] for i in rq]
-    for _ in range(4 * q + 4):
-        fi = [i for i in rq if not fixed[i]]
-        xi = [j for j in rq if fixed[j]]
-        y = list(x)
-        if fi:
-            b = []
-            for i in fi:
-                Hi, v = H[i], g[i]
-                for j in xi:
-                    v -= Hi[j] * x[j]
-                b.append(v)
-            for i, v in zip(fi, _solve_small([[H[i][j] for j in fi] for i in fi], b), strict=True):
-                y[i] = v
-        t, j = math.inf, -1
-        for i in fi:
-            d = y[i] - x[i]
-            if d < 0:
-                st = (lo[i] - x[i]) / d
-            elif d > 0:
-                st = (hi[i] - x[i]) / d
-            else:
-                continue
-            if st < t:
-                t, j = st, i
-        if t >= 1.0:
-            x = y
-            best, jr = -1.0, -1
-            for i in xi:
-                Hi, gi = H[i], -g[i]
-                for m in rq:
-                    gi += Hi[m] * x[m]
-                if ((x[i] <= lo[i] and gi < 0) or (x[i] >= hi[i] and gi > 0)) and abs(gi) > best:
-                    best, jr = abs(gi), i
-            if jr < 0:
-                return x
-            fixed[jr] = False
-        else:
-            x = [min(max(x[i] + t * (y[i] - x[i]), lo[i]), hi[i]) for i in rq]
-            x[j] = lo[j] if y[j] < x[j] else hi[j]
-            fixed[j] = True
-    return x
-
-
-def _solve_small(A: list, b: list) -> list:
-    """Solve ``A x = b`` (small, symmetric positive definite) by Cholesky on Python floats; LU by
-    numpy if the factorisation breaks down."""
-    n = len(b)
-    Lf = [[0.0] * n for _ in range(n)]
-    for i in range(n):
-        Li, Ai = Lf[i], A[i]
-        for j in range(i + 1):
-            Lj = Lf[j]
-            v = Ai[j]
-            for k in range(j):
-                v -= Li[k] * Lj[k]
-            if i == j:
-                if v <= 0.0:
-                    return np.linalg.solve(np.array(A), np.array(b)).tolist()
-                Li[i] = math.sqrt(v)
-            else:
-                Li[j] = v / Lj[j]
-    z = list(b)
-    for i in range(n):
-        Li, v = Lf[i], z[i]
-        for k in range(i):
-            v -= Li[k] * z[k]
-        z[i] = v / Li[i]
-    for i in range(n - 1, -1, -1):
-        v = z[i]
-        for k in range(i + 1, n):
-            v -= Lf[k][i] * z[k]
-        z[i] = v / Lf[i][i]
-    return z
+    x = np.clip(np.zeros(g.size) if x0 is None else f64(x0), lo, hi)
+    return active_set(f64(H), f64(g), f64(lo), f64(hi), f64(x))
 
 
 def spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
